@@ -1,0 +1,49 @@
+"""The ``handcli`` command: one typer app composed of one module per subcommand.
+
+Subcommand modules import only typer and the standard library at module level;
+numpy, scipy, cv2 and mcap are imported inside the command bodies so that
+``handcli --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from handcli import __version__
+
+app = typer.Typer(
+    name="handcli",
+    help="Estimate, track and steer the joint configuration of underactuated "
+    "tendon-driven hands (Yale OpenHand Model O, T42) from motor commands and "
+    "AprilTag observations.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"handcli {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """handcli: particle-filter hand-object configuration estimation."""
+
+
+# --- subcommand registration (one line per module; keep the modules light) ---
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

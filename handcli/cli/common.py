@@ -1,0 +1,116 @@
+"""Shared plumbing for the subcommands: error reporting, consoles, JSON output.
+
+Kept light (no numpy, cv2, scipy, mcap at import time) so that ``handcli --help``
+stays fast. Results go to stdout, progress and diagnostics to stderr; colour and
+animation only when stderr is a terminal.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import signal
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+
+from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def err_console():  # -> rich.console.Console
+    """A rich console on stderr, plain when stderr is not a terminal."""
+    from rich.console import Console
+
+    tty = sys.stderr.isatty()
+    return Console(stderr=True, no_color=not tty, highlight=False, force_terminal=tty or None,
+                   soft_wrap=True)
+
+
+def out_console():  # -> rich.console.Console
+    """A rich console on stdout, plain when stdout is not a terminal."""
+    from rich.console import Console
+
+    tty = sys.stdout.isatty()
+    return Console(no_color=not tty, highlight=False, force_terminal=tty or None, soft_wrap=True)
+
+
+def fail(message: str, code: int) -> typer.Exit:
+    """Print ``handcli: error: message`` on stderr and return the Exit to raise."""
+    print(f"handcli: error: {message}", file=sys.stderr, flush=True)
+    return typer.Exit(code)
+
+
+def cli_errors(func: F) -> F:
+    """Decorate a command so that our errors become one stderr line and an exit code.
+
+    HandcliError -> its exit_code; KeyboardInterrupt -> 130 (after the command's own
+    cleanup has run in its ``finally`` blocks). Anything else is a bug: one line
+    naming the exception, exit 1, and the traceback only with HANDCLI_DEBUG=1.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        import os
+
+        try:
+            return func(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except HandcliError as exc:
+            raise fail(str(exc), exc.exit_code) from None
+        except KeyboardInterrupt:
+            raise fail("interrupted; motion stopped and the log was closed", EXIT_INTERRUPTED) \
+                from None
+        except BrokenPipeError:
+            raise typer.Exit(0) from None
+        except Exception as exc:
+            if os.environ.get("HANDCLI_DEBUG"):
+                raise
+            raise fail(f"internal error: {type(exc).__name__}: {exc} "
+                       "(set HANDCLI_DEBUG=1 for a traceback)", EXIT_INTERNAL) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def print_json(obj: Any) -> None:
+    """Write one JSON object on stdout (numpy scalars and arrays converted)."""
+    sys.stdout.write(json.dumps(to_jsonable(obj)) + "\n")
+    sys.stdout.flush()
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Recursively convert numpy types (and paths) to plain JSON types; NaN -> None."""
+    import math
+    from pathlib import Path
+
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "tolist"):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+class sigint_as_keyboard_interrupt:
+    """Context manager making sure SIGINT raises KeyboardInterrupt inside the block.
+
+    Commands that drive hardware put their safe-stop and log-closing code in
+    ``finally`` blocks inside this context.
+    """
+
+    def __enter__(self) -> sigint_as_keyboard_interrupt:
+        self._old = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        signal.signal(signal.SIGINT, self._old)

@@ -1,0 +1,58 @@
+"""The project's documented error types and the exit codes the CLI maps them to.
+
+Every failure that a user can cause (a bad file, a bad option, a missing device)
+is raised as a subclass of :class:`HandcliError`; the CLI prints its message as
+one line on stderr and exits with its ``exit_code``. Anything else is a bug.
+"""
+
+from __future__ import annotations
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+EXIT_NOT_CONVERGED = 3
+EXIT_DEVICE = 4
+EXIT_UNREACHABLE = 5
+EXIT_INTERRUPTED = 130
+
+
+class HandcliError(Exception):
+    """Base of every error handcli raises on purpose. ``str(err)`` is one line."""
+
+    exit_code = EXIT_INTERNAL
+
+
+class InputError(HandcliError, ValueError):
+    """A file, option or value given by the user is not what was expected (exit 2)."""
+
+    exit_code = EXIT_BAD_INPUT
+
+
+class HandDescriptionError(InputError):
+    """A hand description YAML is invalid; the message names file, key path and problem."""
+
+
+class LogFormatError(InputError):
+    """A log file is not a handcli MCAP log, or is missing required topics."""
+
+
+class IntrinsicsError(InputError):
+    """A camera intrinsics file is invalid."""
+
+
+class NotConvergedError(HandcliError):
+    """The estimator ran out of data before it converged (exit 3)."""
+
+    exit_code = EXIT_NOT_CONVERGED
+
+
+class DeviceError(HandcliError):
+    """A servo bus or camera fault: missing port, no status packet, hardware alert (exit 4)."""
+
+    exit_code = EXIT_DEVICE
+
+
+class UnreachableError(HandcliError):
+    """A waypoint cannot be reached from the current grasp (exit 5)."""
+
+    exit_code = EXIT_UNREACHABLE

@@ -1,0 +1,25 @@
+"""Shared fixtures. Tests use seeded numpy Generators only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def apriltag_photos() -> Path:
+    """The real photos in ../shared/data/apriltag_photos; skip when absent."""
+    path = SHARED_DATA / "apriltag_photos"
+    if not path.is_dir():
+        pytest.skip("../shared/data/apriltag_photos is not present on this machine")
+    return path
