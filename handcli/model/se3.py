@@ -1,0 +1,140 @@
+"""Rigid transforms as 4x4 homogeneous matrices, batched.
+
+Convention: a pose named ``A_in_B`` (shape (..., 4, 4)) maps coordinates in frame A
+to frame B: ``x_B = A_in_B @ x_A``. Quaternions are scalar-last ``(x, y, z, w)``,
+as ROS and scipy use. Units: metres and radians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+def make_pose(R: ArrayLike, p: ArrayLike) -> Array:
+    """Pose from rotation ``R`` (..., 3, 3) and translation ``p`` (..., 3) -> (..., 4, 4)."""
+    R = np.asarray(R, dtype=float)
+    p = np.asarray(p, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
+    T = np.zeros((*shape, 4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def inv(T: ArrayLike) -> Array:
+    """Inverse of rigid transforms (..., 4, 4), using R^T rather than a general inverse."""
+    T = np.asarray(T, dtype=float)
+    R = T[..., :3, :3]
+    Rt = np.swapaxes(R, -1, -2)
+    return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def pose_from_pq(p: ArrayLike, q_xyzw: ArrayLike) -> Array:
+    """Pose from position (..., 3) in m and quaternion (..., 4) xyzw (normalised here)."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(q_xyzw, dtype=float)
+    shape = q.shape[:-1]
+    R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(*shape, 3, 3)
+    return make_pose(R, p)
+
+
+def pq_from_pose(T: ArrayLike) -> tuple[Array, Array]:
+    """(position (..., 3), quaternion xyzw (..., 4)) of poses (..., 4, 4)."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, dtype=float)
+    shape = T.shape[:-2]
+    q = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*shape, 4)
+    return T[..., :3, 3].copy(), q
+
+
+def rotvec_from_matrix(R: ArrayLike) -> Array:
+    """Rotation vectors (..., 3) in rad (axis times angle, angle in [0, pi]) of (..., 3, 3).
+
+    Batched log map of SO(3); accurate near the identity (first-order Taylor branch)
+    and near pi (eigen-axis branch).
+    """
+    R = np.asarray(R, dtype=float)
+    tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)
+    angle = np.arccos(tr)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2],
+                  R[..., 0, 2] - R[..., 2, 0],
+                  R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    sin = np.sin(angle)
+    small = angle < 1e-6
+    scale = np.where(small, 0.5 + angle**2 / 12.0, angle / (2.0 * np.where(small, 1.0, sin)))
+    out = w * scale[..., None]
+    near_pi = angle > np.pi - 1e-4
+    if np.any(near_pi):
+        Rp = R[near_pi]
+        B = (Rp + np.eye(3)) * 0.5
+        idx = np.argmax(np.stack([B[:, 0, 0], B[:, 1, 1], B[:, 2, 2]], -1), axis=-1)
+        axis = B[np.arange(len(B)), :, idx]
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        sign = np.sign(np.einsum("ni,ni->n", axis, w[near_pi]))
+        sign = np.where(sign == 0, 1.0, sign)
+        out[near_pi] = axis * (sign * angle[near_pi])[:, None]
+    return out
+
+
+def matrix_from_rotvec(v: ArrayLike) -> Array:
+    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (Rodrigues)."""
+    v = np.asarray(v, dtype=float)
+    angle = np.linalg.norm(v, axis=-1)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(angle) / safe)
+    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(angle)) / safe**2)
+    K = np.zeros((*v.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def geodesic_angle(R_a: ArrayLike, R_b: ArrayLike) -> Array:
+    """Geodesic angle (...,) in rad between rotations (..., 3, 3): |log(R_a^T R_b)|."""
+    R_a = np.asarray(R_a, dtype=float)
+    R_b = np.asarray(R_b, dtype=float)
+    # trace(R_a^T R_b) = sum of elementwise products
+    tr = np.einsum("...ij,...ij->...", R_a, R_b)
+    c = np.clip((tr - 1.0) * 0.5, -1.0, 1.0)
+    # arccos loses precision near 0; use atan2 of the skew part's norm for accuracy
+    Rrel = np.swapaxes(R_a, -1, -2) @ R_b
+    s = 0.5 * np.linalg.norm(np.stack([Rrel[..., 2, 1] - Rrel[..., 1, 2],
+                                       Rrel[..., 0, 2] - Rrel[..., 2, 0],
+                                       Rrel[..., 1, 0] - Rrel[..., 0, 1]], -1), axis=-1)
+    return np.arctan2(s, c)
+
+
+def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[Array, Array]:
+    """(position distance (...,) in m, geodesic angle (...,) in rad) between poses."""
+    T_a = np.asarray(T_a, dtype=float)
+    T_b = np.asarray(T_b, dtype=float)
+    dp = np.linalg.norm(T_a[..., :3, 3] - T_b[..., :3, 3], axis=-1)
+    return dp, geodesic_angle(T_a[..., :3, :3], T_b[..., :3, :3])
+
+
+def average_poses(T: ArrayLike, weights: ArrayLike | None = None, iterations: int = 5) -> Array:
+    """Weighted mean on SE(3) of poses (K, 4, 4): arithmetic mean of positions and the
+    Karcher (intrinsic) mean of rotations by fixed-point iteration in the tangent space.
+
+    Not a component-wise mean of quaternions. Returns (4, 4).
+    """
+    T = np.asarray(T, dtype=float)
+    K = T.shape[0]
+    w = np.full(K, 1.0 / K) if weights is None else np.asarray(weights, float) / np.sum(weights)
+    p = np.einsum("k,ki->i", w, T[:, :3, 3])
+    R = T[0, :3, :3]
+    for _ in range(iterations):
+        v = rotvec_from_matrix(np.swapaxes(R, -1, -2)[None] @ T[:, :3, :3])
+        step = np.einsum("k,ki->i", w, v)
+        R = R @ matrix_from_rotvec(step)
+        if np.linalg.norm(step) < 1e-12:
+            break
+    return make_pose(R, p)
