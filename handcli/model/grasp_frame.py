@@ -1,0 +1,44 @@
+"""The grasp frame of eq. 5, batched, with the T42 adaptation of Sec. 5.2.
+
+The T42 needs no special code here: its hand description splits finger b's
+contact into two virtual contacts p2, p3 a few millimetres apart along the
+flexion axis, so eq. 5 applies to (p1, p2, p3) as written.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.model.se3 import make_pose
+
+Array = NDArray[np.float64]
+
+
+def grasp_frame(p: Array) -> Array:
+    """Grasp frames G = [rho_x, rho_y, rho_z | rho_o] (eq. 5) from the first three contacts.
+
+    Args:
+        p: (M, N, 3) contacts in the hand frame, m (N >= 3; only p1..p3 are used).
+    Returns:
+        (M, 4, 4) grasp_in_hand poses.
+    """
+    p = np.asarray(p, dtype=float)
+    p1, p2, p3 = p[:, 0], p[:, 1], p[:, 2]
+    origin = (p1 + p2 + p3) / 3.0                                  # rho_o
+    x = p2 - p1
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)              # rho_x
+    z = np.cross(p3 - p2, x)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)              # rho_z
+    y = np.cross(z, x)                                             # rho_y
+    return make_pose(np.stack([x, y, z], axis=-1), origin)
+
+
+def grasp_frame_is_degenerate(p: Array, tol: float = 1e-6) -> bool | Array:
+    """True where the first three contacts (..., N, 3) are (nearly) colinear or coincide."""
+    p = np.asarray(p, dtype=float)
+    a = p[..., 1, :] - p[..., 0, :]
+    b = p[..., 2, :] - p[..., 1, :]
+    area2 = np.linalg.norm(np.cross(b, a), axis=-1)
+    scale = np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-300)
+    return (area2 / scale < tol) | (np.linalg.norm(a, axis=-1) < 1e-9)

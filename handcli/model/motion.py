@@ -1,0 +1,251 @@
+"""The motion model Gamma (eq. 7, 15-18), batched over particles.
+
+Given configurations c_{t-1} (M, 2F) and a finger-motor move du, find c_t that
+minimises the spring energy (eq. 15)
+
+    E(c) = sum_i 0.5 (k_p th_pi^2 + k_d th_di^2)
+
+subject to the incremental tendon equations (eq. 18), per finger,
+
+    r_p dth_pi + r_d dth_di = r_m du_i,
+
+and the rigidity of the grasp (eq. 6): the distances between the fingers'
+contacts stay what they were at c_{t-1}.
+
+How it is solved (differs from the paper, which does not say): the tendon
+equations are linear, so each distal angle is eliminated,
+
+    th_di(x_i) = th_di,prev + (r_m du_i - r_p (x_i - th_pi,prev)) / r_d,   x_i = th_pi,
+
+leaving F unknowns x per particle and one rigidity equation per pair of fingers,
+
+    h_fg(x) = (|c_f - c_g|^2 - D_fg^2) / (2 D_fg) = 0   (~ the distance error, m),
+
+where c_f is finger f's contact centre. With three fingers (Model O) that is 3
+equations in 3 unknowns: a square system whose isolated root nearest the previous
+configuration is the motion (the energy only picks among roots), solved by
+batched Newton steps with an explicit 3x3 inverse. With two fingers (T42) it is 1
+equation in 2 unknowns: the springs settle the free direction, solved by Newton
+steps on the KKT system of min E s.t. h = 0, with the exact Lagrangian Hessian.
+Both paths run for all particles at once; Python loops are over Newton iterations
+only.
+
+Rigidity of the finger contact centres is rigidity of every grasp contact for both
+shipped hands: the Model O has one contact per finger, and the T42's two virtual
+contacts on finger b (Sec. 5.2) sit symmetrically about finger a's flexion plane,
+so their distances to p1 follow from the centre distance (median formula).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.model.hand import HandModel
+from handcli.model.kinematics import _planar, _to_hand
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GammaOptions:
+    """Solver settings for :func:`gamma`.
+
+    max_iter: Newton iterations at most.
+    tol_h: convergence when every rigidity residual is below this, m.
+    tol_x: and the last Newton step below this, rad.
+    max_joint_step: a step moving any joint by more than this (rad) is flagged as a
+        jump to another branch of the constraint set.
+    min_pivot: a Jacobian whose |det| (normalised) is below this is flagged singular.
+    limit_slack: joint limits may be exceeded by this much (rad) before flagging.
+    """
+
+    max_iter: int = 12
+    tol_h: float = 1e-10
+    tol_x: float = 1e-11
+    max_joint_step: float = 0.6
+    min_pivot: float = 1e-9
+    limit_slack: float = 1e-9
+
+
+DEFAULT_OPTIONS = GammaOptions()
+
+
+def _pairs(n_fingers: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    f, g = np.triu_indices(n_fingers, k=1)
+    return f.astype(np.int64), g.astype(np.int64)
+
+
+def _centres_and_derivs(hand: HandModel, th_p: Array, th_d: Array, rho: float,
+                        order: int) -> list[Array]:
+    """Finger contact centres (M, F, 3) and their derivatives with respect to x = th_p
+    along the tendon constraint (dth_d/dx = -rho, so dphi/dx = 1 - rho)."""
+    parts = _planar(hand, th_p, th_d, order)
+    out = [hand.base + _to_hand(hand, parts[0])]
+    if order >= 1:
+        # dq/dx = dq/dth_p - rho dq/dth_d
+        out.append(_to_hand(hand, parts[1] - rho * parts[2]))
+    if order >= 2:
+        # d2q/dx2 = d2q_prox + (1 - rho)^2 d2q/dphi2
+        out.append(_to_hand(hand, parts[3] + (1.0 - rho) ** 2 * parts[4]))
+    return out
+
+
+def _inv3(A: Array) -> tuple[Array, Array]:
+    """Batched inverse of (M, 3, 3) matrices by the adjugate; returns (inverse, det)."""
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    co00, co01, co02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co00 + b * co01 + c * co02
+    safe = np.where(np.abs(det) > 0, det, 1.0)
+    inv = np.empty_like(A)
+    inv[:, 0, 0], inv[:, 1, 0], inv[:, 2, 0] = co00, co01, co02
+    inv[:, 0, 1], inv[:, 1, 1], inv[:, 2, 1] = c * h - b * i, a * i - c * g, b * g - a * h
+    inv[:, 0, 2], inv[:, 1, 2], inv[:, 2, 2] = b * f - c * e, c * d - a * f, a * e - b * d
+    return inv / safe[:, None, None], det
+
+
+def gamma(hand: HandModel, c_prev: Array, du: Array,
+          options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, NDArray[np.bool_]]:
+    """Gamma (eq. 7): the energy-minimising configurations after a finger-motor move.
+
+    Args:
+        hand: the hand model (its r_m, r_p, r_d, k_p, k_d and geometry are used).
+        c_prev: (M, 2F) configurations before the move, rad.
+        du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
+        options: solver settings.
+    Returns:
+        c_new: (M, 2F) configurations after the move, rad; always finite (a failed
+            particle gets its previous configuration back).
+        failed: (M,) True where the step was singular, did not converge, jumped
+            branch, or left the joint limits: give those particles zero weight.
+    """
+    c_prev = np.asarray(c_prev, dtype=float)
+    M = c_prev.shape[0]
+    F = hand.n_fingers
+    du = np.broadcast_to(np.asarray(du, dtype=float), (M, F))
+    rho = hand.r_p / hand.r_d
+    xp = c_prev[:, 0::2]
+    dp_prev = c_prev[:, 1::2]
+    # eq. 18 solved for the distal angle: th_d = base_d - rho * x
+    base_d = dp_prev + (hand.r_m * du + hand.r_p * xp) / hand.r_d
+    fi, gi = _pairs(F)
+    (cen0,) = _centres_and_derivs(hand, xp, dp_prev, rho, 0)
+    D = np.linalg.norm(cen0[:, fi] - cen0[:, gi], axis=-1)           # (M, P) eq. 6 distances
+    D = np.where(D > 1e-9, D, 1e-9)
+
+    bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
+    x = np.where(bad[:, None], 0.0, xp)
+    base_d = np.where(bad[:, None], 0.0, base_d)
+    square = len(fi) == F
+    if not square and len(fi) != 1:
+        raise ValueError(f"gamma supports 2 or 3 fingers, got {F}")
+    lam = np.zeros((M, len(fi)))
+    converged = np.zeros(M, dtype=bool)
+    singular = np.zeros(M, dtype=bool)
+    kdiag = hand.k_p + rho**2 * hand.k_d                                # d2E/dx2 per finger
+
+    for it in range(options.max_iter):
+        th_d = base_d - rho * x
+        cen, dcen, *rest = _centres_and_derivs(hand, x, th_d, rho, 1 if square else 2)
+        diff = cen[:, fi] - cen[:, gi]                                   # (M, P, 3)
+        h = (np.einsum("mpk,mpk->mp", diff, diff) - D**2) / (2.0 * D)
+        # dh_fg/dx_f = diff . dc_f / D,  dh_fg/dx_g = -diff . dc_g / D
+        gf = np.einsum("mpk,mpk->mp", diff, dcen[:, fi]) / D
+        gg = -np.einsum("mpk,mpk->mp", diff, dcen[:, gi]) / D
+        P = len(fi)
+        J = np.zeros((M, P, F))
+        rows = np.arange(P)
+        J[:, rows, fi] = gf
+        J[:, rows, gi] = gg
+        if square:
+            # Newton on h(x) = 0 (eq. 6 with eq. 18 eliminated)
+            Jinv, det = _inv3(J)
+            scale = np.prod(np.linalg.norm(J, axis=2), axis=1)
+            singular = np.abs(det) <= options.min_pivot * np.maximum(scale, 1e-300)
+            dx = -np.einsum("mij,mj->mi", Jinv, h)
+        else:
+            # Newton on the KKT system of min E(x) s.t. h(x) = 0 (one constraint)
+            (d2cen,) = rest
+            gradE = hand.k_p * x - rho * hand.k_d * th_d                 # (M, F)
+            jv = J[:, 0, :]                                              # (M, F)
+            if it == 0:
+                lam[:, 0] = -np.einsum("mf,mf->m", jv, gradE) / np.maximum(
+                    np.einsum("mf,mf->m", jv, jv), 1e-300)
+            f0, g0 = fi[0], gi[0]
+            d = diff[:, 0]
+            H = np.zeros((M, F, F))
+            H[:, np.arange(F), np.arange(F)] = kdiag
+            # Hessian of h: (dc_f.dc_f + d.d2c_f)/D, -(dc_f.dc_g)/D, (dc_g.dc_g - d.d2c_g)/D
+            hff = (np.einsum("mk,mk->m", dcen[:, f0], dcen[:, f0]) +
+                   np.einsum("mk,mk->m", d, d2cen[:, f0])) / D[:, 0]
+            hgg = (np.einsum("mk,mk->m", dcen[:, g0], dcen[:, g0]) -
+                   np.einsum("mk,mk->m", d, d2cen[:, g0])) / D[:, 0]
+            hfg = -np.einsum("mk,mk->m", dcen[:, f0], dcen[:, g0]) / D[:, 0]
+            H[:, f0, f0] += lam[:, 0] * hff
+            H[:, g0, g0] += lam[:, 0] * hgg
+            H[:, f0, g0] += lam[:, 0] * hfg
+            H[:, g0, f0] += lam[:, 0] * hfg
+            K = np.zeros((M, F + 1, F + 1))
+            K[:, :F, :F] = H
+            K[:, :F, F] = jv
+            K[:, F, :F] = jv
+            rhs = -np.concatenate([gradE + lam[:, :1] * jv, h], axis=1)
+            detK = np.linalg.det(K)
+            singular = ~np.isfinite(detK) | (np.abs(detK) < options.min_pivot * kdiag**F *
+                                             np.maximum(np.einsum("mf,mf->m", jv, jv), 1e-300))
+            Ks = np.where(singular[:, None, None], np.eye(F + 1), K)
+            sol = np.linalg.solve(Ks, rhs[..., None])[..., 0]
+            dx = sol[:, :F]
+            lam = lam + sol[:, F:]
+        dx = np.where(singular[:, None] | ~np.isfinite(dx), 0.0, dx)
+        x = x + dx
+        converged = (np.max(np.abs(h), axis=1) < options.tol_h) & \
+            (np.max(np.abs(dx), axis=1) < options.tol_x)
+        if np.all(converged | singular | bad):
+            break
+
+    th_d = base_d - rho * x
+    c_new = np.empty_like(c_prev)
+    c_new[:, 0::2] = x
+    c_new[:, 1::2] = th_d
+    # final residual check on the returned configuration
+    (cen,) = _centres_and_derivs(hand, x, th_d, rho, 0)
+    h_final = np.linalg.norm(cen[:, fi] - cen[:, gi], axis=-1) - D
+    lo = hand.limits[:, 0] - options.limit_slack
+    hi = hand.limits[:, 1] + options.limit_slack
+    out_of_limits = np.any((c_new[:, 0::2] < lo[0]) | (c_new[:, 0::2] > hi[0]) |
+                           (c_new[:, 1::2] < lo[1]) | (c_new[:, 1::2] > hi[1]), axis=1)
+    jumped = np.max(np.abs(c_new - c_prev), axis=1) > options.max_joint_step
+    failed = (bad | singular | ~converged | out_of_limits | jumped |
+              ~np.all(np.isfinite(c_new), axis=1) | (np.max(np.abs(h_final), axis=1) > 1e-9))
+    c_new = np.where(failed[:, None], np.where(np.isfinite(c_prev), c_prev, 0.0), c_new)
+    return c_new, failed
+
+
+def energy(hand: HandModel, c: Array) -> Array:
+    """Spring energy (eq. 15) summed over fingers, shape (M,)."""
+    c = np.asarray(c, dtype=float)
+    return 0.5 * (hand.k_p * np.sum(c[:, 0::2] ** 2, axis=1) +
+                  hand.k_d * np.sum(c[:, 1::2] ** 2, axis=1))
+
+
+def rigidity_residual(hand: HandModel, c_prev: Array, c_new: Array) -> Array:
+    """Largest change of a pairwise finger-contact distance (eq. 6), shape (M,), m."""
+    from handcli.model.kinematics import fingertip_centres
+
+    fi, gi = _pairs(hand.n_fingers)
+    a = fingertip_centres(hand, c_prev)
+    b = fingertip_centres(hand, c_new)
+    return np.max(np.abs(np.linalg.norm(a[:, fi] - a[:, gi], axis=-1) -
+                         np.linalg.norm(b[:, fi] - b[:, gi], axis=-1)), axis=1)
+
+
+def tendon_residual(hand: HandModel, c_prev: Array, c_new: Array, du: Array) -> Array:
+    """Largest violation of eq. 18 over fingers, shape (M,), m of tendon."""
+    dc = np.asarray(c_new) - np.asarray(c_prev)
+    r = hand.r_p * dc[:, 0::2] + hand.r_d * dc[:, 1::2] - hand.r_m * np.asarray(du)
+    return np.max(np.abs(r), axis=1)
