@@ -40,6 +40,14 @@ class IntrinsicsError(InputError):
     """A camera intrinsics file is invalid."""
 
 
+class CalibrationError(InputError):
+    """A hand calibration YAML is invalid; the message names file, key path, expected, found."""
+
+
+class SafetyError(InputError):
+    """A motor command outside the calibrated safe range was refused; nothing was sent (exit 2)."""
+
+
 class NotConvergedError(HandcliError):
     """The estimator ran out of data before it converged (exit 3)."""
 
