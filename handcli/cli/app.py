@@ -38,6 +38,9 @@ def _root(
 
 
 # --- subcommand registration (one line per module; keep the modules light) ---
+from handcli.cli import log as _log_cli  # noqa: E402
+
+app.add_typer(_log_cli.app, name="log")
 
 
 def main() -> None:
