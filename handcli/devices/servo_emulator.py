@@ -651,7 +651,7 @@ class ServoEmulator:
             return motor_id, ERR_ACCESS, b""
         new = bytearray(s.table)
         new[addr:end] = data
-        if addr <= ADDR_GOAL_CURRENT < end or addr <= ADDR_CURRENT_LIMIT < end:
+        if addr <= ADDR_GOAL_CURRENT < end:  # (lowering Current Limit is always allowed)
             if abs(_get(new, ADDR_GOAL_CURRENT, 2, True)) > _get(new, ADDR_CURRENT_LIMIT, 2):
                 return motor_id, ERR_DATA_LIMIT, b""
         if addr <= ADDR_GOAL_POSITION < end and new[ADDR_OPERATING_MODE] == MODE_POSITION:

@@ -1,0 +1,344 @@
+"""Hand motor calibration: the file format and the tendon-zero search.
+
+A calibration maps each servo's raw shaft angle to the motor position ``u`` used
+everywhere else (DESIGN.md section 2: "motor positions u in radians of the motor
+shaft, measured from the calibrated zero")::
+
+    raw_rad = zero_raw_rad + direction * u        u = direction * (raw_rad - zero_raw_rad)
+
+and bounds every command to the safe range ``[min_rad, max_rad]`` of ``u``.
+For a finger motor the zero is the shaft angle at which the tendon just becomes
+taut with the finger open; ``u > 0`` closes the finger.
+
+File (YAML)::
+
+    format: handcli-hand-calibration
+    version: 1
+    hand: model_o
+    motors:
+      right: {id: 2, kind: finger, zero_raw_rad: 3.5112, direction: 1,
+              min_rad: 0.0, max_rad: 6.98}
+      ...
+    method: {...}          # optional, free-form: how the zeros were found
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from handcli.errors import CalibrationError, DeviceError
+
+if TYPE_CHECKING:
+    from handcli.devices.dynamixel import DynamixelHand
+
+FORMAT = "handcli-hand-calibration"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class MotorCalibration:
+    """One motor: servo id, raw zero (rad), direction (+1/-1) and safe range of u (rad)."""
+
+    id: int
+    zero_raw_rad: float
+    direction: int
+    min_rad: float
+    max_rad: float
+    kind: str = "finger"
+
+
+@dataclass
+class HandCalibration:
+    """Calibration of every motor of one hand, by motor name (bus order kept)."""
+
+    hand: str
+    motors: dict[str, MotorCalibration]
+    method: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"format": FORMAT, "version": VERSION, "hand": self.hand, "motors": {
+            name: {"id": m.id, "kind": m.kind, "zero_raw_rad": float(m.zero_raw_rad),
+                   "direction": m.direction, "min_rad": float(m.min_rad),
+                   "max_rad": float(m.max_rad)}
+            for name, m in self.motors.items()}}
+        if self.method:
+            d["method"] = self.method
+        return d
+
+
+def save_calibration(cal: HandCalibration, path: str | Path) -> None:
+    """Write ``cal`` as YAML (atomically: a temporary file renamed over ``path``)."""
+    import os
+
+    import yaml
+
+    path = Path(path)
+    text = ("# handcli hand calibration: raw_rad = zero_raw_rad + direction * u; "
+            "commands are refused outside [min_rad, max_rad]\n"
+            + yaml.safe_dump(cal.to_dict(), sort_keys=False, default_flow_style=False))
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot write the calibration ({exc.strerror})") \
+            from None
+
+
+def load_calibration(path: str | Path) -> HandCalibration:
+    """Read and validate a calibration YAML; every problem is one CalibrationError line."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise CalibrationError(f"{path}: expected a calibration YAML file, found a directory") \
+            from None
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such calibration file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: cannot read the file ({exc.__class__.__name__})") \
+            from None
+    return parse_calibration(text, source=str(path))
+
+
+def parse_calibration(text: str, source: str = "<string>") -> HandCalibration:
+    """Parse and validate calibration YAML text."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise CalibrationError(f"{source}: YAML syntax error{where}: "
+                               f"{getattr(exc, 'problem', None) or 'invalid YAML'}") from None
+
+    def fail(key: str, expected: str, found: Any) -> CalibrationError:
+        f = repr(found)
+        if len(f) > 60:
+            f = f[:57] + "..."
+        return CalibrationError(f"{source}: {key}: expected {expected}, found {f}")
+
+    if not isinstance(data, dict):
+        raise fail("(top level)", "a mapping with format, hand and motors", data)
+    if data.get("format") != FORMAT:
+        raise fail("format", repr(FORMAT), data.get("format"))
+    if data.get("version") != VERSION:
+        raise fail("version", str(VERSION), data.get("version"))
+    known = {"format", "version", "hand", "motors", "method"}
+    for k in data:
+        if k not in known:
+            raise fail(str(k), f"only the keys {', '.join(sorted(known))}", k)
+    hand = data.get("hand")
+    if not isinstance(hand, str) or not hand:
+        raise fail("hand", "a hand name", hand)
+    motors_raw = data.get("motors")
+    if not isinstance(motors_raw, dict) or not motors_raw:
+        raise fail("motors", "a non-empty mapping of motor name to calibration", motors_raw)
+    method = data.get("method", {})
+    if not isinstance(method, dict):
+        raise fail("method", "a mapping", method)
+
+    def number(v: Any, key: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise fail(key, "a finite number", v)
+        return float(v)
+
+    motors: dict[str, MotorCalibration] = {}
+    ids: dict[int, str] = {}
+    fields = {"id", "kind", "zero_raw_rad", "direction", "min_rad", "max_rad"}
+    for name, m in motors_raw.items():
+        key = f"motors.{name}"
+        if not isinstance(name, str) or not name:
+            raise fail("motors", "motor names (strings)", name)
+        if not isinstance(m, dict):
+            raise fail(key, "a mapping with " + ", ".join(sorted(fields)), m)
+        for k in m:
+            if k not in fields:
+                raise fail(f"{key}.{k}", f"only the keys {', '.join(sorted(fields))}", k)
+        for k in ("id", "zero_raw_rad", "direction", "min_rad", "max_rad"):
+            if k not in m:
+                raise fail(f"{key}.{k}", "a value (the key is missing)", None)
+        mid = m["id"]
+        if isinstance(mid, bool) or not isinstance(mid, int) or not 0 <= mid <= 252:
+            raise fail(f"{key}.id", "a servo id, an integer 0..252", mid)
+        if mid in ids:
+            raise fail(f"{key}.id", f"a unique servo id (motor {ids[mid]!r} has it too)", mid)
+        ids[mid] = name
+        direction = m["direction"]
+        if isinstance(direction, bool) or direction not in (1, -1):
+            raise fail(f"{key}.direction", "1 or -1", direction)
+        kind = m.get("kind", "finger")
+        if kind not in ("finger", "abduction"):
+            raise fail(f"{key}.kind", '"finger" or "abduction"', kind)
+        zero = number(m["zero_raw_rad"], f"{key}.zero_raw_rad")
+        lo = number(m["min_rad"], f"{key}.min_rad")
+        hi = number(m["max_rad"], f"{key}.max_rad")
+        if not lo < hi:
+            raise fail(f"{key}.max_rad", f"a value greater than min_rad ({lo})", hi)
+        motors[name] = MotorCalibration(int(mid), zero, int(direction), lo, hi, kind)
+    return HandCalibration(hand, motors, dict(method), source)
+
+
+# --- the tendon-zero search -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ZeroSearchResult:
+    """What the search found for one finger motor.
+
+    zero_raw_rad: shaft angle where the load current starts to rise (tendon taut), raw rad.
+    first_load_raw_rad: shaft angle of the first sample above the threshold, raw rad.
+    slope_A_per_rad: fitted load current per rad of closing beyond the zero.
+    baseline_A: median current while the tendon was slack.
+    samples: number of (position, current) samples taken.
+    fitted: True if the zero is the line fit's intercept, False if the first crossing.
+    """
+
+    zero_raw_rad: float
+    first_load_raw_rad: float
+    slope_A_per_rad: float
+    baseline_A: float
+    samples: int
+    fitted: bool
+
+
+def estimate_taut_point(u: Sequence[float], current: Sequence[float], threshold_A: float,
+                        ) -> tuple[float, float, float, bool]:
+    """Where the load starts, from a closing sweep.
+
+    Args:
+        u: (S,) motor positions along the sweep, rad, increasing toward closing.
+        current: (S,) load currents at those positions, A (positive = resisting closing).
+        threshold_A: current above the slack baseline that counts as load.
+
+    Returns:
+        (u_taut, baseline_A, slope_A_per_rad, fitted). The load above the baseline is
+        fitted with a line over the samples from half the threshold up; its intercept
+        with the baseline is the taut point. With fewer than 3 loaded samples (or a
+        non-positive slope) the first sample above the threshold is returned instead.
+    """
+    import numpy as np
+
+    u_arr = np.asarray(u, dtype=float)
+    i_arr = np.asarray(current, dtype=float)
+    above = np.nonzero(i_arr >= threshold_A)[0]
+    if above.size == 0:
+        raise ValueError("no sample above the threshold")
+    first = int(above[0])
+    slack = i_arr[: max(1, int(0.8 * first))] if first > 0 else i_arr[:0]
+    baseline = float(np.median(slack)) if slack.size else 0.0
+    if baseline >= 0.5 * threshold_A:
+        baseline = 0.0
+    load = i_arr - baseline
+    # samples on the rising flank: from the last one below half the threshold onward
+    below = np.nonzero(load[:first] < 0.5 * threshold_A)[0]
+    start = int(below[-1]) + 1 if below.size else 0
+    sel = np.arange(start, len(u_arr))
+    sel = sel[load[sel] >= 0.5 * threshold_A]
+    if sel.size >= 3 and np.ptp(u_arr[sel]) > 0:
+        slope, icpt = np.polyfit(u_arr[sel], load[sel], 1)
+        if slope > 0:
+            u0 = -icpt / slope
+            if u_arr[0] - 0.05 <= u0 <= u_arr[first]:
+                return float(u0), baseline, float(slope), True
+    return float(u_arr[first]), baseline, 0.0, False
+
+
+def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.1,
+                     speed_rad_s: float = 0.3, search_rad: float = 3.0,
+                     back_off_rad: float = 1.0, stop_A: float | None = None,
+                     progress: Callable[[str], None] | None = None) -> ZeroSearchResult:
+    """Close one finger motor slowly until load appears; return where the tendon went taut.
+
+    The hand must be open, in current-based position mode with a low current limit,
+    with torque on, and carry a provisional calibration whose zero is the start
+    position and whose safe range allows ``[-back_off_rad, search_rad]``. If the motor
+    is already loaded at the start it is first opened (up to ``back_off_rad``) until the
+    load is gone. The sweep ends when the current exceeds ``stop_A`` (default twice the
+    threshold), then the motor returns to the found zero.
+    """
+    import numpy as np
+
+    stop_A = 2.0 * threshold_A if stop_A is None else stop_A
+    names = hand.motor_names
+    k = names.index(motor)
+    zero_start = hand.calibration.motors[motor].zero_raw_rad
+    direction = hand.calibration.motors[motor].direction
+
+    def sample() -> tuple[float, float]:
+        pos, _vel, cur = hand.read()
+        return float(pos[k]), float(cur[k])
+
+    def ramp(u_from: float, u_to: float, until: Callable[[float, float], bool] | None
+             ) -> list[tuple[float, float, float]]:
+        """Move the goal at speed from u_from to u_to; samples (goal, pos, cur)."""
+        out: list[tuple[float, float, float]] = []
+        dist = abs(u_to - u_from)
+        sign = 1.0 if u_to >= u_from else -1.0
+        t0 = time.monotonic()
+        while True:
+            s = min(dist, speed_rad_s * (time.monotonic() - t0))
+            goal = u_from + sign * s
+            hand.command({motor: goal})
+            pos, cur = sample()
+            out.append((goal, pos, cur))
+            if until is not None and until(pos, cur):
+                return out
+            if s >= dist:
+                if until is None:
+                    return out
+                # goal reached: wait briefly for the motor to follow, then stop
+                settle = time.monotonic() + max(0.2, 0.05 * dist / max(speed_rad_s, 1e-9))
+                while time.monotonic() < settle:
+                    pos, cur = sample()
+                    out.append((goal, pos, cur))
+                    if until(pos, cur):
+                        return out
+                return out
+
+    pos0, cur0 = sample()
+    u_start = pos0
+    if cur0 >= threshold_A:
+        if progress:
+            progress(f"{motor}: loaded at start ({cur0:.3f} A); opening until the load is gone")
+        back = ramp(pos0, -back_off_rad, lambda p, c: c < 0.25 * threshold_A)
+        if back[-1][2] >= 0.25 * threshold_A:
+            raise DeviceError(f"motor {motor!r}: still loaded ({back[-1][2]:.3f} A) after "
+                              f"opening {back_off_rad} rad; open the finger by hand and retry")
+        u_start = back[-1][1]
+    if progress:
+        progress(f"{motor}: closing at {speed_rad_s} rad/s until the current exceeds "
+                 f"{threshold_A} A")
+    sweep = ramp(u_start, search_rad, lambda p, c: c >= stop_A)
+    pos = np.array([s[1] for s in sweep])
+    cur = np.array([s[2] for s in sweep])
+    if not np.any(cur >= threshold_A):
+        hand.command({motor: u_start})
+        raise DeviceError(f"motor {motor!r}: no load above {threshold_A} A within {search_rad} rad "
+                          "of closing; is the tendon attached and the current limit high enough?")
+    # keep the sweep monotone in position (the motor can lag the goal, never overtake it)
+    order = np.argsort(pos, kind="stable")
+    u_taut, baseline, slope, fitted = estimate_taut_point(pos[order], cur[order], threshold_A)
+    first = float(pos[np.nonzero(cur >= threshold_A)[0][0]])
+    # back to the new zero: the tendon just taut
+    ramp(sweep[-1][0], u_taut, None)
+    return ZeroSearchResult(zero_start + direction * u_taut, zero_start + direction * first,
+                            slope, baseline, len(sweep), fitted)
+
+
+def provisional_calibration(hand_name: str, motors: Sequence[tuple[str, int, int, str]],
+                            raw_rad: Mapping[str, float], lo: float, hi: float
+                            ) -> HandCalibration:
+    """A calibration whose zeros are the given raw positions, range [lo, hi] for every motor.
+
+    motors: (name, id, direction, kind) in bus order.
+    """
+    return HandCalibration(hand_name, {
+        n: MotorCalibration(i, float(raw_rad[n]), d, lo, hi, kind) for n, i, d, kind in motors})

@@ -1,0 +1,650 @@
+"""Dynamixel hand driver over the real ``dynamixel_sdk`` (XM430, Protocol 2.0).
+
+Motor positions are ``u``: rad of the motor shaft from the calibrated zero, positive
+closing (see :mod:`handcli.devices.calibration`)::
+
+    raw_rad = zero_raw_rad + direction * u,   ticks = raw_rad * 4096 / (2 pi)
+
+Safety rules:
+
+* every command is checked against the calibrated safe range ``[min_rad, max_rad]``
+  before anything is sent; outside it the command is refused (:class:`SafetyError`)
+  unless ``clamp=True`` is asked, in which case it is clamped and the clamping is
+  reported in the returned :class:`CommandResult`;
+* communication faults are retried a bounded number of times (``retries``); then, and
+  on any hardware alert, the motors are put in the configured safe state ("hold":
+  torque on at their present position; "release": torque off) and a one-line
+  :class:`DeviceError` is raised;
+* :meth:`DynamixelHand.stop` (for Ctrl-C) does the same without raising.
+
+Sync write (Goal Position) is a broadcast without a status packet, so a servo that
+has gone silent is noticed at the next read, not at the write.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from handcli.devices.servo_emulator import (
+    ADDR_CURRENT_LIMIT,
+    ADDR_GOAL_CURRENT,
+    ADDR_GOAL_POSITION,
+    ADDR_HARDWARE_ERROR_STATUS,
+    ADDR_OPERATING_MODE,
+    ADDR_PRESENT_CURRENT,
+    ADDR_PRESENT_POSITION,
+    ADDR_TORQUE_ENABLE,
+    CURRENT_UNIT_A,
+    HW_ERROR_BITS,
+    MODE_CURRENT_BASED_POSITION,
+    RAD_PER_TICK,
+    TICKS_PER_REV,
+    VELOCITY_UNIT_RAD_S,
+)
+from handcli.errors import CalibrationError, DeviceError, InputError, SafetyError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from handcli.devices.calibration import HandCalibration
+    from handcli.devices.servo_emulator import Plant
+
+XM430_W350_STALL_A = 2.3
+MAX_CURRENT_LIMIT_A = 1193 * CURRENT_UNIT_A  # XM430-W350 Current Limit maximum (3.21 A)
+STATE_ADDR = ADDR_PRESENT_CURRENT  # sync read 126..135: current (2), velocity (4), position (4)
+STATE_LEN = 10
+SAFE_STATES = ("hold", "release")
+STATUS_ERRORS = {1: "result fail", 2: "instruction error", 3: "CRC error (on the servo side)",
+                 4: "data range error", 5: "data length error", 6: "data limit error",
+                 7: "access error"}
+
+
+# --- pure conversions -------------------------------------------------------------------
+
+
+def ticks_to_raw_rad(ticks: Any) -> Any:
+    """Present/Goal Position ticks -> raw rad (4096 ticks per turn); arrays broadcast."""
+    return ticks * RAD_PER_TICK
+
+
+def raw_rad_to_ticks(raw_rad: Any) -> Any:
+    """Raw rad -> nearest ticks (int64 array, or int for a scalar)."""
+    import numpy as np
+
+    t = np.rint(np.asarray(raw_rad, dtype=float) / RAD_PER_TICK).astype(np.int64)
+    return int(t) if t.ndim == 0 else t
+
+
+def motor_to_raw_rad(u: Any, zero_raw_rad: Any, direction: Any) -> Any:
+    """u (rad from the calibrated zero) -> raw rad: ``zero + direction * u``."""
+    return zero_raw_rad + direction * u
+
+
+def raw_to_motor_rad(raw_rad: Any, zero_raw_rad: Any, direction: Any) -> Any:
+    """raw rad -> u: ``direction * (raw - zero)``."""
+    return direction * (raw_rad - zero_raw_rad)
+
+
+def decode_hardware_error(bits: int) -> list[str]:
+    """Hardware Error Status (address 70) -> names, e.g. 0x24 -> ['overheating', 'overload']."""
+    return [name for name, b in HW_ERROR_BITS.items() if bits & (1 << b)]
+
+
+def safe_ticks(u: Any, zero_raw_rad: Any, direction: Any, lo: Any, hi: Any) -> Any:
+    """Goal ticks for u, rounded to the nearest tick whose u stays inside [lo, hi].
+
+    All arrays (n,). ``u`` must already be inside [lo, hi].
+    """
+    import numpy as np
+
+    raw = motor_to_raw_rad(u, zero_raw_rad, direction)
+    t = np.rint(raw / RAD_PER_TICK)
+    raw_lo = np.minimum(motor_to_raw_rad(lo, zero_raw_rad, direction),
+                        motor_to_raw_rad(hi, zero_raw_rad, direction))
+    raw_hi = np.maximum(motor_to_raw_rad(lo, zero_raw_rad, direction),
+                        motor_to_raw_rad(hi, zero_raw_rad, direction))
+    t = np.clip(t, np.ceil(raw_lo / RAD_PER_TICK - 1e-9), np.floor(raw_hi / RAD_PER_TICK + 1e-9))
+    return t.astype(np.int64)
+
+
+# --- ports ------------------------------------------------------------------------------
+
+
+def _as_specs(motors: Sequence[Any]) -> list[tuple[str, int, int, str]]:
+    """(name, id, direction, kind) from tuples (name, id, direction[, kind]) or Motor objects."""
+    out = []
+    for m in motors:
+        if isinstance(m, tuple | list):
+            name, mid, d = m[0], m[1], m[2]
+            kind = m[3] if len(m) > 3 else "finger"
+        else:
+            name, mid, d, kind = m.name, m.id, m.direction, getattr(m, "kind", "finger")
+        out.append((str(name), int(mid), int(d), str(kind)))
+    return out
+
+
+@contextlib.contextmanager
+def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = None,
+              slack_rad: float = 0.4) -> Iterator[str]:
+    """Yield a real serial port path for ``port_spec``.
+
+    ``"virtual"`` starts an in-process :class:`~handcli.devices.servo_emulator.EmulatedBus`
+    with the given motors' ids (tuples (name, id, direction[, kind]) or hand-description
+    motors) and ``plant`` (default a ServoPlant whose finger tendons go taut
+    ``slack_rad`` of closing past the start position, raw pi), and stops it on exit;
+    :func:`~handcli.devices.servo_emulator.running_bus` finds it by path for fault
+    injection. Anything else is yielded unchanged (checked when the hand opens it).
+    """
+    if port_spec != "virtual":
+        yield port_spec
+        return
+    from handcli.devices.servo_emulator import EmulatedBus, MotorPlantParams, ServoPlant
+
+    specs = _as_specs(motors)
+    if not specs:
+        raise InputError("--port virtual: expected the hand's motors to emulate, found none")
+    if plant is None:
+        plant = ServoPlant({
+            i: MotorPlantParams(math.pi, math.pi + d * slack_rad if kind == "finger" else math.inf,
+                                d)
+            for _n, i, d, kind in specs})
+    with EmulatedBus([i for _n, i, _d, _k in specs], plant) as bus:
+        yield bus.port_path
+
+
+def _port_error(port: str, exc: BaseException) -> DeviceError:
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if code == errno.ENOENT or "No such file" in text:
+        return DeviceError(f"no such serial port {port}")
+    if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text:
+        return DeviceError(f"permission denied on serial port {port} "
+                           "(add your user to the dialout group, then log in again)")
+    if code == errno.EBUSY or "busy" in text.lower():
+        return DeviceError(f"serial port {port} is busy (opened by another process)")
+    return DeviceError(f"cannot open serial port {port}: {text.splitlines()[0] if text else exc}")
+
+
+# --- the driver -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """What :meth:`DynamixelHand.command` sent.
+
+    names: the motors commanded; u_rad: (k,) the commanded u after clamping, rad;
+    ticks: (k,) goal ticks sent; clamped: motor -> (asked, sent) for clamped motors.
+    """
+
+    names: tuple[str, ...]
+    u_rad: Any
+    ticks: Any
+    clamped: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+class DynamixelHand:
+    """A tendon-driven hand on a Dynamixel Protocol 2.0 bus.
+
+    Args:
+        port: serial port path (see :func:`open_port` for ``"virtual"``).
+        motors: (name, id, direction) per motor in bus order (or hand-description motors).
+        calibration: zeros and safe ranges; None allows only ping, raw reads and
+            configuration (see :meth:`set_calibration`).
+        baud: bus baud rate.
+        protocol: only 2.0 (XM430) is supported.
+        current_limit_fraction: current cap as a fraction of the stall current
+            (OpenHand convention 0.4).
+        safe_state: "hold" (torque on at the present position) or "release" (torque off).
+        retries: attempts per transaction before the safe stop.
+        stall_current_A: stall current of the servo (XM430-W350: about 2.3 A).
+    """
+
+    def __init__(self, port: str, motors: Sequence[Any], calibration: HandCalibration | None,
+                 baud: int = 57600, protocol: float = 2.0, current_limit_fraction: float = 0.4,
+                 safe_state: str = "hold", retries: int = 3,
+                 stall_current_A: float = XM430_W350_STALL_A) -> None:
+        if protocol != 2.0:
+            raise InputError(f"protocol: expected 2.0 (XM430 servos), found {protocol} "
+                             "(Protocol 1.0 MX-28/RX-28 hands are not supported yet)")
+        if safe_state not in SAFE_STATES:
+            raise InputError(f"safe state: expected hold or release, found {safe_state!r}")
+        if not 0.0 < current_limit_fraction <= 1.0:
+            raise InputError("current limit fraction: expected a value in (0, 1], found "
+                             f"{current_limit_fraction}")
+        if retries < 1:
+            raise InputError(f"retries: expected at least 1, found {retries}")
+        specs = _as_specs(motors)
+        if not specs:
+            raise InputError("motors: expected at least one motor, found none")
+        self.port_name = str(port)
+        self.motor_names = [s[0] for s in specs]
+        self.ids = [s[1] for s in specs]
+        self.directions = [s[2] for s in specs]
+        self.kinds = [s[3] for s in specs]
+        self.baud = int(baud)
+        self.protocol = float(protocol)
+        self.current_limit_fraction = float(current_limit_fraction)
+        self.safe_state = safe_state
+        self.retries = int(retries)
+        self.stall_current_A = float(stall_current_A)
+        self.calibration: HandCalibration | None = None
+        if calibration is not None:
+            self.set_calibration(calibration)
+        self._port: Any = None
+        self._ph: Any = None
+        self._torque: dict[str, bool] = dict.fromkeys(self.motor_names, False)
+        self._in_safe_stop = False
+
+    # -- setup --
+
+    def set_calibration(self, calibration: HandCalibration) -> None:
+        """Use ``calibration``; it must name the same motors with the same ids and
+        directions."""
+        src = calibration.source or "calibration"
+        for name, mid, d in zip(self.motor_names, self.ids, self.directions, strict=True):
+            m = calibration.motors.get(name)
+            if m is None:
+                raise CalibrationError(f"{src}: motors.{name}: expected a calibration for "
+                                       f"motor {name!r} (id {mid}), found none")
+            if m.id != mid:
+                raise CalibrationError(f"{src}: motors.{name}.id: expected {mid} (the hand "
+                                       f"description), found {m.id}")
+            if m.direction != d:
+                raise CalibrationError(f"{src}: motors.{name}.direction: expected {d} (the "
+                                       f"hand description), found {m.direction}")
+        self.calibration = calibration
+
+    def _cal_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        import numpy as np
+
+        if self.calibration is None:
+            raise InputError("this hand has no calibration: run `handcli calibrate hand` and "
+                             "pass the file")
+        ms = [self.calibration.motors[n] for n in self.motor_names]
+        return (np.array([m.zero_raw_rad for m in ms]), np.array(self.directions, dtype=float),
+                np.array([m.min_rad for m in ms]), np.array([m.max_rad for m in ms]))
+
+    def open(self) -> DynamixelHand:
+        """Open the serial port (exclusively) at the baud rate."""
+        import fcntl
+
+        import dynamixel_sdk as sdk
+
+        if self._port is not None:
+            return self
+        if not os.path.exists(self.port_name):
+            raise DeviceError(f"no such serial port {self.port_name}")
+        port = sdk.PortHandler(self.port_name)
+        if port.getCFlagBaud(self.baud) <= 0:
+            raise InputError(f"baud rate: expected one of 9600, 57600, 115200, 1000000, ..., "
+                             f"found {self.baud}")
+        port.baudrate = self.baud
+        try:
+            port.openPort()
+        except Exception as exc:  # serial.SerialException or OSError
+            raise _port_error(self.port_name, exc) from None
+        try:
+            fcntl.flock(port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            port.closePort()
+            raise DeviceError(f"serial port {self.port_name} is busy (opened by another "
+                              "process)") from None
+        self._port = port
+        self._ph = sdk.PacketHandler(self.protocol)
+        return self
+
+    def close(self) -> None:
+        """Close the port (motors keep their state)."""
+        if self._port is not None:
+            with contextlib.suppress(Exception):
+                self._port.closePort()
+            self._port = None
+
+    def __enter__(self) -> DynamixelHand:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- transactions --
+
+    def _need_open(self) -> None:
+        if self._port is None:
+            raise DeviceError(f"serial port {self.port_name} is not open")
+
+    def _who(self, k: int) -> str:
+        return f"motor {self.motor_names[k]!r} (id {self.ids[k]})"
+
+    def _comm_text(self, result: int) -> str:
+        import dynamixel_sdk as sdk
+
+        if result == sdk.COMM_RX_TIMEOUT:
+            return "no status packet from"
+        if result == sdk.COMM_RX_CORRUPT:
+            return "corrupt status packet (CRC error) from"
+        if result == sdk.COMM_PORT_BUSY:
+            return "port busy while talking to"
+        if result == sdk.COMM_TX_FAIL:
+            return "failed to transmit to"
+        return f"communication error {result} with"
+
+    def _txrx(self, k: int, what: str, fn: Any, safe_stop: bool = True) -> tuple[Any, int]:
+        """Run ``fn() -> (value, result, error)`` with retries; return (value, error byte).
+
+        Failures after the retries -> safe stop and DeviceError; status errors other than
+        the hardware alert -> DeviceError.
+        """
+        import dynamixel_sdk as sdk
+
+        self._need_open()
+        result = sdk.COMM_TX_FAIL
+        for _ in range(self.retries):
+            value, result, error = fn()
+            if result == sdk.COMM_SUCCESS:
+                break
+        else:
+            msg = (f"{self._comm_text(result)} {self._who(k)} on {self.port_name} after "
+                   f"{self.retries} tries ({what})")
+            raise self._fault(msg) if safe_stop else DeviceError(msg)
+        if error & 0x7F:
+            text = STATUS_ERRORS.get(error & 0x7F, f"status error {error & 0x7F}")
+            raise _StatusRefused(f"{self._who(k)} refused {what}: {text}")
+        return value, error
+
+    def _read(self, k: int, addr: int, size: int, what: str, safe_stop: bool = True) -> int:
+        fn = {1: self._ph.read1ByteTxRx, 2: self._ph.read2ByteTxRx, 4: self._ph.read4ByteTxRx}[size]
+        value, error = self._txrx(k, what, lambda: fn(self._port, self.ids[k], addr), safe_stop)
+        if error & 0x80 and not self._in_safe_stop:
+            raise self._hardware_fault([k])
+        return value
+
+    def _write(self, k: int, addr: int, size: int, value: int, what: str,
+               safe_stop: bool = True) -> None:
+        fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx,
+              4: self._ph.write4ByteTxRx}[size]
+        v = int(value) & ((1 << (8 * size)) - 1)
+        _, error = self._txrx(k, what, lambda: (None, *fn(self._port, self.ids[k], addr, v)),
+                              safe_stop)
+        if error & 0x80 and not self._in_safe_stop:
+            raise self._hardware_fault([k])
+
+    # -- faults and the safe stop --
+
+    def _fault(self, message: str) -> DeviceError:
+        """Safe stop, then the DeviceError to raise (message + what the motors were left in)."""
+        report = self.stop()
+        return DeviceError(f"{message}; {self._describe_stop(report)}")
+
+    @staticmethod
+    def _describe_stop(report: Mapping[str, str]) -> str:
+        groups: dict[str, list[str]] = {}
+        for name, state in report.items():
+            groups.setdefault(state, []).append(name)
+        parts = [f"{state}: {', '.join(names)}" for state, names in groups.items()]
+        return "safe stop: " + "; ".join(parts) if parts else "safe stop: no motors"
+
+    def _hardware_fault(self, ks: Sequence[int]) -> DeviceError:
+        found = []
+        saved, self._in_safe_stop = self._in_safe_stop, True  # no alert recursion
+        try:
+            for k in ks:
+                try:
+                    bits = self._read(k, ADDR_HARDWARE_ERROR_STATUS, 1,
+                                      "reading Hardware Error Status", safe_stop=False)
+                    names = ", ".join(decode_hardware_error(bits)) or "alert without a status bit"
+                except DeviceError:
+                    names = "status unreadable"
+                found.append(f"{self._who(k)}: {names}")
+        finally:
+            self._in_safe_stop = saved
+        return self._fault("hardware error on " + "; ".join(found)
+                           + " (reboot or power-cycle the servo)")
+
+    def stop(self, state: str | None = None) -> dict[str, str]:
+        """Put every motor in the safe state now (best effort, one try per motor).
+
+        "hold": motors whose torque this driver turned on get Goal Position = Present
+        Position and torque on (the grasped object is not dropped); "release": torque
+        off. Returns motor -> "holding" | "released" | "torque off" (never enabled, or
+        shut down by the servo) | "unreachable".
+        """
+        state = self.safe_state if state is None else state
+        if state not in SAFE_STATES:
+            raise InputError(f"safe state: expected hold or release, found {state!r}")
+        report: dict[str, str] = {}
+        if self._port is None:
+            return dict.fromkeys(self.motor_names, "unreachable")
+        saved = self.retries
+        self._in_safe_stop = True
+        self.retries = 1
+        try:
+            for k, name in enumerate(self.motor_names):
+                try:
+                    if state == "release":
+                        self._write(k, ADDR_TORQUE_ENABLE, 1, 0, "torque off", safe_stop=False)
+                        self._torque[name] = False
+                        report[name] = "released"
+                        continue
+                    if not self._torque[name]:
+                        report[name] = "torque off"
+                        continue
+                    pos = self._read(k, ADDR_PRESENT_POSITION, 4, "reading Present Position",
+                                     safe_stop=False)
+                    self._write(k, ADDR_GOAL_POSITION, 4, _signed32(pos), "holding",
+                                safe_stop=False)
+                    self._write(k, ADDR_TORQUE_ENABLE, 1, 1, "torque on", safe_stop=False)
+                    on = self._read(k, ADDR_TORQUE_ENABLE, 1, "reading Torque Enable",
+                                    safe_stop=False)
+                    report[name] = "holding" if on else "torque off"
+                except _StatusRefused:
+                    self._torque[name] = False
+                    report[name] = "torque off"
+                except DeviceError:
+                    report[name] = "unreachable"
+        finally:
+            self.retries = saved
+            self._in_safe_stop = False
+        return report
+
+    # -- public operations --
+
+    def ping_all(self) -> dict[str, int]:
+        """Ping every motor; return motor -> model number (XM430-W350: 1020)."""
+        self._need_open()
+        out = {}
+        for k, name in enumerate(self.motor_names):
+            model, _ = self._txrx(k, "ping", lambda k=k: self._ph.ping(self._port, self.ids[k]),
+                                  safe_stop=False)
+            out[name] = int(model)
+        return out
+
+    def set_current_based_position_mode(self, current_limit_A: float | None = None) -> float:
+        """Torque off, Operating Mode 5 (current-based position), Current Limit and Goal
+        Current = ``current_limit_A`` (default ``current_limit_fraction`` x stall current).
+
+        Returns the limit written, A (quantised to 2.69 mA). Torque stays off.
+        """
+        limit = (self.current_limit_fraction * self.stall_current_A if current_limit_A is None
+                 else float(current_limit_A))
+        if not (CURRENT_UNIT_A <= limit <= MAX_CURRENT_LIMIT_A) or not math.isfinite(limit):
+            raise InputError(f"current limit: expected {CURRENT_UNIT_A} to "
+                             f"{MAX_CURRENT_LIMIT_A:.2f} A, found {limit}")
+        units = round(limit / CURRENT_UNIT_A)
+        self.torque(False)
+        for k in range(len(self.ids)):
+            self._write(k, ADDR_OPERATING_MODE, 1, MODE_CURRENT_BASED_POSITION,
+                        "writing Operating Mode")
+            self._write(k, ADDR_CURRENT_LIMIT, 2, units, "writing Current Limit")
+            self._write(k, ADDR_GOAL_CURRENT, 2, units, "writing Goal Current")
+        return units * CURRENT_UNIT_A
+
+    def torque(self, on: bool) -> None:
+        """Torque on (each motor first told to hold its present position) or off."""
+        for k, name in enumerate(self.motor_names):
+            if on:
+                pos = self._read(k, ADDR_PRESENT_POSITION, 4, "reading Present Position")
+                self._write(k, ADDR_GOAL_POSITION, 4, _signed32(pos), "writing Goal Position")
+                self._write(k, ADDR_TORQUE_ENABLE, 1, 1, "torque on")
+            else:
+                self._write(k, ADDR_TORQUE_ENABLE, 1, 0, "torque off")
+            self._torque[name] = bool(on)
+
+    def _index(self, u: Mapping[str, float] | Sequence[float] | Any) -> tuple[list[int], Any]:
+        import numpy as np
+
+        if isinstance(u, Mapping):
+            ks = []
+            for name in u:
+                if name not in self.motor_names:
+                    raise InputError(f"command: unknown motor {name!r}; expected one of "
+                                     f"{', '.join(self.motor_names)}")
+                ks.append(self.motor_names.index(name))
+            vals = np.array([u[n] for n in u], dtype=float)
+            return ks, vals
+        vals = np.asarray(u, dtype=float).reshape(-1)
+        if vals.shape != (len(self.motor_names),):
+            raise InputError(f"command: expected {len(self.motor_names)} motor positions "
+                             f"({', '.join(self.motor_names)}), found {vals.size}")
+        return list(range(len(self.motor_names))), vals
+
+    def command(self, u: Mapping[str, float] | Sequence[float] | Any,
+                clamp: bool = False) -> CommandResult:
+        """Sync-write Goal Position for motor positions ``u`` (rad from the calibrated zero).
+
+        ``u``: motor name -> rad (a subset is fine), or (n,) in motor order. Checked
+        against the safe range before anything is sent: outside it -> SafetyError (no
+        packet sent), or with ``clamp=True`` clamped and reported in ``.clamped``.
+        """
+        import dynamixel_sdk as sdk
+        import numpy as np
+
+        zero, dirs, lo, hi = self._cal_arrays()
+        ks, vals = self._index(u)
+        names = tuple(self.motor_names[k] for k in ks)
+        ks_arr = np.array(ks, dtype=int)
+        lo_k, hi_k = lo[ks_arr], hi[ks_arr]
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            j = int(np.nonzero(bad)[0][0])
+            raise SafetyError(f"refusing command: motor {names[j]!r} got {vals[j]}, expected a "
+                              "finite position in rad; nothing was sent")
+        out = (vals < lo_k) | (vals > hi_k)
+        clamped: dict[str, tuple[float, float]] = {}
+        if out.any():
+            if not clamp:
+                j = int(np.nonzero(out)[0][0])
+                src = f" ({self.calibration.source})" if self.calibration.source else ""
+                raise SafetyError(
+                    f"refusing command: motor {names[j]!r} {vals[j]:.4f} rad is outside its "
+                    f"calibrated safe range [{lo_k[j]:.4f}, {hi_k[j]:.4f}] rad{src}; "
+                    "nothing was sent")
+            sent = np.clip(vals, lo_k, hi_k)
+            clamped = {names[j]: (float(vals[j]), float(sent[j])) for j in np.nonzero(out)[0]}
+            vals = sent
+        ticks = safe_ticks(vals, zero[ks_arr], dirs[ks_arr], lo_k, hi_k)
+        self._need_open()
+        gsw = sdk.GroupSyncWrite(self._port, self._ph, ADDR_GOAL_POSITION, 4)
+        for k, t in zip(ks, ticks, strict=True):
+            gsw.addParam(self.ids[k], list(int(t).to_bytes(4, "little", signed=True)))
+        result = sdk.COMM_TX_FAIL
+        for _ in range(self.retries):
+            result = gsw.txPacket()
+            if result == sdk.COMM_SUCCESS:
+                break
+        else:
+            raise self._fault(f"failed to send goal positions on {self.port_name} after "
+                              f"{self.retries} tries (result {result})")
+        return CommandResult(names, vals, ticks, clamped)
+
+    def read_raw(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sync read of present state, uncalibrated.
+
+        Returns (positions raw rad, velocities rad/s, currents A), each (n,) in motor
+        order, signs of the servo (not multiplied by direction).
+        """
+        import dynamixel_sdk as sdk
+        import numpy as np
+
+        self._need_open()
+        gsr = sdk.GroupSyncRead(self._port, self._ph, STATE_ADDR, STATE_LEN)
+        for i in self.ids:
+            gsr.addParam(i)
+        failed_k, result = 0, sdk.COMM_TX_FAIL
+        data: list[bytes] = []
+        errors: list[int] = []
+        for _ in range(self.retries):
+            data, errors = [], []
+            result = gsr.txPacket()
+            failed_k = 0
+            if result != sdk.COMM_SUCCESS:
+                continue
+            for k, i in enumerate(self.ids):
+                d, result, err = self._ph.readRx(self._port, i, STATE_LEN)
+                if result != sdk.COMM_SUCCESS:
+                    failed_k = k
+                    break
+                data.append(bytes(d))
+                errors.append(err)
+            if result == sdk.COMM_SUCCESS:
+                break
+        else:
+            raise self._fault(f"{self._comm_text(result)} {self._who(failed_k)} on "
+                              f"{self.port_name} after {self.retries} tries (sync read of "
+                              "present state)")
+        alert = [k for k, e in enumerate(errors) if e & 0x80]
+        if alert:
+            raise self._hardware_fault(alert)
+        cur = np.array([int.from_bytes(d[0:2], "little", signed=True) for d in data])
+        vel = np.array([int.from_bytes(d[2:6], "little", signed=True) for d in data])
+        pos = np.array([int.from_bytes(d[6:10], "little", signed=True) for d in data])
+        return pos * RAD_PER_TICK, vel * VELOCITY_UNIT_RAD_S, cur * CURRENT_UNIT_A
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sync read of present state, calibrated.
+
+        Returns (u rad from the zero, velocities rad/s, currents A), each (n,) in motor
+        order, all positive in the closing direction (multiplied by direction).
+        """
+        zero, dirs, _lo, _hi = self._cal_arrays()
+        pos, vel, cur = self.read_raw()
+        return raw_to_motor_rad(pos, zero, dirs), dirs * vel, dirs * cur
+
+    def hardware_errors(self) -> dict[str, list[str]]:
+        """Motor -> decoded Hardware Error Status names (empty list when healthy)."""
+        out = {}
+        for k, name in enumerate(self.motor_names):
+            self._in_safe_stop = True  # read the status even if the alert bit is set
+            try:
+                bits = self._read(k, ADDR_HARDWARE_ERROR_STATUS, 1,
+                                  "reading Hardware Error Status", safe_stop=False)
+            finally:
+                self._in_safe_stop = False
+            out[name] = decode_hardware_error(bits)
+        return out
+
+    def reboot(self, name: str) -> None:
+        """Reboot one servo (clears its hardware error; torque comes back off)."""
+        k = self.motor_names.index(name)
+        self._txrx(k, "reboot", lambda: (None, *self._ph.reboot(self._port, self.ids[k])),
+                   safe_stop=False)
+        self._torque[name] = False
+
+
+class _StatusRefused(DeviceError):
+    """A servo answered with a status error (it is reachable but refused)."""
+
+
+def _signed32(v: int) -> int:
+    v &= 0xFFFFFFFF
+    return v - (1 << 32) if v & 0x80000000 else v
+
+
+__all__ = ["TICKS_PER_REV", "CommandResult", "DynamixelHand", "decode_hardware_error",
+           "motor_to_raw_rad", "open_port", "raw_rad_to_ticks", "raw_to_motor_rad",
+           "safe_ticks", "ticks_to_raw_rad"]
