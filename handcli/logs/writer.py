@@ -238,12 +238,19 @@ class LogWriter:
         if self._closed:
             raise InputError(f"log {self.path}: already closed")
 
-    def _write(self, topic: str, t_ns: int, data: bytes) -> None:
+    def _t(self, topic: str, t_ns: int) -> int:
+        """Checked time: a non-negative integer ns whose seconds fit int32 (until 2038)."""
         self._check_open()
-        t = int(t_ns)
-        if t != t_ns or t < 0:
+        try:
+            t = int(t_ns)
+        except (TypeError, ValueError):
+            t = -1
+        if t != t_ns or not 0 <= t < 2**31 * 1_000_000_000:
             raise InputError(f"log {self.path}: {topic}: time must be a non-negative integer "
-                             f"number of ns, found {t_ns!r}")
+                             f"number of ns below 2**31 s, found {t_ns!r}")
+        return t
+
+    def _write(self, topic: str, t: int, data: bytes) -> None:
         self._writer.add_message(self._channels[topic], log_time=t, data=data,
                                  publish_time=t, sequence=self._seq & 0xFFFFFFFF)
         self._seq += 1
@@ -271,6 +278,7 @@ class LogWriter:
 
     def _joint_state(self, topic: str, t_ns: int, names: Sequence[str], position: ArrayLike,
                      velocity: ArrayLike = (), effort: ArrayLike = ()) -> None:
+        t_ns = self._t(topic, t_ns)
         names = [str(n) for n in names]
         n = len(names)
         pos = self._vector(topic, "position", position, n)
@@ -298,16 +306,19 @@ class LogWriter:
 
     def pom_tag(self, t_ns: int, tag_in_camera: ArrayLike) -> None:
         """POM tag pose (4, 4) in the camera frame (m), one per camera frame it was seen."""
+        t_ns = self._t(S.POM_TAG, t_ns)
         p, q = self._pose(S.POM_TAG, tag_in_camera)
         self._write(S.POM_TAG, t_ns, S.encode_pose_stamped(t_ns, S.CAMERA_FRAME, p, q))
 
     def palm_tag(self, t_ns: int, tag_in_camera: ArrayLike) -> None:
         """Palm tag pose (4, 4) in the camera frame (m)."""
+        t_ns = self._t(S.PALM_TAG, t_ns)
         p, q = self._pose(S.PALM_TAG, tag_in_camera)
         self._write(S.PALM_TAG, t_ns, S.encode_pose_stamped(t_ns, S.CAMERA_FRAME, p, q))
 
     def camera_in_hand(self, t_ns: int, camera_in_hand: ArrayLike) -> None:
         """Camera pose (4, 4) in the hand frame (m): TFMessage, parent "hand", child "camera"."""
+        t_ns = self._t(S.CAMERA_IN_HAND, t_ns)
         p, q = self._pose(S.CAMERA_IN_HAND, camera_in_hand)
         self._write(S.CAMERA_IN_HAND, t_ns, S.encode_tf_message(
             [(t_ns, S.HAND_FRAME, S.CAMERA_FRAME, p, q)]))
@@ -325,6 +336,7 @@ class LogWriter:
 
     def waypoint(self, t_ns: int, waypoint_in_hand: ArrayLike) -> None:
         """POM waypoint pose (4, 4) in the hand frame (m)."""
+        t_ns = self._t(S.WAYPOINT, t_ns)
         p, q = self._pose(S.WAYPOINT, waypoint_in_hand)
         self._write(S.WAYPOINT, t_ns, S.encode_pose_stamped(t_ns, S.HAND_FRAME, p, q))
 
@@ -333,6 +345,7 @@ class LogWriter:
 
         Kinds in use: "step" (index=k), "settled", "pen_up", "pen_down", "note".
         """
+        t_ns = self._t(S.EVENT, t_ns)
         if not isinstance(kind, str) or not kind:
             raise InputError(f"log {self.path}: event kind must be a non-empty str, "
                              f"found {kind!r}")
