@@ -1,0 +1,179 @@
+"""``handcli calibrate``: motor zeros (``hand``); camera and extrinsics live in their own module.
+
+``handcli calibrate hand --port PORT --hand HAND -o calibration.yaml`` finds each
+finger motor's zero (tendon just taut, fingers open) by closing it slowly under a
+low current limit until load appears, and writes zeros, directions and safe ranges
+(see :mod:`handcli.devices.calibration`). ``--port virtual`` runs it on the servo
+emulator.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from handcli.cli.common import cli_errors, print_json, sigint_as_keyboard_interrupt
+
+app = typer.Typer(
+    name="calibrate",
+    help="Calibrate the hand's motor zeros (and, with their own commands, the camera).",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode=None,
+)
+
+
+def _default_max_close(model: object) -> float:
+    """Closing travel at which both joints reach their upper limits (eq. 18 integrated):
+    ``(r_p th_p_max + r_d th_d_max) / r_m``, rad of motor shaft; 3.0 if unknown."""
+    try:
+        lim = model.limits  # type: ignore[attr-defined]
+        return float((model.r_p * lim[0][1] + model.r_d * lim[1][1]) / model.r_m)  # type: ignore[attr-defined]
+    except (AttributeError, TypeError, IndexError, ZeroDivisionError):
+        return 3.0
+
+
+@app.command("hand")
+@cli_errors
+def hand(
+    port: str = typer.Option(..., "--port", help="Serial port of the servo bus, or 'virtual' "
+                             "for the built-in emulator."),
+    hand_name: str = typer.Option(..., "--hand", help="Shipped hand name (model_o, t42) or a "
+                                  "hand-description YAML path."),
+    output: Path = typer.Option(..., "-o", "--output", help="Calibration YAML to write."),
+    current_threshold: float = typer.Option(0.1, "--current-threshold", metavar="A",
+                                            help="Load current (above the slack baseline) "
+                                            "that means the tendon is taut, A."),
+    current_limit: float = typer.Option(0.3, "--current-limit", metavar="A",
+                                        help="Low current limit during the search, A."),
+    speed: float = typer.Option(0.3, "--speed", metavar="RAD_S",
+                                help="Closing speed of the search, rad/s of motor shaft."),
+    search: float = typer.Option(3.0, "--search", metavar="RAD",
+                                 help="Largest closing travel from the start position to "
+                                 "look for the load, rad."),
+    max_close: float = typer.Option(None, "--max-close", metavar="RAD",
+                                    help="Upper end of each finger's safe range [0, "
+                                    "max-close], rad from the zero (default: the travel at "
+                                    "which both joints reach their limits, from the hand "
+                                    "description)."),
+    abduction_range: float = typer.Option(0.6, "--abduction-range", metavar="RAD",
+                                          help="Abduction safe range +-RAD around its "
+                                          "position at calibration (its zero)."),
+    baud: int = typer.Option(57600, "--baud", help="Bus baud rate."),
+    safe_state: str = typer.Option("hold", "--safe-state",
+                                   help="On a fault or Ctrl-C: hold (torque on) or release."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Find each finger motor's zero (tendon just taut) and write the calibration file."""
+    import datetime
+    import math
+
+    from handcli import __version__
+    from handcli.cli.common import err_console
+    from handcli.devices.calibration import (
+        HandCalibration,
+        MotorCalibration,
+        find_tendon_zero,
+        provisional_calibration,
+        save_calibration,
+    )
+    from handcli.devices.dynamixel import DynamixelHand, open_port, raw_rad_to_ticks
+    from handcli.errors import InputError
+    from handcli.model.hand import load_hand
+
+    def positive(name: str, v: float) -> None:
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{name}: expected a positive number, found {v}")
+
+    for name, v in (("--current-threshold", current_threshold), ("--current-limit",
+                    current_limit), ("--speed", speed), ("--search", search),
+                    ("--abduction-range", abduction_range)):
+        positive(name, v)
+    if current_limit <= 1.5 * current_threshold:
+        raise InputError(f"--current-limit: expected more than 1.5 x --current-threshold "
+                         f"({1.5 * current_threshold:.3f} A), found {current_limit} A")
+    if speed > 2.0:
+        raise InputError(f"--speed: expected at most 2.0 rad/s for a slow search, found {speed}")
+    if safe_state not in ("hold", "release"):
+        raise InputError(f"--safe-state: expected hold or release, found {safe_state!r}")
+    if output.is_dir():
+        raise InputError(f"{output}: expected a file path for the calibration, found a directory")
+    if not output.parent.is_dir():
+        raise InputError(f"{output}: the directory {output.parent} does not exist")
+
+    model = load_hand(hand_name)
+    if max_close is None:
+        max_close = _default_max_close(model)
+    positive("--max-close", max_close)
+    specs = [(m.name, m.id, m.direction, m.kind) for m in model.motors]
+    names = [s[0] for s in specs]
+    console = err_console()
+
+    def progress(msg: str) -> None:
+        console.print(msg)
+
+    results = {}
+    with sigint_as_keyboard_interrupt(), open_port(port, model.motors) as path:
+        dh = DynamixelHand(path, specs, None, baud=baud, safe_state=safe_state)
+        with dh:
+            try:
+                models = dh.ping_all()
+                progress(f"found {len(models)} servos on {port}: "
+                         + ", ".join(f"{n} (id {i}, model {models[n]})" for n, i, *_ in specs))
+                limit = dh.set_current_based_position_mode(current_limit)
+                raw0, _, _ = dh.read_raw()
+                start = dict(zip(names, raw0.tolist(), strict=True))
+                dh.set_calibration(provisional_calibration(model.name, specs, start,
+                                                           -1.0, search))
+                dh.torque(True)
+                for n, _i, _d, kind in specs:
+                    if kind == "finger":
+                        results[n] = find_tendon_zero(dh, n, threshold_A=current_threshold,
+                                                      speed_rad_s=speed, search_rad=search,
+                                                      progress=progress)
+                        progress(f"{n}: tendon taut at raw "
+                                 f"{results[n].zero_raw_rad:.4f} rad")
+            except KeyboardInterrupt:
+                dh.stop()
+                raise
+    motors = {}
+    for n, i, d, kind in specs:
+        if kind == "finger":
+            motors[n] = MotorCalibration(i, results[n].zero_raw_rad, d, 0.0, float(max_close),
+                                         kind)
+        else:
+            motors[n] = MotorCalibration(i, float(start[n]), d, -abduction_range,
+                                         abduction_range, kind)
+    cal = HandCalibration(model.name, motors, method={
+        "procedure": "finger motors closed under a current limit until the load current "
+                     "rose; zero = intercept of a line fit of load against position; "
+                     "abduction zero = its position at calibration",
+        "current_threshold_A": current_threshold, "current_limit_A": round(limit, 5),
+        "speed_rad_s": speed, "port": port,
+        "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "tool_version": __version__})
+    save_calibration(cal, output)
+    summary = {
+        "hand": model.name, "port": port, "output": str(output),
+        "current_limit_A": limit, "current_threshold_A": current_threshold,
+        "motors": {n: {"id": m.id, "kind": m.kind, "zero_raw_rad": m.zero_raw_rad,
+                       "zero_ticks": raw_rad_to_ticks(m.zero_raw_rad),
+                       "direction": m.direction, "min_rad": m.min_rad, "max_rad": m.max_rad,
+                       **({"load_slope_A_per_rad": results[n].slope_A_per_rad,
+                           "fitted": results[n].fitted} if n in results else {})}
+                   for n, m in motors.items()},
+    }
+    if json_out:
+        print_json(summary)
+        return
+    print(f"calibration of {model.name} written to {output}")
+    for n, m in summary["motors"].items():
+        print(f"  {n:<10} id {m['id']:<3} {m['kind']:<9} zero {m['zero_raw_rad']:.4f} rad "
+              f"({m['zero_ticks']} ticks)  direction {m['direction']:+d}  "
+              f"range [{m['min_rad']:.3f}, {m['max_rad']:.3f}] rad")
+
+
+# --- more calibrate commands (one registration line each; modules import only typer) ---
+# e.g. from handcli.cli.calibrate_camera import camera, extrinsics
+#      app.command(name="camera")(camera); app.command(name="extrinsics")(extrinsics)
