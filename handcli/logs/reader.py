@@ -341,15 +341,23 @@ def _scan(path: Path, size: int) -> _Scan:
                 scan.good_bytes = f.tell()
             scan.good_bytes = f.tell()
         except Exception as exc:  # any parse failure ends the readable part of the file
-            what = type(exc).__name__
-            detail = str(exc).strip()
-            scan.error = f"{what}: {detail}" if detail else what
+            from mcap.stream_reader import CRCValidationError
+
+            if isinstance(exc, CRCValidationError):
+                scan.error = (f"the {type(exc.record).__name__.lower()} record at byte "
+                              f"{scan.good_bytes} fails its CRC check (damaged)")
+            else:
+                scan.error = f"the record at byte {scan.good_bytes} is cut off or damaged"
     return scan
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def _recovery_note(scan: _Scan, size: int) -> str:
-    n = len(scan.messages)
-    kept = f"recovered {n} messages from {scan.chunks} complete chunks"
+    kept = (f"recovered {_plural(len(scan.messages), 'message')} from "
+            f"{_plural(scan.chunks, 'complete chunk')}")
     if scan.footer:
         return (f"{kept} (all of them); only the closing magic is missing "
                 f"(file ends at byte {size})")
@@ -394,6 +402,10 @@ def read_log(path: str | os.PathLike[str]) -> HandLog:
     by_topic = {ch.topic: ch for ch in scan.channels.values()}
     ours = scan.metadata.get("handcli", {}).get("format") == S.FORMAT_NAME
     missing = [t for t in S.REQUIRED_TOPICS if t not in by_topic]
+    if recovered and not ours and not by_topic:
+        raise LogFormatError(f"log {path}: an MCAP file cut off at byte {size} before any "
+                             "handcli record or channel (last complete record ends at byte "
+                             f"{scan.good_bytes}); nothing to recover")
     if missing and not (recovered and ours and scan.chunks == 0):
         found = ", ".join(
             f"{ch.topic} [{ch.message_encoding}]" for ch in scan.channels.values()) or "none"
