@@ -672,10 +672,11 @@ class ServoEmulator:
 
     def _reboot(self, motor_id: int) -> tuple[int, int, bytes]:
         s = self.servos[motor_id]
+        err = s.error_byte()  # the status is sent before the servo restarts
         s.table[ADDR_HARDWARE_ERROR_STATUS] = 0
         s.table[ADDR_TORQUE_ENABLE] = 0
         s.table[ADDR_PRESENT_TEMPERATURE] = 30
-        return motor_id, 0, b""
+        return motor_id, err, b""
 
 
 def _u16(v: int) -> bytes:

@@ -1,0 +1,370 @@
+"""DynamixelHand through the real dynamixel_sdk against the servo emulator on a pty."""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from handcli.devices.calibration import HandCalibration, MotorCalibration
+from handcli.devices.dynamixel import (
+    DynamixelHand,
+    _port_error,
+    decode_hardware_error,
+    motor_to_raw_rad,
+    open_port,
+    raw_rad_to_ticks,
+    raw_to_motor_rad,
+    safe_ticks,
+    ticks_to_raw_rad,
+)
+from handcli.devices.servo_emulator import (
+    CURRENT_UNIT_A,
+    RAD_PER_TICK,
+    EmulatedBus,
+    MotorPlantParams,
+    ServoPlant,
+)
+from handcli.errors import CalibrationError, DeviceError, InputError, SafetyError
+
+MOTORS = [("abduction", 1, 1), ("right", 2, 1), ("left", 3, -1), ("thumb", 4, 1)]
+ZEROS = {"abduction": math.pi, "right": 3.4, "left": 2.9, "thumb": 3.3}
+
+
+def make_cal(lo: float = 0.0, hi: float = 2.0) -> HandCalibration:
+    return HandCalibration("test_hand", {
+        n: MotorCalibration(i, ZEROS[n], d, -0.5 if n == "abduction" else lo,
+                            0.5 if n == "abduction" else hi,
+                            "abduction" if n == "abduction" else "finger")
+        for n, i, d in MOTORS}, source="cal.yaml")
+
+
+@pytest.fixture
+def bus():
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant) as b:
+        yield b
+    assert b.error is None
+
+
+@pytest.fixture
+def hand(bus):
+    with DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as h:
+        yield h
+
+
+def wait_until(pred, timeout=2.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+# --- pure conversions ---
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(-1_000_000, 1_000_000))
+def test_ticks_rad_round_trip(ticks):
+    assert raw_rad_to_ticks(ticks_to_raw_rad(ticks)) == ticks
+    assert ticks_to_raw_rad(4096) == pytest.approx(2 * math.pi)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-3, 3), st.floats(0, 7), st.sampled_from([1, -1]))
+def test_zero_and_direction_round_trip(u, zero, d):
+    raw = motor_to_raw_rad(u, zero, d)
+    assert raw == pytest.approx(zero + d * u)
+    assert raw_to_motor_rad(raw, zero, d) == pytest.approx(u, abs=1e-12)
+
+
+def test_safe_ticks_never_round_outside_the_range(rng):
+    zero = rng.uniform(0, 6, 500)
+    d = rng.choice([-1.0, 1.0], 500)
+    lo = rng.uniform(-1, 0, 500)
+    hi = rng.uniform(0.01, 3, 500)
+    u = np.where(rng.random(500) < 0.5, lo, hi)  # exactly on the edges
+    t = safe_ticks(u, zero, d, lo, hi)
+    u_sent = raw_to_motor_rad(t * RAD_PER_TICK, zero, d)
+    assert np.all(u_sent >= lo - 1e-9) and np.all(u_sent <= hi + 1e-9)
+    assert np.all(np.abs(u_sent - u) <= RAD_PER_TICK + 1e-9)
+
+
+def test_decode_hardware_error():
+    assert decode_hardware_error(0) == []
+    assert decode_hardware_error(0x24) == ["overheating", "overload"]
+    assert decode_hardware_error(0x3D) == ["input voltage", "overheating", "motor encoder",
+                                           "electrical shock", "overload"]
+
+
+# --- round trips on the bus ---
+
+
+def test_ping_mode_and_current_limit(hand, bus):
+    assert hand.ping_all() == dict.fromkeys(ZEROS, 1020)
+    limit = hand.set_current_based_position_mode()
+    units = round(0.4 * 2.3 / 2.69e-3)
+    assert limit == pytest.approx(units * CURRENT_UNIT_A)
+    for _n, i, _d in MOTORS:
+        s = bus.servo(i)
+        assert (s.mode, s.get(38, 2), s.get(102, 2), s.torque_on) == (5, units, units, False)
+    # works again with torque on: the driver turns it off first (EEPROM rule)
+    hand.torque(True)
+    assert hand.set_current_based_position_mode(0.5) == pytest.approx(186 * CURRENT_UNIT_A)
+    with pytest.raises(InputError, match="current limit"):
+        hand.set_current_based_position_mode(5.0)
+
+
+def test_command_applies_zero_and_direction(hand, bus):
+    hand.set_current_based_position_mode()
+    hand.torque(True)
+    u = np.array([0.1, 0.5, 0.7, 1.2])
+    res = hand.command(u)
+    for (n, i, d), uk, t in zip(MOTORS, u, res.ticks, strict=True):
+        expected = round((ZEROS[n] + d * uk) / RAD_PER_TICK)
+        assert bus.servo(i).goal_ticks == expected == t
+    assert res.clamped == {}
+    assert wait_until(lambda: np.allclose(hand.read()[0], u, atol=1.5 * RAD_PER_TICK))
+    pos, vel, cur = hand.read()
+    assert pos.shape == vel.shape == cur.shape == (4,)
+    # present raw position of "left" (direction -1) is below its zero
+    raw, _, _ = hand.read_raw()
+    assert raw[2] == pytest.approx(ZEROS["left"] - 0.7, abs=1.5 * RAD_PER_TICK)
+    # a partial command moves only that motor
+    hand.command({"thumb": 0.2})
+    assert bus.servo(4).goal_ticks == round((ZEROS["thumb"] + 0.2) / RAD_PER_TICK)
+    assert bus.servo(2).goal_ticks == res.ticks[1]
+
+
+def test_velocity_and_current_signs_follow_direction(bus):
+    plant = bus.plant
+    plant.params[3] = MotorPlantParams(math.pi, ZEROS["left"], -1, 2.0)  # left tendon
+    with DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as h:
+        h.set_current_based_position_mode()
+        h.torque(True)
+        h.command({"left": 0.3})  # closing 0.3 past its zero = taut point
+        assert wait_until(lambda: abs(h.read()[0][2] - 0.3) < 2 * RAD_PER_TICK)
+        _pos, _vel, cur = h.read()
+        assert cur[2] == pytest.approx(2.0 * 0.3, abs=0.01)  # positive: resisting closing
+        raw_cur = h.read_raw()[2]
+        assert raw_cur[2] < 0  # the servo itself pushes toward negative raw
+
+
+def test_refuses_out_of_range_without_sending(hand, bus):
+    hand.torque(True)
+    before = {i: bus.servo(i).goal_ticks for _n, i, _d in MOTORS}
+    n_packets = bus.packets_received
+    for bad in ({"right": 2.5}, {"left": -0.01}, [0.0, 0.1, 0.1, 99.0], {"thumb": float("nan")}):
+        with pytest.raises(SafetyError) as exc:
+            hand.command(bad)
+        msg = str(exc.value)
+        assert "\n" not in msg and "nothing was sent" in msg
+    with pytest.raises(SafetyError) as exc:
+        hand.command({"right": 2.5})
+    assert "outside its calibrated safe range [0.0000, 2.0000] rad (cal.yaml)" in str(exc.value)
+    assert bus.packets_received == n_packets
+    assert {i: bus.servo(i).goal_ticks for _n, i, _d in MOTORS} == before
+    assert SafetyError.exit_code == 2 and issubclass(SafetyError, InputError)
+    with pytest.raises(InputError, match="unknown motor 'pinky'"):
+        hand.command({"pinky": 0.1})
+    with pytest.raises(InputError, match="expected 4 motor positions"):
+        hand.command([0.1, 0.2])
+
+
+def test_clamp_when_asked(hand, bus):
+    hand.torque(True)
+    res = hand.command({"right": 2.5, "left": -0.2, "thumb": 1.0}, clamp=True)
+    assert res.clamped == {"right": (2.5, 2.0), "left": (-0.2, 0.0)}
+    assert bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"] <= 2.0 + 1e-12
+    assert -(bus.servo(3).goal_ticks * RAD_PER_TICK - ZEROS["left"]) >= -1e-12
+
+
+def test_calibration_must_match_the_motors(bus):
+    cal = make_cal()
+    cal.motors["left"] = MotorCalibration(3, 2.9, 1, 0.0, 2.0)
+    with pytest.raises(CalibrationError, match=r"cal.yaml: motors.left.direction: expected -1"):
+        DynamixelHand(bus.port_path, MOTORS, cal)
+    cal.motors["left"] = MotorCalibration(9, 2.9, -1, 0.0, 2.0)
+    with pytest.raises(CalibrationError, match=r"motors.left.id: expected 3.*found 9"):
+        DynamixelHand(bus.port_path, MOTORS, cal)
+    del cal.motors["left"]
+    with pytest.raises(CalibrationError, match="expected a calibration for motor 'left'"):
+        DynamixelHand(bus.port_path, MOTORS, cal)
+    with pytest.raises(InputError, match=r"Protocol 1\.0"):
+        DynamixelHand(bus.port_path, MOTORS, None, protocol=1.0)
+    with DynamixelHand(bus.port_path, MOTORS, None) as h, pytest.raises(InputError,
+                                                                       match="no calibration"):
+        h.command([0, 0, 0, 0])
+
+
+# --- port faults ---
+
+
+def test_missing_port():
+    h = DynamixelHand("/dev/ttyUSB9", MOTORS, make_cal())
+    with pytest.raises(DeviceError) as exc:
+        h.open()
+    assert str(exc.value) == "no such serial port /dev/ttyUSB9"
+    assert exc.value.exit_code == 4
+
+
+def test_busy_port(bus):
+    fd = os.open(bus.port_path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another process holds it
+        with pytest.raises(DeviceError, match=r"^serial port /dev/\S+ is busy"):
+            DynamixelHand(bus.port_path, MOTORS, make_cal()).open()
+    finally:
+        os.close(fd)
+    with DynamixelHand(bus.port_path, MOTORS, make_cal()) as h:  # free again
+        assert h.ping_all()["right"] == 1020
+        with pytest.raises(DeviceError, match="busy"):  # one hand per port
+            DynamixelHand(bus.port_path, MOTORS, make_cal()).open()
+
+
+def test_permission_and_other_open_errors_are_one_line():
+    # pyserial's own exception shape (running as root, a real EACCES cannot be produced)
+    exc = serial.SerialException(errno.EACCES, "could not open port /dev/ttyUSB0: [Errno 13] "
+                                 "Permission denied: '/dev/ttyUSB0'")
+    assert str(_port_error("/dev/ttyUSB0", exc)).startswith(
+        "permission denied on serial port /dev/ttyUSB0")
+    busy = serial.SerialException(errno.EBUSY, "could not open port: Device or resource busy")
+    assert "is busy" in str(_port_error("/dev/ttyUSB0", busy))
+    other = _port_error("/dev/x", serial.SerialException("weird\nsecond line"))
+    assert "\n" not in str(other)
+
+
+def test_bad_baud(bus):
+    with pytest.raises(InputError, match="baud rate"):
+        DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=12345).open()
+
+
+# --- bus faults: one line, bounded retries, safe state ---
+
+
+def _engaged(hand, bus, u=(0.0, 0.4, 0.4, 0.4)):
+    hand.set_current_based_position_mode()
+    hand.torque(True)
+    hand.command(np.array(u))
+    assert wait_until(lambda: np.allclose(hand.read()[0], u, atol=2 * RAD_PER_TICK))
+
+
+def _holding(bus, ids):
+    for i in ids:
+        s = bus.servo(i)
+        assert s.torque_on and abs(s.goal_ticks - s.present_ticks) <= 1, i
+
+
+def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
+    _engaged(hand, bus)
+    bus.silence(3)
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError) as exc:
+        hand.read()
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg.startswith("no status packet from motor 'left' (id 3) on ")
+    assert "after 3 tries" in msg and "holding: abduction, right, thumb" in msg
+    assert "unreachable: left" in msg
+    assert time.monotonic() - t0 < 2.0  # bounded
+    _holding(bus, [1, 2, 4])
+
+
+def test_transient_silence_is_retried(hand, bus):
+    _engaged(hand, bus)
+    bus.silence(4, packets=2)  # two sync reads lost, the third answers
+    pos, _, _ = hand.read()
+    assert pos[3] == pytest.approx(0.4, abs=2 * RAD_PER_TICK)
+
+
+def test_corrupt_replies_give_crc_error(hand, bus):
+    _engaged(hand, bus)
+    bus.corrupt(2)
+    with pytest.raises(DeviceError, match=r"^corrupt status packet \(CRC error\) from motor "
+                       r"'right' \(id 2\) .*after 3 tries") as exc:
+        hand.read()
+    assert "\n" not in str(exc.value)
+    bus.clear_faults()
+    _holding(bus, [1, 3, 4])  # right answered its hold writes with bad CRC: still executed
+
+
+def test_hardware_alert_decoded_and_safe_state(hand, bus):
+    _engaged(hand, bus)
+    bus.hardware_alert(4, "overload", "overheating")
+    with pytest.raises(DeviceError) as exc:
+        hand.read()
+    msg = str(exc.value)
+    assert msg.startswith("hardware error on motor 'thumb' (id 4): overheating, overload")
+    assert "holding: abduction, right, left" in msg and "torque off: thumb" in msg
+    assert "\n" not in msg
+    _holding(bus, [1, 2, 3])
+    assert not bus.servo(4).torque_on
+    assert hand.hardware_errors() == {"abduction": [], "right": [], "left": [],
+                                      "thumb": ["overheating", "overload"]}
+    hand.reboot("thumb")
+    assert hand.hardware_errors()["thumb"] == []
+
+
+def test_input_voltage_alert_on_a_write(hand, bus):
+    _engaged(hand, bus)
+    bus.hardware_alert(1, "input voltage")
+    with pytest.raises(DeviceError, match=r"hardware error on motor 'abduction' \(id 1\): "
+                       "input voltage"):
+        hand.torque(True)
+
+
+def test_release_safe_state(bus):
+    with DynamixelHand(bus.port_path, MOTORS, make_cal(), safe_state="release") as h:
+        _engaged(h, bus)
+        bus.silence(2)
+        with pytest.raises(DeviceError, match="released: abduction, left, thumb"):
+            h.read()
+    assert [bus.servo(i).torque_on for i in (1, 3, 4)] == [False, False, False]
+
+
+def test_stop_hold_and_release(hand, bus):
+    _engaged(hand, bus)
+    hand.command({"right": 1.5})  # moving when Ctrl-C comes
+    time.sleep(0.05)
+    report = hand.stop()
+    assert report == dict.fromkeys(ZEROS, "holding")
+    _holding(bus, [1, 2, 3, 4])
+    assert bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"] < 1.5  # stopped short
+    assert hand.stop("release") == dict.fromkeys(ZEROS, "released")
+    assert not any(bus.servo(i).torque_on for i in (1, 2, 3, 4))
+    with pytest.raises(InputError):
+        hand.stop("drop")
+
+
+def test_stop_before_torque_leaves_motors_limp(hand, bus):
+    assert hand.stop() == dict.fromkeys(ZEROS, "torque off")
+    assert not any(bus.servo(i).torque_on for i in (1, 2, 3, 4))
+
+
+def test_open_port_virtual_and_real():
+    with open_port("/dev/ttyUSB0") as p:
+        assert p == "/dev/ttyUSB0"
+    motors = [("abduction", 1, 1, "abduction"), ("right", 2, 1, "finger"),
+              ("left", 3, -1, "finger")]
+    from handcli.devices.servo_emulator import running_bus
+
+    with open_port("virtual", motors) as path:
+        bus = running_bus(path)
+        assert bus is not None and sorted(bus.emulator.servos) == [1, 2, 3]
+        assert bus.plant.params[3].taut_raw_rad == pytest.approx(math.pi - 0.4)
+        assert math.isinf(bus.plant.params[1].taut_raw_rad)
+        with DynamixelHand(path, motors, None) as h:
+            assert h.ping_all() == {"abduction": 1020, "right": 1020, "left": 1020}
+    assert running_bus(path) is None
+    with pytest.raises(InputError), open_port("virtual", []):
+        pass
