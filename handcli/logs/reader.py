@@ -194,25 +194,31 @@ class HandLog:
 
     def _step(self, index: int, lo_seq: int, hi_seq: int, t_ns: int, t_end_ns: int,
               u: FArray | None) -> Step:
-        """Collect the records with write order in (lo_seq, hi_seq)."""
-        ev = [(k, self.events[k]) for k in
-              np.flatnonzero((self.event_seq > lo_seq) & (self.event_seq < hi_seq))]
-        start = lo_seq
-        settled = False
-        for k, (_, e) in ev:
+        """Collect the records with write order in (lo_seq, hi_seq) (seq arrays ascend)."""
+
+        def span(seq: IArray, lo: int) -> slice:
+            return slice(int(np.searchsorted(seq, lo, side="right")),
+                         int(np.searchsorted(seq, hi_seq, side="left")))
+
+        ev_span = span(self.event_seq, lo_seq)
+        ev = self.events[ev_span]
+        start, settled = lo_seq, False
+        for k, (_, e) in enumerate(ev):
             if e.get("kind") == "settled":
-                start, settled = int(self.event_seq[k]), True
+                start, settled = int(self.event_seq[ev_span.start + k]), True
                 break
-        pom = (self.pom_seq > start) & (self.pom_seq < hi_seq)
-        palm = (self.palm_seq > start) & (self.palm_seq < hi_seq)
-        before_end = np.flatnonzero(self.truth_seq < hi_seq)
-        truth = self.truth[before_end[-1]].copy() if len(before_end) else None
-        ms = np.flatnonzero((self.motor_state_seq > lo_seq) & (self.motor_state_seq < hi_seq))
-        motor_position = self.motor_state_position[ms[-1]].copy() if len(ms) else None
+        pom, palm = span(self.pom_seq, start), span(self.palm_seq, start)
+        n_truth = int(np.searchsorted(self.truth_seq, hi_seq, side="left"))
+        truth = self.truth[n_truth - 1].copy() if n_truth else None
+        ms = span(self.motor_state_seq, lo_seq)
+        motor_position = (self.motor_state_position[ms.stop - 1].copy()
+                          if ms.stop > ms.start else None)
         return Step(index=index, t_ns=t_ns, t_end_ns=t_end_ns, u=u, settled=settled,
-                    frames_t=self.pom_t[pom], frames_in_camera=self.pom_in_camera[pom],
-                    palm_t=self.palm_t[palm], palm_in_camera=self.palm_in_camera[palm],
-                    truth=truth, motor_position=motor_position, events=[e for _, e in ev])
+                    frames_t=self.pom_t[pom].copy(),
+                    frames_in_camera=self.pom_in_camera[pom].copy(),
+                    palm_t=self.palm_t[palm].copy(),
+                    palm_in_camera=self.palm_in_camera[palm].copy(),
+                    truth=truth, motor_position=motor_position, events=list(ev))
 
     def initial(self) -> Step:
         """The data before the first motor command, as a Step with ``index = -1``.
