@@ -41,6 +41,9 @@ def _root(
 from handcli.cli import log as _log_cli  # noqa: E402
 
 app.add_typer(_log_cli.app, name="log")
+from handcli.cli.tags import tags as _tags_cmd  # noqa: E402
+
+app.command(name="tags")(_tags_cmd)
 from handcli.cli import calibrate as _calibrate_cli  # noqa: E402
 
 app.add_typer(_calibrate_cli.app, name="calibrate")

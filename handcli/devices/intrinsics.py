@@ -316,3 +316,26 @@ def load_camera_in_hand(path: str | Path) -> Array:
         raise InputError(f"extrinsics file {file}: key camera_in_hand: expected a pose, "
                          f"found nothing")
     return pose_from_mapping(f"extrinsics file {file}", data["camera_in_hand"], "camera_in_hand")
+
+
+# --- distortion -----------------------------------------------------------------------
+
+_UNDISTORT_CRITERIA = (3, 40, 1e-10)  # cv2.TERM_CRITERIA_COUNT | EPS, 40 iterations, 1e-10
+
+
+def undistort_pixels(points_px: Array, K: Array, dist: Array) -> Array:
+    """Ideal pinhole pixels (N, 2) of distorted pixels (N, 2), both in OpenCV's convention.
+
+    Iterates OpenCV's undistortion to convergence (its default is a fixed 5 iterations,
+    visibly off toward the corners with strong distortion).
+    """
+    import cv2
+
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x
+        out = cv2.undistortPointsIter(pts, K, dist, None, K, _UNDISTORT_CRITERIA)
+    else:  # OpenCV 5 takes the criteria in undistortPoints
+        out = cv2.undistortPoints(pts, K, dist, R=None, P=K, criteria=_UNDISTORT_CRITERIA)
+    return out.reshape(-1, 2)

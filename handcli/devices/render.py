@@ -30,7 +30,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.devices.intrinsics import Intrinsics
+from handcli.devices.intrinsics import Intrinsics, undistort_pixels
 
 Array = NDArray[np.float64]
 
@@ -145,15 +145,12 @@ def _background(shape: tuple[int, int], background: str | float) -> NDArray[np.f
 def _undistort_maps(K_bytes: bytes, dist_bytes: bytes, width: int, height: int, ss: int,
                     margin: int):
     """Maps (high-res distorted pixel -> ideal pinhole pixel in a canvas with ``margin``)."""
-    import cv2
-
     K = np.frombuffer(K_bytes).reshape(3, 3)
     dist = np.frombuffer(dist_bytes)
     H, W = height * ss, width * ss
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     lo = np.stack([(u - (ss - 1) / 2.0) / ss, (v - (ss - 1) / 2.0) / ss], -1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPointsIter(lo, K, dist, None, K,
-                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9))
+    ideal = undistort_pixels(lo.reshape(-1, 2), K, dist)
     ideal = ideal.reshape(H, W, 2) * ss + (ss - 1) / 2.0 + margin
     return ideal[..., 0].astype(np.float32), ideal[..., 1].astype(np.float32)
 

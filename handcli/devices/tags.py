@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.devices.intrinsics import Intrinsics
+from handcli.devices.intrinsics import Intrinsics, undistort_pixels
 
 Array = NDArray[np.float64]
 
@@ -65,8 +65,40 @@ class TagDetection:
     decision_margin: float
 
 
+_PUPIL_DETECTORS: dict[tuple, object] = {}
+
+
+def _pupil_detector(nthreads: int, quad_decimate: float, quad_sigma: float,
+                    decode_sharpening: float):  # -> pupil_apriltags.Detector
+    """One pupil-apriltags Detector per setting, kept for the life of the process.
+
+    Never destroyed: pupil-apriltags 1.0.4's ``Detector.__del__`` frees the tag family
+    before the detector, and the detector's destroy then touches the freed family
+    (use-after-free; it corrupted the heap in our test runs). The detectors are disarmed
+    at exit so that their ``__del__`` does nothing; the OS reclaims the memory.
+    """
+    import atexit
+
+    import pupil_apriltags
+
+    key = (nthreads, quad_decimate, quad_sigma, decode_sharpening)
+    if key not in _PUPIL_DETECTORS:
+        if not _PUPIL_DETECTORS:
+            atexit.register(_disarm_pupil_detectors)
+        _PUPIL_DETECTORS[key] = pupil_apriltags.Detector(
+            families="tag36h11", nthreads=nthreads, quad_decimate=quad_decimate,
+            quad_sigma=quad_sigma, refine_edges=1, decode_sharpening=decode_sharpening)
+    return _PUPIL_DETECTORS[key]
+
+
+def _disarm_pupil_detectors() -> None:
+    for det in _PUPIL_DETECTORS.values():
+        det.tag_detector_ptr = None  # type: ignore[attr-defined]
+
+
 class TagDetector:
-    """A reusable pupil-apriltags Detector (construction is slow) plus the pose solver.
+    """A pupil-apriltags Detector (shared per setting: construction is slow) plus the
+    pose solver.
 
     quad_decimate 1.0 (full resolution, most accurate corners), edge refinement on.
     ``min_decision_margin`` drops weak decodes (false positives have margins near 0).
@@ -75,12 +107,8 @@ class TagDetector:
     def __init__(self, nthreads: int = 2, quad_decimate: float = 1.0, quad_sigma: float = 0.0,
                  decode_sharpening: float = 0.25, min_decision_margin: float = 15.0,
                  refine: bool = True) -> None:
-        import pupil_apriltags
-
-        self._detector = pupil_apriltags.Detector(
-            families="tag36h11", nthreads=int(nthreads), quad_decimate=float(quad_decimate),
-            quad_sigma=float(quad_sigma), refine_edges=1,
-            decode_sharpening=float(decode_sharpening))
+        self._detector = _pupil_detector(int(nthreads), float(quad_decimate),
+                                         float(quad_sigma), float(decode_sharpening))
         self.min_decision_margin = float(min_decision_margin)
         self.refine = bool(refine)
 
@@ -136,8 +164,7 @@ def solve_tag_pose(corners_px: Array, intrinsics: Intrinsics, tag_size: float,
     img = np.asarray(corners_px, float).reshape(4, 1, 2)
     K = intrinsics.K
     if intrinsics.has_distortion:
-        img = cv2.undistortPointsIter(img, K, intrinsics.dist, None, K,
-                                      (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+        img = undistort_pixels(img, K, intrinsics.dist).reshape(4, 1, 2)
     ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     if not ok:
         return np.full((4, 4), np.nan), float("inf")

@@ -1,0 +1,84 @@
+"""``handcli tags``: the AprilTags (tag36h11) found in images, with their poses.
+
+For checking a setup: intrinsics, tag size and lighting. Poses are tag_in_camera in the
+tag frame of :mod:`handcli.devices.tags` (origin at the tag centre, x right, y up, z out of
+the printed face toward the camera), metres, quaternions xyzw.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from handcli.cli.common import cli_errors
+
+MAX_TAG_SIZE_M = 2.0
+
+
+def check_tag_size(tag_size: float, option: str = "--tag-size") -> float:
+    """InputError unless 0 < tag_size <= 2 m."""
+    import math
+
+    from handcli.errors import InputError
+
+    if not math.isfinite(tag_size) or tag_size <= 0 or tag_size > MAX_TAG_SIZE_M:
+        raise InputError(f"{option} {tag_size}: expected the side of the tag's black square in "
+                         f"metres, 0 < size <= {MAX_TAG_SIZE_M:g}")
+    return tag_size
+
+
+@cli_errors
+def tags(
+    images: list[Path] = typer.Argument(..., help="Image files to look for tags in."),
+    intrinsics: str = typer.Option(..., "--intrinsics", "-i",
+                                   help="Camera intrinsics YAML (ours, or plain K + width + "
+                                        "height; FILE#GROUP picks a group)."),
+    tag_size: float = typer.Option(..., "--tag-size", help="Side of the tag's black square, m."),
+    ids: list[int] = typer.Option(None, "--id", help="Only these tag ids (repeatable)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON list on stdout."),
+) -> None:
+    """Print the tag36h11 tags found in IMAGES with their poses in the camera frame."""
+    from handcli.cli.common import err_console, out_console, print_json
+    from handcli.devices.camera import read_gray
+    from handcli.devices.intrinsics import load_intrinsics
+    from handcli.devices.tags import TagDetector
+    from handcli.errors import InputError
+    from handcli.model.se3 import pq_from_pose
+
+    check_tag_size(tag_size)
+    intr = load_intrinsics(intrinsics)
+    # read every image first so that a bad path fails before any output
+    frames = [(path, read_gray(path)) for path in images]
+    for path, gray in frames:
+        if gray.shape != (intr.height, intr.width):
+            raise InputError(f"image {path}: size {gray.shape[1]}x{gray.shape[0]} does not match "
+                             f"the intrinsics ({intr.width}x{intr.height}, {intrinsics})")
+    detector = TagDetector()
+    results = []
+    for path, gray in frames:
+        found = []
+        for d in detector.detect(gray, intr, tag_size, ids or None):
+            p, q = pq_from_pose(d.tag_in_camera)
+            found.append({"id": d.id, "position": [float(v) for v in p],
+                          "quaternion_xyzw": [float(v) for v in q],
+                          "reprojection_error_px": d.reprojection_error_px,
+                          "decision_margin": d.decision_margin})
+        results.append({"image": str(path), "tags": found})
+    if as_json:
+        print_json([{"image": r["image"],
+                     "tags": [{k: t[k] for k in ("id", "position", "quaternion_xyzw")}
+                              for t in r["tags"]]} for r in results])
+        return
+    out = out_console()
+    for r in results:
+        out.print(f"{r['image']}: {len(r['tags'])} tag(s)")
+        for t in r["tags"]:
+            x, y, z = t["position"]
+            qx, qy, qz, qw = t["quaternion_xyzw"]
+            out.print(f"  id {t['id']:3d}  position [{x:+.4f} {y:+.4f} {z:+.4f}] m  "
+                      f"quaternion_xyzw [{qx:+.4f} {qy:+.4f} {qz:+.4f} {qw:+.4f}]  "
+                      f"reprojection {t['reprojection_error_px']:.2f} px  "
+                      f"margin {t['decision_margin']:.0f}")
+    if not any(r["tags"] for r in results):
+        err_console().print("no tags found (tag36h11; check focus, lighting and --tag-size)")
