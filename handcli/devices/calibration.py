@@ -210,33 +210,49 @@ class ZeroSearchResult:
 
 
 def estimate_taut_point(u: Sequence[float], current: Sequence[float], threshold_A: float,
+                        velocity: Sequence[float] | None = None,
                         ) -> tuple[float, float, float, bool]:
     """Where the load starts, from a closing sweep.
 
     Args:
         u: (S,) motor positions along the sweep, rad, increasing toward closing.
-        current: (S,) load currents at those positions, A (positive = resisting closing).
+        current: (S,) currents at those positions, A (positive = resisting closing).
         threshold_A: current above the slack baseline that counts as load.
+        velocity: (S,) motor velocities, rad/s, or None. The slack baseline is fitted as
+            ``a + b * velocity`` so that a motion-dependent (viscous) current, which
+            changes whenever the sampling is irregular, is not mistaken for load.
 
     Returns:
         (u_taut, baseline_A, slope_A_per_rad, fitted). The load above the baseline is
         fitted with a line over the samples from half the threshold up; its intercept
-        with the baseline is the taut point. With fewer than 3 loaded samples (or a
+        with zero load is the taut point. With fewer than 3 loaded samples (or a
         non-positive slope) the first sample above the threshold is returned instead.
+        baseline_A is the baseline at the median velocity of the sweep.
     """
     import numpy as np
 
     u_arr = np.asarray(u, dtype=float)
     i_arr = np.asarray(current, dtype=float)
+    v_arr = np.zeros_like(u_arr) if velocity is None else np.asarray(velocity, dtype=float)
     above = np.nonzero(i_arr >= threshold_A)[0]
     if above.size == 0:
         raise ValueError("no sample above the threshold")
     first = int(above[0])
-    slack = i_arr[: max(1, int(0.8 * first))] if first > 0 else i_arr[:0]
-    baseline = float(np.median(slack)) if slack.size else 0.0
-    if baseline >= 0.5 * threshold_A:
-        baseline = 0.0
-    load = i_arr - baseline
+    n_slack = int(0.5 * first)
+    a, b = 0.0, 0.0
+    if n_slack >= 3:
+        vs, cs = v_arr[:n_slack], i_arr[:n_slack]
+        if np.ptp(vs) > 1e-3:
+            b, a = np.polyfit(vs, cs, 1)
+        else:
+            a = float(np.median(cs))
+    elif n_slack > 0:
+        a = float(np.median(i_arr[:n_slack]))
+    baseline_v = a + b * v_arr
+    if np.median(baseline_v) >= 0.5 * threshold_A:  # no usable slack stretch
+        a, b, baseline_v = 0.0, 0.0, np.zeros_like(u_arr)
+    baseline = float(a + b * np.median(v_arr))
+    load = i_arr - baseline_v
     # samples on the rising flank: from the last one below half the threshold onward
     below = np.nonzero(load[:first] < 0.5 * threshold_A)[0]
     start = int(below[-1]) + 1 if below.size else 0
@@ -253,7 +269,8 @@ def estimate_taut_point(u: Sequence[float], current: Sequence[float], threshold_
 
 def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.1,
                      speed_rad_s: float = 0.3, search_rad: float = 3.0,
-                     back_off_rad: float = 1.0, stop_A: float | None = None,
+                     back_off_rad: float = 1.0, slack_margin_rad: float = 0.2,
+                     stop_A: float | None = None,
                      progress: Callable[[str], None] | None = None) -> ZeroSearchResult:
     """Close one finger motor slowly until load appears; return where the tendon went taut.
 
@@ -261,8 +278,9 @@ def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.
     with torque on, and carry a provisional calibration whose zero is the start
     position and whose safe range allows ``[-back_off_rad, search_rad]``. If the motor
     is already loaded at the start it is first opened (up to ``back_off_rad``) until the
-    load is gone. The sweep ends when the current exceeds ``stop_A`` (default twice the
-    threshold), then the motor returns to the found zero.
+    load is gone, then ``slack_margin_rad`` further. The sweep ends when the current
+    exceeds ``stop_A`` (default twice the threshold), then the motor returns to the
+    found zero.
     """
     import numpy as np
 
@@ -272,14 +290,15 @@ def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.
     zero_start = hand.calibration.motors[motor].zero_raw_rad
     direction = hand.calibration.motors[motor].direction
 
-    def sample() -> tuple[float, float]:
-        pos, _vel, cur = hand.read()
-        return float(pos[k]), float(cur[k])
+    def sample() -> tuple[float, float, float]:
+        """(position rad, current A, velocity rad/s) of this motor."""
+        pos, vel, cur = hand.read()
+        return float(pos[k]), float(cur[k]), float(vel[k])
 
     def ramp(u_from: float, u_to: float, until: Callable[[float, float], bool] | None
-             ) -> list[tuple[float, float, float]]:
-        """Move the goal at speed from u_from to u_to; samples (goal, pos, cur)."""
-        out: list[tuple[float, float, float]] = []
+             ) -> list[tuple[float, float, float, float]]:
+        """Move the goal at speed from u_from to u_to; samples (goal, pos, cur, vel)."""
+        out: list[tuple[float, float, float, float]] = []
         dist = abs(u_to - u_from)
         sign = 1.0 if u_to >= u_from else -1.0
         t0 = time.monotonic()
@@ -287,8 +306,8 @@ def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.
             s = min(dist, speed_rad_s * (time.monotonic() - t0))
             goal = u_from + sign * s
             hand.command({motor: goal})
-            pos, cur = sample()
-            out.append((goal, pos, cur))
+            pos, cur, vel = sample()
+            out.append((goal, pos, cur, vel))
             if until is not None and until(pos, cur):
                 return out
             if s >= dist:
@@ -297,13 +316,13 @@ def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.
                 # goal reached: wait briefly for the motor to follow, then stop
                 settle = time.monotonic() + max(0.2, 0.05 * dist / max(speed_rad_s, 1e-9))
                 while time.monotonic() < settle:
-                    pos, cur = sample()
-                    out.append((goal, pos, cur))
+                    pos, cur, vel = sample()
+                    out.append((goal, pos, cur, vel))
                     if until(pos, cur):
                         return out
                 return out
 
-    pos0, cur0 = sample()
+    pos0, cur0, _ = sample()
     u_start = pos0
     if cur0 >= threshold_A:
         if progress:
@@ -312,20 +331,25 @@ def find_tendon_zero(hand: DynamixelHand, motor: str, *, threshold_A: float = 0.
         if back[-1][2] >= 0.25 * threshold_A:
             raise DeviceError(f"motor {motor!r}: still loaded ({back[-1][2]:.3f} A) after "
                               f"opening {back_off_rad} rad; open the finger by hand and retry")
-        u_start = back[-1][1]
+        # open a little further so that the sweep starts with a stretch of slack
+        u_start = max(-back_off_rad, back[-1][0] - slack_margin_rad)
+        ramp(back[-1][0], u_start, None)
+        u_start = sample()[0]
     if progress:
         progress(f"{motor}: closing at {speed_rad_s} rad/s until the current exceeds "
                  f"{threshold_A} A")
     sweep = ramp(u_start, search_rad, lambda p, c: c >= stop_A)
     pos = np.array([s[1] for s in sweep])
     cur = np.array([s[2] for s in sweep])
+    vel = np.array([s[3] for s in sweep])
     if not np.any(cur >= threshold_A):
         hand.command({motor: u_start})
         raise DeviceError(f"motor {motor!r}: no load above {threshold_A} A within {search_rad} rad "
                           "of closing; is the tendon attached and the current limit high enough?")
     # keep the sweep monotone in position (the motor can lag the goal, never overtake it)
     order = np.argsort(pos, kind="stable")
-    u_taut, baseline, slope, fitted = estimate_taut_point(pos[order], cur[order], threshold_A)
+    u_taut, baseline, slope, fitted = estimate_taut_point(pos[order], cur[order], threshold_A,
+                                                          vel[order])
     first = float(pos[np.nonzero(cur >= threshold_A)[0][0]])
     # back to the new zero: the tendon just taut
     ramp(sweep[-1][0], u_taut, None)
