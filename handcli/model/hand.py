@@ -265,7 +265,7 @@ class _Validator:
             raise self.fail(key, "a finite number", v)
         if positive and v <= 0:
             raise self.fail(key, "a positive number", v)
-        if lo is not None and v < lo or hi is not None and v > hi:
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
             raise self.fail(key, f"a number in [{lo}, {hi}]", v)
         return float(v)
 

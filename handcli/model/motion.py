@@ -46,6 +46,11 @@ from numpy.typing import NDArray
 from handcli.model.hand import HandModel
 from handcli.model.kinematics import _planar, _to_hand
 
+try:  # the compiled kernels are optional: without numba the numpy path is used
+    from handcli.model import _kernels
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    _kernels = None  # type: ignore[assignment]
+
 Array = NDArray[np.float64]
 
 
@@ -60,14 +65,24 @@ class GammaOptions:
         jump to another branch of the constraint set.
     min_pivot: a Jacobian whose |det| (normalised) is below this is flagged singular.
     limit_slack: joint limits may be exceeded by this much (rad) before flagging.
+    max_newton_step: largest change of any joint in one Newton iteration, rad (a trust
+        region that keeps the iteration on the branch it started on).
+    continuation_jump, substeps: a particle whose step failed or moved a joint by more
+        than continuation_jump (rad) is solved again by continuation, the move split
+        into ``substeps`` equal parts, so that it follows the branch of solutions the
+        hand follows as the motor turns (near singular grasps, a single Newton solve
+        can land on another root of eq. 6).
     """
 
-    max_iter: int = 12
+    max_iter: int = 20
     tol_h: float = 1e-10
     tol_x: float = 1e-11
     max_joint_step: float = 0.6
     min_pivot: float = 1e-9
     limit_slack: float = 1e-9
+    max_newton_step: float = 0.15
+    continuation_jump: float = 0.1
+    substeps: int = 8
 
 
 DEFAULT_OPTIONS = GammaOptions()
@@ -108,8 +123,145 @@ def _inv3(A: Array) -> tuple[Array, Array]:
     return inv / safe[:, None, None], det
 
 
+def _sincos_step(c: Array, s: Array, d: Array) -> tuple[Array, Array]:
+    """cos and sin of (a + d) from c = cos a, s = sin a, without calling cos/sin.
+
+    Uses Taylor series of cos d and sin d with as many terms as the largest |d| in
+    the batch needs for double precision (|d| <= 0.6 rad needs 8 terms; a converging
+    Newton step, 2-3). np.cos costs about 50 multiplications on this machine, so this
+    is what makes the batched Newton loop fast.
+    """
+    dmax = float(np.max(np.abs(d))) if d.size else 0.0
+    if dmax > 0.8:
+        return np.cos(np.arccos(np.clip(c, -1, 1)) * np.sign(s + (s == 0)) + d), \
+            np.sin(np.arctan2(s, c) + d)
+    # number of terms n: the first omitted term dmax^(2n)/(2n)! below 1e-17
+    n, term, k = 1, 1.0, 0
+    while True:
+        term *= dmax * dmax / ((k + 1) * (k + 2))
+        k += 2
+        if term < 1e-17 or n >= 9:
+            break
+        n += 1
+    y = d * d
+    cd = np.ones_like(d)
+    sd = np.ones_like(d)
+    for j in range(n, 0, -1):  # Horner: cos d = 1 - y/2!(1 - y/(3*4)(...)), sin d / d likewise
+        cd = 1.0 - cd * (y / ((2 * j - 1) * (2 * j)))
+        sd = 1.0 - sd * (y / ((2 * j) * (2 * j + 1)))
+    sd = sd * d
+    return c * cd - s * sd, s * cd + c * sd
+
+
+def _pair_constants(hand: HandModel) -> dict[str, Array]:
+    """Dot products between the fingers' fixed vectors, per finger pair, shape (P, 1).
+
+    With B = base_f - base_g, a pair's contact difference is
+    B + qu_f U_f + qn_f N_f - qu_g U_g - qn_g N_g, so every distance and derivative is
+    a combination of these constants and the planar coordinates (qu, qn).
+    """
+    fi, gi = _pairs(hand.n_fingers)
+    B = hand.base[fi] - hand.base[gi]
+    Uf, Nf, Ug, Ng = hand.up[fi], hand.inward[fi], hand.up[gi], hand.inward[gi]
+
+    def dot(a: Array, b: Array) -> Array:
+        return np.einsum("pk,pk->p", a, b)[:, None]
+
+    return {"BB": dot(B, B), "BUf": dot(B, Uf), "BNf": dot(B, Nf), "BUg": dot(B, Ug),
+            "BNg": dot(B, Ng), "UfUg": dot(Uf, Ug), "UfNg": dot(Uf, Ng), "NfUg": dot(Nf, Ug),
+            "NfNg": dot(Nf, Ng)}
+
+
+def _pair_geometry(k: dict[str, Array], quf: Array, qnf: Array, qug: Array, qng: Array
+                   ) -> tuple[Array, Array, Array, Array, Array]:
+    """|diff|^2 and diff projected on U_f, N_f, U_g, N_g for every pair, each (P, M)."""
+    wfu = k["BUf"] + quf - qug * k["UfUg"] - qng * k["UfNg"]
+    wfn = k["BNf"] + qnf - qug * k["NfUg"] - qng * k["NfNg"]
+    wgu = k["BUg"] + quf * k["UfUg"] + qnf * k["NfUg"] - qug
+    wgn = k["BNg"] + quf * k["UfNg"] + qnf * k["NfNg"] - qng
+    dB = k["BB"] + quf * k["BUf"] + qnf * k["BNf"] - qug * k["BUg"] - qng * k["BNg"]
+    d2 = dB + quf * wfu + qnf * wfn - qug * wgu - qng * wgn
+    return d2, wfu, wfn, wgu, wgn
+
+
+def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
+                         ) -> tuple[Array, Array, Array]:
+    """Gamma for three fingers: Newton on the square system h(x) = 0, in (F, M) arrays.
+
+    Everything is written in the fingers' planar coordinates and the pair constants
+    of :func:`_pair_constants`, so one iteration is about a hundred elementwise
+    operations on arrays of M and no 3-D temporaries; cos and sin are evaluated once,
+    at c_prev, and then advanced by :func:`_sincos_step`.
+
+    Args:
+        c_prev: (M, 6) configurations, rad.  du: (M, 3) motor increments, rad.
+    Returns:
+        x (M, 3) proximal angles, phi (M, 3) = th_p + th_d, and ok (M,) converged and
+        not singular.
+    """
+    rho = hand.r_p / hand.r_d
+    L = hand.link_proximal
+    s_c = hand.contact_st[:, 0][:, None]            # (F, 1)
+    t_c = hand.contact_st[:, 1][:, None]
+    k = _pair_constants(hand)
+    fi, gi = _pairs(hand.n_fingers)
+    x = np.ascontiguousarray(c_prev[:, 0::2].T)      # (F, M)
+    phi = x + c_prev[:, 1::2].T
+    cx, sx = np.cos(x), np.sin(x)
+    cf, sf = np.cos(phi), np.sin(phi)
+
+    def planar(cx: Array, sx: Array, cf: Array, sf: Array) -> tuple[Array, ...]:
+        ud = s_c * cf - t_c * sf                     # distal part along 'up'
+        nd = s_c * sf + t_c * cf                     # distal part along 'inward'
+        return L * cx + ud, L * sx + nd, ud, nd
+
+    qu, qn, _, _ = planar(cx, sx, cf, sf)
+    D2 = _pair_geometry(k, qu[fi], qn[fi], qu[gi], qn[gi])[0]    # eq. 6 targets, (P, M)
+    D = np.sqrt(np.maximum(D2, 1e-18))
+    inv2D = 0.5 / D
+    # eq. 18: the move changes phi by r_m du / r_d at fixed th_p
+    dphi = hand.r_m * du.T / hand.r_d
+    phi = phi + dphi
+    cf, sf = _sincos_step(cf, sf, dphi)
+    M = x.shape[1]
+    ok = np.zeros(M, dtype=bool)
+    for _ in range(options.max_iter):
+        qu, qn, ud, nd = planar(cx, sx, cf, sf)
+        dqu = -L * sx - (1.0 - rho) * nd             # d/dx along the tendon constraint
+        dqn = L * cx + (1.0 - rho) * ud
+        d2, wfu, wfn, wgu, wgn = _pair_geometry(k, qu[fi], qn[fi], qu[gi], qn[gi])
+        r = (D2 - d2) * inv2D                        # -h, (P, M)
+        a = (wfu * dqu[fi] + wfn * dqn[fi]) / D      # dh_p / dx_f
+        b = -(wgu * dqu[gi] + wgn * dqn[gi]) / D     # dh_p / dx_g
+        # pairs (0,1), (0,2), (1,2): J = [[a0, b0, 0], [a1, 0, b1], [0, a2, b2]]; Cramer
+        a0, a1, a2 = a
+        b0, b1, b2 = b
+        r0, r1, r2 = r
+        det = -a0 * b1 * a2 - b0 * a1 * b2
+        scale = np.hypot(a0, b0) * np.hypot(a1, b1) * np.hypot(a2, b2)
+        singular = ~(np.abs(det) > options.min_pivot * scale)
+        inv = 1.0 / np.where(singular, 1.0, det)
+        dx = np.stack([(-r0 * b1 * a2 - b0 * r1 * b2 + b0 * b1 * r2) * inv,
+                       (a0 * r1 * b2 - a0 * b1 * r2 - r0 * a1 * b2) * inv,
+                       (-a0 * r1 * a2 - b0 * a1 * r2 + r0 * a1 * a2) * inv])
+        dx = np.where(singular | ~np.isfinite(dx), 0.0, dx)
+        big = np.max(np.abs(dx), axis=0)
+        dx = dx * np.minimum(1.0, options.max_newton_step / np.maximum(big, 1e-300))
+        x = x + dx
+        cx, sx = _sincos_step(cx, sx, dx)
+        dphi = (1.0 - rho) * dx
+        phi = phi + dphi
+        cf, sf = _sincos_step(cf, sf, dphi)
+        ok = (np.max(np.abs(r), axis=0) < options.tol_h) & \
+            (np.max(np.abs(dx), axis=0) < options.tol_x) & ~singular
+        if np.all(ok | singular):
+            break
+    return x.T, phi.T, ok
+
+
 def gamma(hand: HandModel, c_prev: Array, du: Array,
-          options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, NDArray[np.bool_]]:
+          options: GammaOptions = DEFAULT_OPTIONS, compiled: bool = True
+          ) -> tuple[Array, NDArray[np.bool_]]:
     """Gamma (eq. 7): the energy-minimising configurations after a finger-motor move.
 
     Args:
@@ -117,6 +269,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         c_prev: (M, 2F) configurations before the move, rad.
         du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
         options: solver settings.
+        compiled: use the numba kernel for three-finger hands (False: the numpy
+            reference implementation of the same iteration).
     Returns:
         c_new: (M, 2F) configurations after the move, rad; always finite (a failed
             particle gets its previous configuration back).
@@ -124,10 +278,50 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             branch, or left the joint limits: give those particles zero weight.
     """
     c_prev = np.asarray(c_prev, dtype=float)
+    du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
+    c_new, failed = _gamma_once(hand, c_prev, du, options, compiled)
+    if options.substeps <= 1:
+        return c_new, failed
+    hard = failed | (np.max(np.abs(c_new - c_prev), axis=1) > options.continuation_jump)
+    hard &= np.all(np.isfinite(c_prev), axis=1) & np.all(np.isfinite(du), axis=1)
+    if not hard.any():
+        return c_new, failed
+    idx = np.flatnonzero(hard)
+    c = c_prev[idx]
+    part = du[idx] / options.substeps
+    bad = np.zeros(len(idx), dtype=bool)
+    for _ in range(options.substeps):
+        c, f = _gamma_once(hand, c, part, options, compiled)
+        bad |= f
+    bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
+    c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
+    failed[idx] = bad
+    return c_new, failed
+
+
+def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
+                compiled: bool) -> tuple[Array, NDArray[np.bool_]]:
+    """One solve of Gamma without continuation; see :func:`gamma`."""
+    c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
     F = hand.n_fingers
     du = np.broadcast_to(np.asarray(du, dtype=float), (M, F))
     rho = hand.r_p / hand.r_d
+    if F == 3 and compiled and _kernels is not None:
+        return _kernels.gamma3(
+            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
+            hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
+            options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
+            options.limit_slack, options.max_joint_step, options.max_newton_step)
+    bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
+    if F == 3:
+        c_safe = np.where(bad[:, None], 0.3, c_prev)
+        du_safe = np.where(bad[:, None], 0.0, du)
+        x, phi, ok = _gamma_three_fingers(hand, c_safe, du_safe, options)
+        c_new = np.empty_like(c_prev)
+        c_new[:, 0::2] = x
+        c_new[:, 1::2] = phi - x
+        return _flag_failures(hand, c_prev, c_new, ok & ~bad, options)
     xp = c_prev[:, 0::2]
     dp_prev = c_prev[:, 1::2]
     # eq. 18 solved for the distal angle: th_d = base_d - rho * x
@@ -137,7 +331,6 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     D = np.linalg.norm(cen0[:, fi] - cen0[:, gi], axis=-1)           # (M, P) eq. 6 distances
     D = np.where(D > 1e-9, D, 1e-9)
 
-    bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
     x = np.where(bad[:, None], 0.0, xp)
     base_d = np.where(bad[:, None], 0.0, base_d)
     square = len(fi) == F
@@ -202,6 +395,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             dx = sol[:, :F]
             lam = lam + sol[:, F:]
         dx = np.where(singular[:, None] | ~np.isfinite(dx), 0.0, dx)
+        big = np.max(np.abs(dx), axis=1, keepdims=True)
+        dx = dx * np.minimum(1.0, options.max_newton_step / np.maximum(big, 1e-300))
         x = x + dx
         converged = (np.max(np.abs(h), axis=1) < options.tol_h) & \
             (np.max(np.abs(dx), axis=1) < options.tol_x)
@@ -215,13 +410,20 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     # final residual check on the returned configuration
     (cen,) = _centres_and_derivs(hand, x, th_d, rho, 0)
     h_final = np.linalg.norm(cen[:, fi] - cen[:, gi], axis=-1) - D
+    ok = converged & ~singular & ~bad & (np.max(np.abs(h_final), axis=1) <= 1e-9)
+    return _flag_failures(hand, c_prev, c_new, ok, options)
+
+
+def _flag_failures(hand: HandModel, c_prev: Array, c_new: Array, ok: NDArray[np.bool_],
+                   options: GammaOptions) -> tuple[Array, NDArray[np.bool_]]:
+    """Mark steps that left the joint limits or jumped branch; failed ones keep c_prev."""
     lo = hand.limits[:, 0] - options.limit_slack
     hi = hand.limits[:, 1] + options.limit_slack
-    out_of_limits = np.any((c_new[:, 0::2] < lo[0]) | (c_new[:, 0::2] > hi[0]) |
-                           (c_new[:, 1::2] < lo[1]) | (c_new[:, 1::2] > hi[1]), axis=1)
+    th_p, th_d = c_new[:, 0::2], c_new[:, 1::2]
+    out_of_limits = np.any((th_p < lo[0]) | (th_p > hi[0]) | (th_d < lo[1]) | (th_d > hi[1]),
+                           axis=1)
     jumped = np.max(np.abs(c_new - c_prev), axis=1) > options.max_joint_step
-    failed = (bad | singular | ~converged | out_of_limits | jumped |
-              ~np.all(np.isfinite(c_new), axis=1) | (np.max(np.abs(h_final), axis=1) > 1e-9))
+    failed = ~ok | out_of_limits | jumped | ~np.all(np.isfinite(c_new), axis=1)
     c_new = np.where(failed[:, None], np.where(np.isfinite(c_prev), c_prev, 0.0), c_new)
     return c_new, failed
 

@@ -1,0 +1,189 @@
+"""Compiled per-particle kernels (numba) behind the batched model functions.
+
+Why numba: Gamma for 10,000 Model O particles must take a few milliseconds. In
+batched numpy one Newton iteration is about a hundred passes over arrays of M,
+and ``np.cos`` costs about 9 ns an element on this class of machine without SIMD
+trig, so the numpy version (kept in :mod:`handcli.model.motion` as the reference
+and for two-finger hands) takes about 25 ms. A per-particle loop compiled by numba
+keeps every intermediate in registers and runs particles in parallel on all
+cores.
+
+The maths is exactly that of :func:`handcli.model.motion._gamma_three_fingers`:
+tendon equations (eq. 18) eliminated, Newton on the three rigidity equations
+(eq. 6) by Cramer's rule, cos and sin advanced by Taylor series after the first
+evaluation. Tests compare the two and both against scipy SLSQP.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
+    """(cos(a + d), sin(a + d)) from c = cos a, s = sin a (Taylor in d, |d| small)."""
+    if abs(d) > 0.05:
+        cd = math.cos(d)
+        sd = math.sin(d)
+    else:
+        y = d * d
+        # |d| <= 0.05: terms beyond y^5 are below 1e-19
+        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0 * (
+            1.0 - y / 90.0))))
+        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0 * (
+            1.0 - y / 110.0)))))
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@njit(cache=True, inline="always")
+def _finger(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
+            up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
+            ) -> tuple[float, float, float, float, float, float]:
+    """Contact centre of finger f (3 floats) and its derivative along the tendon
+    constraint, d/dth_p with dth_d = -rho dth_p (3 floats)."""
+    ud = st[f, 0] * cf - st[f, 1] * sf
+    nd = st[f, 0] * sf + st[f, 1] * cf
+    qu = L * cx + ud
+    qn = L * sx + nd
+    dqu = -L * sx - (1.0 - rho) * nd
+    dqn = L * cx + (1.0 - rho) * ud
+    return (base[f, 0] + qu * up[f, 0] + qn * inward[f, 0],
+            base[f, 1] + qu * up[f, 1] + qn * inward[f, 1],
+            base[f, 2] + qu * up[f, 2] + qn * inward[f, 2],
+            dqu * up[f, 0] + dqn * inward[f, 0],
+            dqu * up[f, 1] + dqn * inward[f, 1],
+            dqu * up[f, 2] + dqn * inward[f, 2])
+
+
+@njit(cache=True, inline="always")
+def _pair(pf: tuple, pg: tuple, D: float) -> tuple[float, float, float]:
+    """(-h, dh/dx_f, dh/dx_g) for one finger pair, h = (|c_f - c_g|^2 - D^2) / (2 D)."""
+    e0 = pf[0] - pg[0]
+    e1 = pf[1] - pg[1]
+    e2 = pf[2] - pg[2]
+    d2 = e0 * e0 + e1 * e1 + e2 * e2
+    return ((D * D - d2) / (2.0 * D), (e0 * pf[3] + e1 * pf[4] + e2 * pf[5]) / D,
+            -(e0 * pg[3] + e1 * pg[4] + e2 * pg[5]) / D)
+
+
+@njit(cache=True, inline="always")
+def _dist(pf: tuple, pg: tuple) -> float:
+    return math.sqrt((pf[0] - pg[0]) ** 2 + (pf[1] - pg[1]) ** 2 + (pf[2] - pg[2]) ** 2)
+
+
+@njit(cache=True, parallel=True)
+def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
+           inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
+           r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
+           limits: np.ndarray, limit_slack: float, max_joint_step: float,
+           max_newton_step: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Gamma for three fingers, one particle per loop iteration, all in registers.
+
+    Args:
+        c_prev: (M, 6) joint angles [th_p1, th_d1, ...], rad.
+        du: (M, 3) finger motor increments, rad.
+        base, up, inward: (3, 3) finger geometry, m and unit vectors.
+        contact_st: (3, 2) contact in the distal frame, m.
+        limits: (2, 2) [[p_lo, p_hi], [d_lo, d_hi]] joint limits, rad.
+    Returns:
+        c_new (M, 6) and failed (M,): failed rows (singular, not converged, beyond the
+        limits, jumped more than max_joint_step, or non-finite input) hold c_prev
+        (zeros where c_prev itself was not finite).
+    """
+    M = c_prev.shape[0]
+    rho = r_p / r_d
+    out = np.empty((M, 6))
+    failed = np.ones(M, dtype=np.bool_)
+    st = contact_st
+    for m in prange(M):
+        finite = True
+        for j in range(6):
+            if not math.isfinite(c_prev[m, j]):
+                finite = False
+        for j in range(3):
+            if not math.isfinite(du[m, j]):
+                finite = False
+        if not finite:
+            for j in range(6):
+                v = c_prev[m, j]
+                out[m, j] = v if math.isfinite(v) else 0.0
+            continue
+        x0, x1, x2 = c_prev[m, 0], c_prev[m, 2], c_prev[m, 4]
+        f0, f1, f2 = x0 + c_prev[m, 1], x1 + c_prev[m, 3], x2 + c_prev[m, 5]   # phi
+        cx0, sx0, cx1, sx1 = math.cos(x0), math.sin(x0), math.cos(x1), math.sin(x1)
+        cx2, sx2 = math.cos(x2), math.sin(x2)
+        cf0, sf0, cf1, sf1 = math.cos(f0), math.sin(f0), math.cos(f1), math.sin(f1)
+        cf2, sf2 = math.cos(f2), math.sin(f2)
+        p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
+        p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+        p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho)
+        D0, D1, D2 = _dist(p0, p1), _dist(p0, p2), _dist(p1, p2)           # eq. 6 targets
+        # eq. 18 at fixed th_p: phi moves by r_m du / r_d
+        d = r_m * du[m, 0] / r_d
+        f0 += d
+        cf0, sf0 = _step_cs(cf0, sf0, d)
+        d = r_m * du[m, 1] / r_d
+        f1 += d
+        cf1, sf1 = _step_cs(cf1, sf1, d)
+        d = r_m * du[m, 2] / r_d
+        f2 += d
+        cf2, sf2 = _step_cs(cf2, sf2, d)
+        converged = False
+        for _ in range(max_iter):
+            p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
+            p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+            p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho)
+            r0, a0, b0 = _pair(p0, p1, D0)
+            r1, a1, b1 = _pair(p0, p2, D1)
+            r2, a2, b2 = _pair(p1, p2, D2)
+            # J = [[a0, b0, 0], [a1, 0, b1], [0, a2, b2]]; Cramer's rule for J dx = -h
+            det = -a0 * b1 * a2 - b0 * a1 * b2
+            scale = math.hypot(a0, b0) * math.hypot(a1, b1) * math.hypot(a2, b2)
+            if not abs(det) > min_pivot * scale:
+                break
+            inv = 1.0 / det
+            dx0 = (-r0 * b1 * a2 - b0 * r1 * b2 + b0 * b1 * r2) * inv
+            dx1 = (a0 * r1 * b2 - a0 * b1 * r2 - r0 * a1 * b2) * inv
+            dx2 = (-a0 * r1 * a2 - b0 * a1 * r2 + r0 * a1 * a2) * inv
+            if not (math.isfinite(dx0) and math.isfinite(dx1) and math.isfinite(dx2)):
+                break
+            big = max(abs(dx0), abs(dx1), abs(dx2))
+            if big > max_newton_step:  # trust region: keeps Newton from leaving the branch
+                dx0 *= max_newton_step / big
+                dx1 *= max_newton_step / big
+                dx2 *= max_newton_step / big
+            x0 += dx0
+            x1 += dx1
+            x2 += dx2
+            cx0, sx0 = _step_cs(cx0, sx0, dx0)
+            cx1, sx1 = _step_cs(cx1, sx1, dx1)
+            cx2, sx2 = _step_cs(cx2, sx2, dx2)
+            f0 += (1.0 - rho) * dx0
+            f1 += (1.0 - rho) * dx1
+            f2 += (1.0 - rho) * dx2
+            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * dx0)
+            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * dx1)
+            cf2, sf2 = _step_cs(cf2, sf2, (1.0 - rho) * dx2)
+            rmax = max(abs(r0), abs(r1), abs(r2))
+            if rmax < tol_h and max(abs(dx0), abs(dx1), abs(dx2)) < tol_x:
+                converged = True
+                break
+        out[m, 0], out[m, 1] = x0, f0 - x0
+        out[m, 2], out[m, 3] = x1, f1 - x1
+        out[m, 4], out[m, 5] = x2, f2 - x2
+        good = converged
+        for j in range(6):
+            lo = limits[j % 2, 0] - limit_slack
+            hi = limits[j % 2, 1] + limit_slack
+            v = out[m, j]
+            if not (lo <= v <= hi) or abs(v - c_prev[m, j]) > max_joint_step:
+                good = False
+        if not good:
+            for j in range(6):
+                out[m, j] = c_prev[m, j]
+        failed[m] = not good
+    return out, failed
