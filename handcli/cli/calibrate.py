@@ -177,3 +177,7 @@ def hand(
 # --- more calibrate commands (one registration line each; modules import only typer) ---
 # e.g. from handcli.cli.calibrate_camera import camera, extrinsics
 #      app.command(name="camera")(camera); app.command(name="extrinsics")(extrinsics)
+from handcli.cli import calibrate_camera as _calibrate_camera  # noqa: E402
+
+app.command(name="camera")(_calibrate_camera.camera)
+app.command(name="extrinsics")(_calibrate_camera.extrinsics)

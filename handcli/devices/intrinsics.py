@@ -339,3 +339,143 @@ def undistort_pixels(points_px: Array, K: Array, dist: Array) -> Array:
     else:  # OpenCV 5 takes the criteria in undistortPoints
         out = cv2.undistortPoints(pts, K, dist, R=None, P=K, criteria=_UNDISTORT_CRITERIA)
     return out.reshape(-1, 2)
+
+
+# --- calibration from board views -----------------------------------------------------
+
+
+@dataclass
+class BoardSpec:
+    """A calibration board.
+
+    kind: "charuco" or "chessboard"; squares: (cols, rows) squares; square_size and
+    marker_size (ChArUco only) in m; dictionary: OpenCV ArUco dictionary name.
+    Board frame (OpenCV's): origin at the top-left corner of the board, x along the
+    columns, y along the rows, z into the board.
+    """
+
+    kind: str
+    squares: tuple[int, int]
+    square_size: float
+    marker_size: float = 0.0
+    dictionary: str = "DICT_5X5_100"
+
+    def __post_init__(self) -> None:
+        from handcli.errors import InputError
+
+        if self.kind not in ("charuco", "chessboard"):
+            raise InputError(f"--board {self.kind}: expected charuco or chessboard")
+        cols, rows = self.squares
+        if cols < 3 or rows < 3:
+            raise InputError(f"--squares {cols}x{rows}: expected at least 3x3 squares")
+        if not 0 < self.square_size <= 1.0:
+            raise InputError(f"--square-size {self.square_size}: expected metres, 0 < size <= 1")
+        if self.kind == "charuco":
+            if not 0 < self.marker_size < self.square_size:
+                raise InputError(f"--marker-size {self.marker_size}: expected metres, "
+                                 f"0 < marker size < square size ({self.square_size})")
+            import cv2
+
+            if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+                raise InputError(f"--dictionary {self.dictionary}: expected an OpenCV ArUco "
+                                 f"dictionary name such as DICT_5X5_100 or DICT_4X4_50")
+        elif cols == rows:
+            raise InputError(f"--squares {cols}x{rows}: a square chessboard is ambiguous "
+                             f"(rotated by 90 deg it looks the same); use unequal cols and rows")
+
+    def cv_board(self):  # -> cv2.aruco.CharucoBoard
+        """The cv2.aruco.CharucoBoard (ChArUco only)."""
+        import cv2
+
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard(tuple(int(v) for v in self.squares),
+                                      float(self.square_size), float(self.marker_size), d)
+
+    def inner_corners(self) -> Array:
+        """(N, 3) inner chessboard corners in the board frame, m, row-major from top-left."""
+        cols, rows = self.squares
+        j, i = np.mgrid[1:rows, 1:cols]
+        return np.stack([i.ravel() * self.square_size, j.ravel() * self.square_size,
+                         np.zeros(i.size)], -1)
+
+
+def parse_squares(text: str) -> tuple[int, int]:
+    """``"7x5"`` -> (7, 5); InputError otherwise."""
+    from handcli.errors import InputError
+
+    parts = text.lower().replace("*", "x").split("x")
+    try:
+        cols, rows = (int(p) for p in parts)
+    except ValueError:
+        raise InputError(f"--squares {text}: expected COLSxROWS such as 7x5") from None
+    return cols, rows
+
+
+class BoardDetector:
+    """Finds a board's corners in a frame -> (object points (n, 3), image points (n, 2))."""
+
+    def __init__(self, spec: BoardSpec) -> None:
+        import cv2
+
+        self.spec = spec
+        if spec.kind == "charuco":
+            self.board = spec.cv_board()
+            self._charuco = cv2.aruco.CharucoDetector(self.board)
+
+    def detect(self, gray: NDArray[np.uint8], min_corners: int = 8
+               ) -> tuple[Array, Array] | None:
+        """Corners of the board seen in ``gray`` (H, W) uint8, or None when fewer than
+        ``min_corners`` are found. Image points in OpenCV's pixel convention."""
+        import cv2
+
+        if self.spec.kind == "charuco":
+            corners, ids, _, _ = self._charuco.detectBoard(gray)
+            if ids is None or len(ids) < min_corners:
+                return None
+            obj = self.board.getChessboardCorners()[ids.ravel()]
+            img = corners.reshape(-1, 2)
+            # collinear corners (one row) cannot constrain a view
+            centred = obj[:, :2] - obj[:, :2].mean(0)
+            if np.linalg.svd(centred, compute_uv=False)[-1] < 1e-9:
+                return None
+            return obj.astype(np.float64), img.astype(np.float64)
+        cols, rows = self.spec.squares
+        pattern = (cols - 1, rows - 1)
+        ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_ACCURACY)
+        if not ok:
+            ok, corners = cv2.findChessboardCorners(gray, pattern)
+            if not ok:
+                return None
+            corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1),
+                                       (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4))
+        return self.spec.inner_corners(), corners.reshape(-1, 2).astype(np.float64)
+
+
+def calibrate_intrinsics(views: list[tuple[Array, Array]], width: int, height: int,
+                         min_views: int = 5, source: str = "images") -> Intrinsics:
+    """cv2.calibrateCamera over board views [(object (n, 3) m, image (n, 2) px)].
+
+    Distortion model k1 k2 p1 p2 k3. Returns Intrinsics with rms_px. Raises
+    InputError (one line) with too few views or when the solve fails.
+    """
+    import cv2
+
+    from handcli.errors import InputError
+
+    if len(views) < min_views:
+        raise InputError(f"{source}: {len(views)} usable board view(s), expected at "
+                               f"least {min_views} (show the whole board, tilted, in "
+                               f"different parts of the image)")
+    obj = [np.asarray(o, np.float32).reshape(-1, 1, 3) for o, _ in views]
+    img = [np.asarray(i, np.float32).reshape(-1, 1, 2) for _, i in views]
+    try:
+        rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, (int(width), int(height)), None, None)
+    except cv2.error as exc:
+        raise InputError(f"{source}: calibration failed ({str(exc).strip().splitlines()[-1]}"
+                               f"); use more varied views") from None
+    K = np.asarray(K, float)
+    if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0 and np.isfinite(rms)):
+        raise InputError(f"{source}: calibration gave no valid camera matrix; use more "
+                               f"varied (tilted) views")
+    return Intrinsics(K=K, dist=np.asarray(dist, float).ravel(), width=width, height=height,
+                      rms_px=float(rms))
