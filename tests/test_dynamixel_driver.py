@@ -61,6 +61,12 @@ def hand(bus):
         yield h
 
 
+def sync(hand):
+    """A round trip after a broadcast (sync write has no reply): once the pings are
+    answered, the emulator has executed everything sent before them."""
+    hand.ping_all()
+
+
 def wait_until(pred, timeout=2.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -130,6 +136,7 @@ def test_command_applies_zero_and_direction(hand, bus):
     hand.torque(True)
     u = np.array([0.1, 0.5, 0.7, 1.2])
     res = hand.command(u)
+    sync(hand)
     for (n, i, d), uk, t in zip(MOTORS, u, res.ticks, strict=True):
         expected = round((ZEROS[n] + d * uk) / RAD_PER_TICK)
         assert bus.servo(i).goal_ticks == expected == t
@@ -142,6 +149,7 @@ def test_command_applies_zero_and_direction(hand, bus):
     assert raw[2] == pytest.approx(ZEROS["left"] - 0.7, abs=1.5 * RAD_PER_TICK)
     # a partial command moves only that motor
     hand.command({"thumb": 0.2})
+    sync(hand)
     assert bus.servo(4).goal_ticks == round((ZEROS["thumb"] + 0.2) / RAD_PER_TICK)
     assert bus.servo(2).goal_ticks == res.ticks[1]
 
@@ -172,7 +180,8 @@ def test_refuses_out_of_range_without_sending(hand, bus):
     with pytest.raises(SafetyError) as exc:
         hand.command({"right": 2.5})
     assert "outside its calibrated safe range [0.0000, 2.0000] rad (cal.yaml)" in str(exc.value)
-    assert bus.packets_received == n_packets
+    sync(hand)
+    assert bus.packets_received == n_packets + 4  # the 4 pings of sync() only
     assert {i: bus.servo(i).goal_ticks for _n, i, _d in MOTORS} == before
     assert SafetyError.exit_code == 2 and issubclass(SafetyError, InputError)
     with pytest.raises(InputError, match="unknown motor 'pinky'"):
@@ -184,6 +193,7 @@ def test_refuses_out_of_range_without_sending(hand, bus):
 def test_clamp_when_asked(hand, bus):
     hand.torque(True)
     res = hand.command({"right": 2.5, "left": -0.2, "thumb": 1.0}, clamp=True)
+    sync(hand)
     assert res.clamped == {"right": (2.5, 2.0), "left": (-0.2, 0.0)}
     assert bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"] <= 2.0 + 1e-12
     assert -(bus.servo(3).goal_ticks * RAD_PER_TICK - ZEROS["left"]) >= -1e-12
@@ -260,9 +270,11 @@ def _engaged(hand, bus, u=(0.0, 0.4, 0.4, 0.4)):
 
 
 def _holding(bus, ids):
+    """Torque on and at the goal (after settling: a moving motor stops where it was read)."""
     for i in ids:
         s = bus.servo(i)
-        assert s.torque_on and abs(s.goal_ticks - s.present_ticks) <= 1, i
+        assert s.torque_on, i
+        assert wait_until(lambda s=s: abs(s.goal_ticks - s.present_ticks) <= 1), i
 
 
 def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
@@ -340,6 +352,10 @@ def test_stop_hold_and_release(hand, bus):
     assert report == dict.fromkeys(ZEROS, "holding")
     _holding(bus, [1, 2, 3, 4])
     assert bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"] < 1.5  # stopped short
+    # Ctrl-C in the middle of an SDK transaction leaves the port flagged in use
+    hand._ph.readTx(hand._port, 2, 132, 4)  # a request whose reply is never read
+    hand._port.is_using = True
+    assert hand.stop() == dict.fromkeys(ZEROS, "holding")
     assert hand.stop("release") == dict.fromkeys(ZEROS, "released")
     assert not any(bus.servo(i).torque_on for i in (1, 2, 3, 4))
     with pytest.raises(InputError):

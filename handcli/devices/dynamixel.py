@@ -423,6 +423,11 @@ class DynamixelHand:
         saved = self.retries
         self._in_safe_stop = True
         self.retries = 1
+        # a KeyboardInterrupt in the middle of an SDK transaction leaves the port marked
+        # in use (every later packet would fail with COMM_PORT_BUSY) and stale bytes
+        self._port.is_using = False
+        with contextlib.suppress(Exception):
+            self._port.clearPort()
         try:
             for k, name in enumerate(self.motor_names):
                 try:

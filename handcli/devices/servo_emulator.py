@@ -36,6 +36,7 @@ Behaviour copied from the XM430 e-manual (and where we simplify):
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import os
@@ -452,7 +453,8 @@ class ServoEmulator:
         self.clock = clock
         self._last_tick = clock()
         self.packets_received = 0
-        self.instructions: list[tuple[int, int]] = []  # (id, instruction) of every packet
+        # (id, instruction) of the latest packets, for tests
+        self.instructions: collections.deque[tuple[int, int]] = collections.deque(maxlen=10000)
         self._stalled: dict[int, bool] = dict.fromkeys(ids, False)
         self._refresh_present()
         for s in self.servos.values():
