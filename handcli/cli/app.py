@@ -47,6 +47,9 @@ app.command(name="tags")(_tags_cmd)
 from handcli.cli import calibrate as _calibrate_cli  # noqa: E402
 
 app.add_typer(_calibrate_cli.app, name="calibrate")
+from handcli.cli import hands as _hands_cli  # noqa: E402
+
+app.add_typer(_hands_cli.app, name="hands")
 
 
 def main() -> None:
