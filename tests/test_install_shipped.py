@@ -1,0 +1,78 @@
+"""The shipped hand descriptions are found after a normal (non-editable) install.
+
+Builds the wheel with the installed hatchling (no build isolation, so no network),
+checks its listing, installs it into a private --target folder and runs it from a
+folder outside the repository, so that nothing can fall back to the repo's hands/.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if importlib.util.find_spec("hatchling") is None:
+        pytest.skip("hatchling is not installed (pip install -e '.[dev]'); cannot build offline")
+    out = tmp_path_factory.mktemp("wheel")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "--no-build-isolation",
+         "--no-index", "-q", "-w", str(out)],
+        capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        pytest.skip(f"could not build the wheel offline: {proc.stderr.strip()[-300:]}")
+    wheels = list(out.glob("handcli-*.whl"))
+    assert len(wheels) == 1, wheels
+    return wheels[0]
+
+
+def test_wheel_contains_shipped_hands(wheel: Path) -> None:
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert "handcli/hands/model_o.yaml" in names
+    assert "handcli/hands/t42.yaml" in names
+    # the files in the wheel are the repository's files, byte for byte
+    with zipfile.ZipFile(wheel) as z:
+        for stem in ("model_o", "t42"):
+            assert z.read(f"handcli/hands/{stem}.yaml") == (REPO / "hands" / f"{stem}.yaml"
+                                                             ).read_bytes()
+    assert any(n.endswith("entry_points.txt") for n in names)
+
+
+def test_installed_wheel_finds_shipped_hands(wheel: Path, tmp_path: Path) -> None:
+    site = tmp_path / "site"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
+         str(site), str(wheel)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    script = (
+        "import json, handcli\n"
+        "from handcli.model.hand import shipped_hands, shipped_hands_dir, load_hand\n"
+        "print(json.dumps({'pkg': handcli.__file__, 'dir': str(shipped_hands_dir()),\n"
+        "  'names': shipped_hands(), 'fingers': [load_hand(n).n_fingers\n"
+        "  for n in shipped_hands()]}))\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=elsewhere, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert Path(info["pkg"]).resolve().is_relative_to(site.resolve())
+    assert Path(info["dir"]).resolve() == (site / "handcli" / "hands").resolve()
+    assert info["names"] == ["model_o", "t42"]
+    assert info["fingers"] == [3, 2]
+    # and the CLI of the installed copy names hands by their shipped names
+    proc = subprocess.run([sys.executable, "-m", "handcli.cli.app", "hands", "check", "t42"],
+                          cwd=elsewhere, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "ok: t42 (hand t42, 2 fingers)"
