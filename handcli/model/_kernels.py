@@ -90,14 +90,18 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
         contact_st: (3, 2) contact in the distal frame, m.
         limits: (2, 2) [[p_lo, p_hi], [d_lo, d_hi]] joint limits, rad.
     Returns:
-        c_new (M, 6) and failed (M,): failed rows (singular, not converged, beyond the
-        limits, jumped more than max_joint_step, or non-finite input) hold c_prev
+        c_new (M, 6), failed (M,), and curvature (M,): how far the solution lies from
+        the first Newton step's tangent prediction (rad), a measure of how nonlinear
+        the step was (the caller re-solves large ones by continuation). Failed rows
+        (singular, not converged, beyond the limits, jumped more than max_joint_step,
+        or non-finite input) hold c_prev
         (zeros where c_prev itself was not finite).
     """
     M = c_prev.shape[0]
     rho = r_p / r_d
     out = np.empty((M, 6))
     failed = np.ones(M, dtype=np.bool_)
+    curv = np.zeros(M)
     st = contact_st
     for m in prange(M):
         finite = True
@@ -111,6 +115,7 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
             for j in range(6):
                 v = c_prev[m, j]
                 out[m, j] = v if math.isfinite(v) else 0.0
+            curv[m] = np.inf
             continue
         x0, x1, x2 = c_prev[m, 0], c_prev[m, 2], c_prev[m, 4]
         f0, f1, f2 = x0 + c_prev[m, 1], x1 + c_prev[m, 3], x2 + c_prev[m, 5]   # phi
@@ -133,6 +138,8 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
         f2 += d
         cf2, sf2 = _step_cs(cf2, sf2, d)
         converged = False
+        first = True
+        lx0, lx1, lx2 = x0, x1, x2   # the first-order (tangent) prediction
         for _ in range(max_iter):
             p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
             p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
@@ -151,6 +158,9 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
             dx2 = (-a0 * r1 * a2 - b0 * a1 * r2 + r0 * a1 * a2) * inv
             if not (math.isfinite(dx0) and math.isfinite(dx1) and math.isfinite(dx2)):
                 break
+            if first:
+                lx0, lx1, lx2 = x0 + dx0, x1 + dx1, x2 + dx2
+                first = False
             big = max(abs(dx0), abs(dx1), abs(dx2))
             if big > max_newton_step:  # trust region: keeps Newton from leaving the branch
                 dx0 *= max_newton_step / big
@@ -175,6 +185,7 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
         out[m, 0], out[m, 1] = x0, f0 - x0
         out[m, 2], out[m, 3] = x1, f1 - x1
         out[m, 4], out[m, 5] = x2, f2 - x2
+        curv[m] = max(abs(x0 - lx0), abs(x1 - lx1), abs(x2 - lx2))
         good = converged
         for j in range(6):
             lo = limits[j % 2, 0] - limit_slack
@@ -186,4 +197,4 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
             for j in range(6):
                 out[m, j] = c_prev[m, j]
         failed[m] = not good
-    return out, failed
+    return out, failed, curv

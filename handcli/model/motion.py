@@ -67,11 +67,12 @@ class GammaOptions:
     limit_slack: joint limits may be exceeded by this much (rad) before flagging.
     max_newton_step: largest change of any joint in one Newton iteration, rad (a trust
         region that keeps the iteration on the branch it started on).
-    continuation_jump, substeps: a particle whose step failed or moved a joint by more
-        than continuation_jump (rad) is solved again by continuation, the move split
-        into ``substeps`` equal parts, so that it follows the branch of solutions the
-        hand follows as the motor turns (near singular grasps, a single Newton solve
-        can land on another root of eq. 6).
+    continuation_curvature, substeps: a particle whose step failed, or whose solution
+        lies more than continuation_curvature (rad) from the first Newton step's
+        tangent prediction, is solved again by continuation, the move split into
+        ``substeps`` equal parts, so that it follows the branch of solutions the hand
+        follows as the motor turns (near singular grasps, a single Newton solve can
+        land on another root of eq. 6).
     """
 
     max_iter: int = 20
@@ -81,7 +82,7 @@ class GammaOptions:
     min_pivot: float = 1e-9
     limit_slack: float = 1e-9
     max_newton_step: float = 0.15
-    continuation_jump: float = 0.1
+    continuation_curvature: float = 0.1
     substeps: int = 8
 
 
@@ -185,7 +186,7 @@ def _pair_geometry(k: dict[str, Array], quf: Array, qnf: Array, qug: Array, qng:
 
 
 def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
-                         ) -> tuple[Array, Array, Array]:
+                         ) -> tuple[Array, Array, Array, Array]:
     """Gamma for three fingers: Newton on the square system h(x) = 0, in (F, M) arrays.
 
     Everything is written in the fingers' planar coordinates and the pair constants
@@ -196,8 +197,8 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
     Args:
         c_prev: (M, 6) configurations, rad.  du: (M, 3) motor increments, rad.
     Returns:
-        x (M, 3) proximal angles, phi (M, 3) = th_p + th_d, and ok (M,) converged and
-        not singular.
+        x (M, 3) proximal angles, phi (M, 3) = th_p + th_d, ok (M,) converged and not
+        singular, and curvature (M,) (distance from the first step's tangent prediction).
     """
     rho = hand.r_p / hand.r_d
     L = hand.link_proximal
@@ -225,6 +226,7 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
     cf, sf = _sincos_step(cf, sf, dphi)
     M = x.shape[1]
     ok = np.zeros(M, dtype=bool)
+    tangent = None
     for _ in range(options.max_iter):
         qu, qn, ud, nd = planar(cx, sx, cf, sf)
         dqu = -L * sx - (1.0 - rho) * nd             # d/dx along the tendon constraint
@@ -245,6 +247,8 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
                        (a0 * r1 * b2 - a0 * b1 * r2 - r0 * a1 * b2) * inv,
                        (-a0 * r1 * a2 - b0 * a1 * r2 + r0 * a1 * a2) * inv])
         dx = np.where(singular | ~np.isfinite(dx), 0.0, dx)
+        if tangent is None:
+            tangent = x + dx
         big = np.max(np.abs(dx), axis=0)
         dx = dx * np.minimum(1.0, options.max_newton_step / np.maximum(big, 1e-300))
         x = x + dx
@@ -256,7 +260,8 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
             (np.max(np.abs(dx), axis=0) < options.tol_x) & ~singular
         if np.all(ok | singular):
             break
-    return x.T, phi.T, ok
+    curv = np.max(np.abs(x - tangent), axis=0) if tangent is not None else np.zeros(M)
+    return x.T, phi.T, ok, curv
 
 
 def gamma(hand: HandModel, c_prev: Array, du: Array,
@@ -279,10 +284,10 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
-    c_new, failed = _gamma_once(hand, c_prev, du, options, compiled)
+    c_new, failed, curv = _gamma_once(hand, c_prev, du, options, compiled)
     if options.substeps <= 1:
         return c_new, failed
-    hard = failed | (np.max(np.abs(c_new - c_prev), axis=1) > options.continuation_jump)
+    hard = failed | (curv > options.continuation_curvature)
     hard &= np.all(np.isfinite(c_prev), axis=1) & np.all(np.isfinite(du), axis=1)
     if not hard.any():
         return c_new, failed
@@ -291,7 +296,7 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     part = du[idx] / options.substeps
     bad = np.zeros(len(idx), dtype=bool)
     for _ in range(options.substeps):
-        c, f = _gamma_once(hand, c, part, options, compiled)
+        c, f, _ = _gamma_once(hand, c, part, options, compiled)
         bad |= f
     bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
     c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
@@ -300,8 +305,12 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
 
 
 def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
-                compiled: bool) -> tuple[Array, NDArray[np.bool_]]:
-    """One solve of Gamma without continuation; see :func:`gamma`."""
+                compiled: bool) -> tuple[Array, NDArray[np.bool_], Array]:
+    """One solve of Gamma without continuation; see :func:`gamma`.
+
+    Returns (c_new, failed, curvature): curvature (M,) is the distance of the solution
+    from the first Newton step's tangent prediction, rad.
+    """
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
     F = hand.n_fingers
@@ -317,11 +326,11 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     if F == 3:
         c_safe = np.where(bad[:, None], 0.3, c_prev)
         du_safe = np.where(bad[:, None], 0.0, du)
-        x, phi, ok = _gamma_three_fingers(hand, c_safe, du_safe, options)
+        x, phi, ok, curv = _gamma_three_fingers(hand, c_safe, du_safe, options)
         c_new = np.empty_like(c_prev)
         c_new[:, 0::2] = x
         c_new[:, 1::2] = phi - x
-        return _flag_failures(hand, c_prev, c_new, ok & ~bad, options)
+        return (*_flag_failures(hand, c_prev, c_new, ok & ~bad, options), curv)
     xp = c_prev[:, 0::2]
     dp_prev = c_prev[:, 1::2]
     # eq. 18 solved for the distal angle: th_d = base_d - rho * x
@@ -340,6 +349,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     converged = np.zeros(M, dtype=bool)
     singular = np.zeros(M, dtype=bool)
     kdiag = hand.k_p + rho**2 * hand.k_d                                # d2E/dx2 per finger
+    tangent = None
 
     for it in range(options.max_iter):
         th_d = base_d - rho * x
@@ -395,6 +405,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             dx = sol[:, :F]
             lam = lam + sol[:, F:]
         dx = np.where(singular[:, None] | ~np.isfinite(dx), 0.0, dx)
+        if tangent is None:
+            tangent = x + dx
         big = np.max(np.abs(dx), axis=1, keepdims=True)
         dx = dx * np.minimum(1.0, options.max_newton_step / np.maximum(big, 1e-300))
         x = x + dx
@@ -411,7 +423,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     (cen,) = _centres_and_derivs(hand, x, th_d, rho, 0)
     h_final = np.linalg.norm(cen[:, fi] - cen[:, gi], axis=-1) - D
     ok = converged & ~singular & ~bad & (np.max(np.abs(h_final), axis=1) <= 1e-9)
-    return _flag_failures(hand, c_prev, c_new, ok, options)
+    curv = np.max(np.abs(x - tangent), axis=1) if tangent is not None else np.zeros(M)
+    return (*_flag_failures(hand, c_prev, c_new, ok, options), curv)
 
 
 def _flag_failures(hand: HandModel, c_prev: Array, c_new: Array, ok: NDArray[np.bool_],

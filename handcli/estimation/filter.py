@@ -1,0 +1,358 @@
+"""The hand configuration estimator: Algorithm 2, as a step function.
+
+One call of :meth:`ParticleFilter.step` is one iteration of Algorithm 2:
+
+1. propagate every particle with Gamma (eq. 7) for the motor move du;
+2. predict the POM from the perceived previous pose (eq. 9, Algorithm 2 step 6);
+3. weight by eq. 11 in log space, with separate position and orientation sigmas;
+4. resample (systematic by default) and add motion noise (eq. 10).
+
+Differs from the paper, each for a measured reason (see docs/estimator.md):
+
+- Particles whose Gamma step failed (singular, beyond the joint limits, grasp
+  breaking) get zero weight. If every particle failed or every weight is zero, the
+  filter recovers by re-inflating around the survivors and reports it.
+- A frame with no observation is a predict-only step; the next observation is
+  predicted from the last perceived pose (the "anchor") through all the moves since.
+- Tempering: when one step's likelihood would leave fewer than ``ess_target`` of the
+  particles effective, the step is taken in several stages with likelihood
+  exponents summing to 1, resampling with a regularisation kernel between stages
+  (annealed importance sampling). A sharp likelihood (many frames, small noise)
+  otherwise starves a sample-based filter (DESIGN.md section 8).
+- Regularised resampling (Liu and West shrinkage kernel) in place of the plain
+  copies of Algorithm 2 steps 10-12, so resampled particles stay distinct.
+- A gate rejects an observation that no particle explains (a wrong tag detection).
+
+The filter is a plain object whose state (particles, log-weights, anchor grasp
+frames) is all in arrays, so a logger or a test can record every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.errors import InputError
+from handcli.estimation import resampling
+from handcli.estimation.likelihood import Observation, effective_sigmas, log_likelihood
+from handcli.estimation.priors import PriorBox, box_prior, tendon_prior
+from handcli.model.grasp_frame import grasp_frame
+from handcli.model.hand import HandModel
+from handcli.model.kinematics import contacts
+from handcli.model.motion import gamma
+from handcli.model.pom import propagate_pom
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """Estimator settings; defaults are the ones every published number uses.
+
+    n_particles: M (the paper: 10,000 on the Model O, 1,000 on the T42).
+    prior: "tendon" (needs absolute motor positions) or "box" (the paper's).
+    sigma_p, sigma_r: per-frame tag noise, m and rad (eq. 11's sigma_p, split).
+    motion_noise: std of Sigma_motion (eq. 10) per joint, rad, added after each step
+        (default 0: the regularisation kernel at resampling keeps the particles
+        distinct instead; measured better, see docs/estimator.md).
+    resampling: "systematic", "stratified", "multinomial" or "residual".
+    ess_target: fraction of M kept effective per tempering stage.
+    max_stages: at most this many tempering stages per step.
+    shrinkage: Liu-West kernel parameter a in (0, 1]; 1 = plain copies.
+    converge_std: converged when the largest per-joint std is below this, rad (Sec. 6.1).
+    gate_chi2: reject an observation when even the best particle's squared normalised
+        residual exceeds this (6 dof; 60 is far beyond any honest residual).
+    tendon_slack: the tendon prior's band, rad.
+    box: the prior box.
+    """
+
+    n_particles: int = 10_000
+    prior: str = "tendon"
+    sigma_p: float = 0.0005
+    sigma_r: float = 0.01
+    motion_noise: float = 0.0
+    resampling: str = "systematic"
+    ess_target: float = 0.5
+    max_stages: int = 12
+    shrinkage: float = 0.98
+    converge_std: float = 0.01
+    gate_chi2: float = 60.0
+    tendon_slack: float = 0.05
+    box: PriorBox = field(default_factory=PriorBox)
+
+    def validate(self) -> None:
+        if not isinstance(self.n_particles, int) or self.n_particles < 2:
+            raise InputError(f"--particles: expected an integer >= 2, found "
+                             f"{self.n_particles}")
+        if self.prior not in ("tendon", "box"):
+            raise InputError(f"--prior: expected 'tendon' or 'box', found {self.prior!r}")
+        if self.resampling not in resampling.SCHEMES:
+            raise InputError(f"--resampling: expected one of "
+                             f"{', '.join(resampling.SCHEMES)}, found {self.resampling!r}")
+        for name in ("sigma_p", "sigma_r"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise InputError(f"{name}: expected a positive number, found {v}")
+        if not 0 < self.shrinkage <= 1:
+            raise InputError(f"shrinkage: expected a number in (0, 1], found {self.shrinkage}")
+
+
+@dataclass
+class StepReport:
+    """What one iteration did (for the per-iteration table and the JSON)."""
+
+    iteration: int
+    ess: float
+    max_std: float
+    stages: int
+    failed: int
+    observed: bool
+    rejected: bool = False
+    recovered: str = ""
+
+
+class ParticleFilter:
+    """Particles over the hand configuration, updated by :meth:`step`.
+
+    Attributes:
+        particles: (M, 2F) joint angles, rad.
+        log_w: (M,) unnormalised log-weights.
+        anchor_G: (M, 4, 4) each particle's grasp frame at the last observed step.
+        anchor: the last perceived POM pose (Observation) or None before the first.
+    """
+
+    def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
+                 motor_u: Array | None = None, particles: Array | None = None) -> None:
+        """Draw C_0 from the prior (or take ``particles`` (M, 2F) as given).
+
+        Args:
+            motor_u: (F,) absolute finger-motor positions from the calibrated zero,
+                rad; needed by the tendon prior.
+        """
+        settings.validate()
+        self.hand = hand
+        self.settings = settings
+        self.rng = rng
+        if particles is not None:
+            c = np.array(particles, dtype=float)
+        elif settings.prior == "tendon":
+            if motor_u is None:
+                raise InputError("the tendon prior needs absolute motor positions "
+                                 "(a calibrated log); use --prior box")
+            c = tendon_prior(hand, settings.n_particles, rng, motor_u,
+                             settings.tendon_slack, settings.box)
+        else:
+            c = box_prior(hand, settings.n_particles, rng, settings.box)
+        self.particles = c
+        self.log_w = np.zeros(len(c))
+        self.anchor_G = grasp_frame(contacts(hand, c))
+        self.anchor: Observation | None = None
+        self._anchor_current = True
+        self.iteration = 0
+
+    # ------------------------------------------------------------------ state
+    @property
+    def weights(self) -> Array:
+        w, _ = resampling.normalise_log_weights(self.log_w)
+        return w
+
+    def mean(self) -> Array:
+        """Weighted mean configuration (2F,), rad."""
+        return self.weights @ self.particles
+
+    def std(self) -> Array:
+        """Weighted per-joint standard deviation (2F,), rad."""
+        w = self.weights
+        mu = w @ self.particles
+        return np.sqrt(np.maximum(w @ (self.particles - mu) ** 2, 0.0))
+
+    def ess(self) -> float:
+        return resampling.ess(self.weights)
+
+    @property
+    def converged(self) -> bool:
+        return bool(np.max(self.std()) < self.settings.converge_std)
+
+    def observe_initial(self, obs: Observation) -> None:
+        """The perceived POM before the first move (phi_bar_0)."""
+        self.anchor = obs
+        self.anchor_G = grasp_frame(contacts(self.hand, self.particles))
+        self._anchor_current = True
+
+    # ------------------------------------------------------------------ the step
+    def step(self, du: Array, obs: Observation | None) -> StepReport:
+        """One iteration of Algorithm 2 for finger-motor move du (F,) and observation
+        obs (None: predict only)."""
+        s = self.settings
+        self.iteration += 1
+        prev = self.particles
+        new, failed = gamma(self.hand, prev, du)                       # eq. 7
+        G_new = grasp_frame(contacts(self.hand, new))
+        report = StepReport(self.iteration, 0.0, 0.0, 0, int(failed.sum()), obs is not None)
+        log_w = np.where(failed, -np.inf, self.log_w)
+        if failed.all():
+            report.recovered = "every particle's motion step failed; re-inflated the set"
+            self._reinflate(prev)
+            report.ess, report.max_std = self.ess(), float(np.max(self.std()))
+            return report
+
+        if obs is not None and self.anchor is not None:
+            sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
+            pred = propagate_pom(self.anchor_G, G_new, self.anchor.pose)    # eq. 9
+            ll = log_likelihood(pred, obs.pose, sp, sr)                     # eq. 11
+            ll = np.where(failed, -np.inf, ll)
+            if -2.0 * np.max(ll) > s.gate_chi2:
+                report.rejected = True       # no particle explains it: a wrong detection
+                ll = None
+        else:
+            ll = None
+
+        if ll is None:
+            self.particles, self.log_w = new, log_w
+            if obs is not None and self.anchor is None:
+                self.anchor, self.anchor_G = obs, G_new
+                self._anchor_current = True
+            else:
+                self._anchor_current = False
+            self._finish(report)
+            return report
+
+        # tempered update: stages with exponents summing to 1 (annealed IS)
+        self._anchor_prev_step = self._anchor_current
+        beta_left = 1.0
+        parts = (prev, new, G_new, ll)
+        while beta_left > 1e-12:
+            report.stages += 1
+            beta = self._next_beta(log_w, parts[3], beta_left,
+                                   last=report.stages >= s.max_stages)
+            log_w = log_w + beta * parts[3]
+            beta_left -= beta
+            if not np.isfinite(np.max(log_w)):
+                report.recovered = "every weight was zero; re-sampled around the survivors"
+                self._reinflate(parts[1])
+                log_w = self.log_w
+                parts = (self.particles, self.particles, grasp_frame(contacts(
+                    self.hand, self.particles)), np.zeros(len(self.particles)))
+                break
+            if beta_left > 1e-12:
+                parts, log_w = self._rejuvenate(parts, log_w, du, obs)
+        self.particles, self.log_w = parts[1], log_w
+        self.anchor, self.anchor_G = obs, parts[2]
+        self._anchor_current = True
+        self._finish(report)
+        return report
+
+    def _finish(self, report: StepReport) -> None:
+        self._resample_if_needed()
+        self._jitter_motion()
+        report.ess, report.max_std = self.ess(), float(np.max(self.std()))
+
+    # ------------------------------------------------------------------ helpers
+    def _next_beta(self, log_w: Array, ll: Array, beta_left: float, last: bool) -> float:
+        """Largest exponent <= beta_left keeping ESS >= ess_target * M (bisection)."""
+        target = self.settings.ess_target * len(log_w)
+
+        def ess_at(b: float) -> float:
+            w, _ = resampling.normalise_log_weights(log_w + b * ll)
+            return resampling.ess(w)
+
+        if last or ess_at(beta_left) >= target:
+            return beta_left
+        lo, hi = 0.0, beta_left
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if ess_at(mid) >= target:
+                lo = mid
+            else:
+                hi = mid
+        return max(lo, beta_left * 1e-3)
+
+    def _rejuvenate(self, parts: tuple, log_w: Array, du: Array, obs: Observation
+                    ) -> tuple[tuple, Array]:
+        """Resample the pre-move particles by their tempered weights, move them with the
+        shrinkage kernel, and redo the step's Gamma and likelihood for the moved ones."""
+        s = self.settings
+        prev, _, _, _ = parts
+        w, _ = resampling.normalise_log_weights(log_w)
+        idx = resampling.SCHEMES[s.resampling](w, self.rng, len(w))
+        moved = self._shrink(prev, w, idx)
+        # the moved particles' anchor frames: exact when the anchor is the previous step
+        # (then it is the grasp frame of the pre-move particle itself); otherwise the
+        # ancestor's, carried by the kernel move's change of grasp frame
+        G_moved = grasp_frame(contacts(self.hand, moved))
+        if self._anchor_prev_step:
+            anchor_G = G_moved
+        else:
+            anchor_G = G_moved @ np.linalg.inv(grasp_frame(contacts(self.hand, prev[idx]))) \
+                @ self.anchor_G[idx]
+        self.anchor_G = anchor_G
+        new, failed = gamma(self.hand, moved, du)
+        G_new = grasp_frame(contacts(self.hand, new))
+        sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
+        ll = log_likelihood(propagate_pom(anchor_G, G_new, self.anchor.pose), obs.pose, sp, sr)
+        ll = np.where(failed, -np.inf, ll)
+        return (moved, new, G_new, ll), np.where(failed, -np.inf, 0.0)
+
+    def _shrink(self, c: Array, w: Array, idx: NDArray[np.int64]) -> Array:
+        """Liu-West kernel: a c_i + (1 - a) mean + N(0, (1 - a^2) Cov), keeps mean and cov."""
+        a = self.settings.shrinkage
+        mu = w @ c
+        d = c - mu
+        cov = (w[:, None] * d).T @ d
+        cov += np.eye(c.shape[1]) * 1e-12
+        L = np.linalg.cholesky(cov)
+        noise = self.rng.standard_normal((len(idx), c.shape[1])) @ L.T
+        return a * c[idx] + (1 - a) * mu + np.sqrt(1 - a * a) * noise
+
+    def _resample_if_needed(self) -> None:
+        """Algorithm 2 steps 9-13 when the ESS is low, with the regularisation kernel."""
+        w = self.weights
+        if resampling.ess(w) < self.settings.ess_target * len(w):
+            idx = resampling.SCHEMES[self.settings.resampling](w, self.rng, len(w))
+            moved = self._shrink(self.particles, w, idx)
+            self._set_particles(moved, idx)
+            self.log_w = np.zeros(len(idx))
+
+    def _set_particles(self, moved: Array, idx: NDArray[np.int64] | None) -> None:
+        """Replace the particles by moved ones (descended from ``idx``), keeping each
+        particle's anchor grasp frame consistent with its configuration."""
+        G_moved = grasp_frame(contacts(self.hand, moved))
+        if self._anchor_current:
+            self.anchor_G = G_moved
+        else:  # anchor several moves back: carry the kernel move's change of frame
+            old = self.particles if idx is None else self.particles[idx]
+            A = self.anchor_G if idx is None else self.anchor_G[idx]
+            self.anchor_G = G_moved @ np.linalg.inv(grasp_frame(contacts(self.hand, old))) @ A
+        self.particles = moved
+
+    def _jitter_motion(self) -> None:
+        """Eq. 10: c_t ~ N(Gamma(c_{t-1}, u_t), Sigma_motion), Sigma = motion_noise^2 I."""
+        if self.settings.motion_noise > 0:
+            self._set_particles(self.particles + self.rng.normal(
+                0.0, self.settings.motion_noise, self.particles.shape), None)
+
+    def _reinflate(self, around: Array) -> None:
+        """Recovery: uniform weights and a wide kernel around the given particles."""
+        n = len(around)
+        self.particles = around + self.rng.normal(0.0, 0.02, around.shape)
+        self.log_w = np.zeros(n)
+        self.anchor_G = grasp_frame(contacts(self.hand, self.particles))
+
+    # ------------------------------------------------------------------ tracking
+    def downsample(self, n: int = 100) -> ParticleFilter:
+        """A filter with n particles drawn by weight (Sec. 4: 100 for tracking)."""
+        w = self.weights
+        idx = resampling.systematic(w, self.rng, n)
+        out = ParticleFilter.__new__(ParticleFilter)
+        out.hand = self.hand
+        out.settings = FilterSettings(**{**self.settings.__dict__, "n_particles": n})
+        out.rng = self.rng
+        out.particles = self.particles[idx].copy()
+        out.log_w = np.zeros(n)
+        out.anchor_G = self.anchor_G[idx].copy()
+        out.anchor = self.anchor
+        out._anchor_current = self._anchor_current
+        out.iteration = self.iteration
+        return out

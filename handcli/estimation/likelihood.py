@@ -1,0 +1,84 @@
+"""The observation model: eq. 9 prediction and the eq. 11 likelihood.
+
+Differs from the paper: eq. 11 uses one sigma for a pose difference; here position
+(m) and orientation (rad, geodesic angle) have their own sigmas, the likelihood is
+evaluated in log space, and a step may carry K frames (the hand at rest after a
+move), averaged on SE(3) with the effective sigmas sigma / sqrt(K).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.model.se3 import average_poses, pose_error
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One step's perception of the POM, in the hand frame.
+
+    pose: (4, 4) POM pose (the SE(3) mean of the frames used).
+    frames: number of frames averaged (K >= 1).
+    outliers: frames rejected as wrong detections before averaging.
+    """
+
+    pose: Array
+    frames: int = 1
+    outliers: int = 0
+
+
+def average_frames(poses: Array, sigma_p: float, sigma_r: float, gate: float = 5.0
+                   ) -> Observation | None:
+    """Robust SE(3) mean of K frames (K, 4, 4): frames farther than ``gate`` sigmas from
+    the median frame (a wrong detection, a tag pose that jumps) are dropped first.
+
+    Returns None for K = 0.
+    """
+    poses = np.asarray(poses, dtype=float)
+    if len(poses) == 0:
+        return None
+    if len(poses) > 2:
+        med = np.median(poses[:, :3, 3], axis=0)
+        ref = poses[np.argmin(np.linalg.norm(poses[:, :3, 3] - med, axis=1))]
+        dp, dr = pose_error(poses, ref[None])
+        keep = (dp < gate * sigma_p * np.sqrt(2)) & (dr < gate * sigma_r * np.sqrt(2) + 1e-12)
+        if keep.sum() >= max(2, len(poses) // 2):
+            rejected = int((~keep).sum())
+            poses = poses[keep]
+        else:
+            rejected = 0
+    else:
+        rejected = 0
+    pose = poses[0] if len(poses) == 1 else average_poses(poses)
+    return Observation(pose=pose, frames=len(poses), outliers=rejected)
+
+
+def effective_sigmas(sigma_p: float, sigma_r: float, frames: int, anchor_frames: int
+                     ) -> tuple[float, float]:
+    """Noise of the eq. 9 residual: the observation's and the anchor's (the perceived
+    previous pose the prediction starts from, Algorithm 2 step 6) both count.
+
+    sigma_eff^2 = sigma^2 (1 / K_t + 1 / K_anchor) for frame counts K.
+    """
+    f = np.sqrt(1.0 / max(frames, 1) + 1.0 / max(anchor_frames, 1))
+    return sigma_p * f, sigma_r * f
+
+
+def log_likelihood(pred: Array, obs_pose: Array, sigma_p: float, sigma_r: float) -> Array:
+    """Eq. 11 in log space with separate sigmas, up to a constant.
+
+    Args:
+        pred: (M, 4, 4) predicted POM poses (eq. 9), hand frame.
+        obs_pose: (4, 4) the perceived pose.
+        sigma_p, sigma_r: effective noise of the residual, m and rad
+            (see :func:`effective_sigmas`).
+    Returns:
+        (M,) log-likelihoods -0.5 (|dp|^2 / sigma_p^2 + angle^2 / sigma_r^2).
+    """
+    dp, dr = pose_error(pred, np.asarray(obs_pose)[None])
+    return -0.5 * (dp**2 / sigma_p**2 + dr**2 / sigma_r**2)
