@@ -1,0 +1,175 @@
+"""``handcli twiddle``: grasp an object, make small random motor moves, record everything.
+
+``handcli twiddle --sim --hand model_o --object C --steps 30 --amplitude 0.15 --seed 1
+-o run.mcap`` runs on the built-in simulator (:mod:`handcli.sim`); with no backend
+option at all it also runs on the simulator and says so on stderr. The hand and the
+tag-pose source are a :class:`~handcli.sim.twiddle.TwiddleBackend`; the live hardware
+backend (``--port`` + ``--camera``) is not built yet and is refused with exit 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from handcli.cli.common import cli_errors, err_console, print_json
+
+
+@cli_errors
+def twiddle(
+    output: Path = typer.Option(..., "-o", "--output", help="The .mcap log to write."),
+    sim: bool = typer.Option(False, "--sim", help="Run on the built-in simulator (the "
+                             "default when no --port/--camera is given)."),
+    hand_name: str = typer.Option("model_o", "--hand", help="Hand description: model_o, t42 "
+                                  "or a YAML path."),
+    object_name: str = typer.Option(None, "--object", help="Object preset: C, SC, TTP, TP, DC "
+                                    "(Model O), TC, MC, LC (T42). Default C / MC."),
+    steps: int = typer.Option(30, "--steps", help="Number of twiddle steps."),
+    amplitude: float = typer.Option(0.15, "--amplitude", help="Largest move per motor and "
+                                    "step, rad (uniform in [-a, a]); at most 0.5."),
+    window: float = typer.Option(None, "--window", help="Half-width of the safe motor window "
+                                 "around the grasp's start, rad. Default 2 x amplitude."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulated world and the moves."),
+    frame_rate: float = typer.Option(30.0, "--frame-rate", help="Camera frames per second."),
+    settle: float = typer.Option(0.3, "--settle", help="Seconds from a command to the settled "
+                                 "event (the hand moves during the first 0.2 s, or all of it "
+                                 "when shorter)."),
+    dwell: float = typer.Option(0.3, "--dwell", help="Seconds of frames after settled."),
+    tag_noise_pos: float = typer.Option(0.0005, "--tag-noise-pos", help="Tag position noise "
+                                        "per frame, m (isotropic sigma)."),
+    tag_noise_rot: float = typer.Option(0.01, "--tag-noise-rot", help="Tag rotation noise per "
+                                        "frame, rad (sigma of a random rotation vector)."),
+    motor_noise: float = typer.Option(0.002, "--motor-noise", help="Motor position noise, rad "
+                                      "(the motor reaches the command plus this)."),
+    dropout: float = typer.Option(0.0, "--dropout", help="Probability that a frame misses a "
+                                  "tag."),
+    no_mismatch: bool = typer.Option(False, "--no-mismatch", help="The true hand is exactly the "
+                                     "hand description (default: pulleys 2 %, springs 10 %, "
+                                     "contacts 0.5 mm off, drawn from the seed)."),
+    no_palm_tag: bool = typer.Option(False, "--no-palm-tag", help="Do not observe the palm "
+                                     "tag."),
+    calibration: Path = typer.Option(None, "--calibration", help="Hand calibration YAML: its "
+                                     "safe range bounds the moves; stored in the log."),
+    port: str = typer.Option(None, "--port", help="Live hardware: servo bus port."),
+    camera: str = typer.Option(None, "--camera", help="Live hardware: camera index or video."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Twiddle a grasped object with small random motor moves and record an MCAP log."""
+    from handcli.errors import InputError
+
+    live = port is not None or camera is not None
+    if live and sim:
+        raise InputError("--sim cannot be combined with --port/--camera (live hardware)")
+    if live:
+        if port is None or camera is None:
+            raise InputError("live twiddle needs --port and --camera (or use --sim)")
+        raise InputError("live twiddle (--port/--camera) is not available yet in this "
+                         "version; use --sim")
+    if steps <= 0:
+        raise InputError(f"--steps: expected a number of steps > 0, found {steps}")
+    if not (0.0 < amplitude <= 0.5):
+        raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
+    if window is not None and not window > 0:
+        raise InputError(f"--window: expected a half-width > 0 rad, found {window}")
+    if output.exists() and not overwrite:
+        raise InputError(f"-o {output}: file exists; pass --overwrite to replace it")
+    if output.is_dir():
+        raise InputError(f"-o {output}: is a directory, expected a file name")
+    if not sim:
+        print("handcli: no --port/--camera given: running on the simulator (--sim)",
+              file=sys.stderr, flush=True)
+    _run_sim(output, hand_name, object_name, steps, amplitude, window, seed, frame_rate,
+             settle, dwell, tag_noise_pos, tag_noise_rot, motor_noise, dropout, no_mismatch,
+             no_palm_tag, calibration, overwrite, json_out)
+
+
+def _run_sim(output: Path, hand_name: str, object_name: str | None, steps: int,
+             amplitude: float, window: float | None, seed: int, frame_rate: float,
+             settle: float, dwell: float, tag_noise_pos: float, tag_noise_rot: float,
+             motor_noise: float, dropout: float, no_mismatch: bool, no_palm_tag: bool,
+             calibration: Path | None, overwrite: bool, json_out: bool) -> None:
+    import numpy as np
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.errors import InputError
+    from handcli.logs.writer import LogWriter
+    from handcli.model.hand import load_hand
+    from handcli.sim.twiddle import record_twiddle
+    from handcli.sim.world import Mismatch, NoiseModel, SimWorld
+
+    hand = load_hand(hand_name)
+    noise = NoiseModel(tag_pos_sigma=tag_noise_pos, tag_rot_sigma=tag_noise_rot,
+                       motor_sigma=motor_noise, dropout=dropout, frame_rate=frame_rate,
+                       settle_s=settle, dwell_s=dwell, motion_s=min(0.2, settle))
+    mismatch = Mismatch.none() if no_mismatch else Mismatch()
+    win = 2.0 * amplitude if window is None else window
+    cal_text, u_range = None, None
+    if calibration is not None:
+        from handcli.devices.calibration import load_calibration
+
+        cal = load_calibration(calibration)
+        missing = [m for m in hand.finger_motor if m not in cal.motors]
+        if missing:
+            raise InputError(f"--calibration {calibration}: no calibration for motor "
+                             f"{missing[0]!r} of hand {hand.name}")
+        u_range = np.array([[cal.motors[m].min_rad, cal.motors[m].max_rad]
+                            for m in hand.finger_motor])
+        cal_text = calibration.read_text(encoding="utf-8")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, found {seed}")
+    world = SimWorld(hand, object_name, seed=seed, noise=noise, mismatch=mismatch,
+                     palm_tag=not no_palm_tag, window=win)
+    if u_range is not None and (np.any(world.u0 < u_range[:, 0]) or
+                                np.any(world.u0 > u_range[:, 1])):
+        raise InputError(f"--calibration {calibration}: the grasp's motor positions "
+                         f"{np.round(world.u0, 3).tolist()} rad are outside its safe range")
+    rng = np.random.default_rng([seed, 1])
+    hand_yaml = Path(hand.source).read_text(encoding="utf-8") if hand.source else ""
+    meta = {"object": world.object.name, "seed": str(seed), "steps": str(steps),
+            "amplitude_rad": repr(amplitude), "window_rad": repr(win), "backend": "sim"}
+    tty = sys.stderr.isatty()
+    progress_cb = None
+    bar = None
+    if tty:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        bar = Progress("twiddle", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       "{task.fields[note]}", console=err_console(), transient=True)
+        task = bar.add_task("twiddle", total=steps, note="")
+
+        def progress_cb(k: int, n: int, s: object) -> None:
+            bar.update(task, completed=k, note=f"refused {s.refused}")  # type: ignore[attr-defined]
+
+    with sigint_as_keyboard_interrupt(), LogWriter(
+            output, hand_yaml=hand_yaml, metadata=meta, overwrite=overwrite,
+            calibration_yaml=cal_text, sim_model=world.sim_model()) as writer:
+        if bar is not None:
+            with bar:
+                summary = record_twiddle(world, writer, steps, amplitude, rng, window=win,
+                                         u_range=u_range, progress=progress_cb)
+        else:
+            summary = record_twiddle(world, writer, steps, amplitude, rng, window=win,
+                                     u_range=u_range)
+    out = {"output": str(output), "backend": "sim", "hand": hand.name,
+           "object": world.object.name, "seed": seed, "amplitude_rad": amplitude,
+           "window_rad": win, **summary.to_dict()}
+    if json_out:
+        print_json(out)
+        return
+    lines = [
+        f"wrote {output} (simulator, hand {hand.name}, object {world.object.name}, "
+        f"seed {seed})",
+        f"steps:   {summary.steps_done} of {steps} (amplitude {amplitude} rad, window "
+        f"+-{win:g} rad, largest excursion {summary.max_excursion_rad:.3f} rad)",
+        f"frames:  {summary.pom_frames} POM tag frames ({summary.dwell_frames} after settled), "
+        f"{summary.palm_frames} palm tag frames, {summary.dropped_frames} dropped",
+        f"refused: {summary.refused} moves (the grasp would break)",
+        f"time:    {summary.sim_duration_s:.1f} s simulated, {summary.wall_s:.2f} s wall, "
+        f"{summary.messages} messages",
+    ]
+    if summary.stopped_early:
+        lines.append(f"stopped early: {summary.stopped_early}")
+    print("\n".join(lines))

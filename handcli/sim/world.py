@@ -1,0 +1,662 @@
+"""The simulated world: a true hand-object system the estimator never sees inside.
+
+A :class:`SimWorld` holds
+
+- the nominal hand description (``hand``) and the TRUE hand (``true_hand``): the same
+  geometry with pulley radii, spring constants and contact points perturbed by a
+  declared :class:`Mismatch`;
+- the true configuration ``c`` of a fingertip grasp of one of the paper's objects
+  (:mod:`handcli.sim.objects`), sampled with the true hand;
+- the absolute finger motor positions ``u`` consistent with eq. 16 of the true hand,
+  ``u = (r_p th_p + r_d th_d) / r_m`` (from the calibrated zero: tendon just taut,
+  fingers straight);
+- an AprilTag at the point of manipulation (POM) on top of the object, rigidly
+  attached to the grasp frame (eq. 5), so that it moves by eq. 8 with the true
+  parameters; optionally a second tag fixed on the palm;
+- a camera above the hand (``camera_in_hand``, OpenCV frame: z forward, x right,
+  y down) that sees both tags with the noise of a :class:`NoiseModel`.
+
+Physics is the motion model Gamma (eq. 7) of the true hand. A move adds motor noise
+(the motor reaches the commanded position plus N(0, motor_sigma)); a move that Gamma
+cannot follow (the grasp would break: singular, out of the joint limits, a jump to
+another branch) is refused and nothing moves.
+
+Time runs on a free-running camera clock: frame k at ``k * round(1e9 / frame_rate)``
+ns. :meth:`SimWorld.step_frames` returns the whole timeline of one twiddle step
+(:class:`StepTimeline`): the command a millisecond after the last frame, the hand
+moving for ``motion_s`` along the Gamma path (smoothstep motor profile), the
+"settled" instant ``settle_s`` after the command, and every camera frame until
+``dwell_s`` after it. A live backend produces the same structure from real devices
+(``c_true`` None).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from handcli.errors import InputError
+from handcli.model import se3
+from handcli.model.grasp_frame import grasp_frame
+from handcli.model.hand import HandModel
+from handcli.model.kinematics import contacts
+from handcli.model.motion import gamma
+from handcli.model.pom import propagate_pom
+from handcli.sim.objects import DEFAULT_OBJECT, OBJECTS, ObjectPreset, get_object
+
+Array = NDArray[np.float64]
+
+TICKS_PER_TURN = 4096
+RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_TURN
+COMMAND_LATENCY_NS = 1_000_000
+"""The command goes out this long after the last frame of the previous step (1 ms)."""
+XM430_TORQUE_PER_A = 4.1 / 2.3
+"""XM430-W350 torque constant, N m per A (stall torque 4.1 N m at 2.3 A, 12 V)."""
+
+
+# --------------------------------------------------------------------------- models
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Sensor noise and timing of the simulated world (defaults in docs/simulator.md).
+
+    tag_pos_sigma: per-frame tag position noise, m, isotropic (each axis N(0, s^2)).
+    tag_rot_sigma: per-frame tag rotation noise, rad: the observed rotation is
+        ``R_true @ exp([w]x)`` with ``w ~ N(0, s^2 I_3)`` (a random rotation vector in
+        the tag frame; the geodesic error angle |w| has mean 1.596 s).
+    motor_sigma: the motor reaches the commanded position plus N(0, s^2), rad.
+        motor_state reports the true reached position quantised to 4096 ticks/turn.
+    dropout: probability that a frame has no tag (each tag independently).
+    frame_rate: camera frames per second, Hz.
+    settle_s: time from a command to the "settled" event, s.
+    motion_s: the hand moves during the first motion_s of settle_s, s.
+    dwell_s: frames recorded after "settled" before the next command, s
+        (30 Hz x 0.3 s = 9 usable frames per step).
+    """
+
+    tag_pos_sigma: float = 0.0005
+    tag_rot_sigma: float = 0.01
+    motor_sigma: float = 0.002
+    dropout: float = 0.0
+    frame_rate: float = 30.0
+    settle_s: float = 0.3
+    dwell_s: float = 0.3
+    motion_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("tag_pos_sigma", "tag_rot_sigma", "motor_sigma"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"noise {name}: expected a finite value >= 0, found {v}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise InputError(f"noise dropout: expected a probability in [0, 1), "
+                             f"found {self.dropout}")
+        if not (math.isfinite(self.frame_rate) and 0.5 <= self.frame_rate <= 1000.0):
+            raise InputError(f"noise frame_rate: expected 0.5..1000 Hz, found {self.frame_rate}")
+        if not (math.isfinite(self.settle_s) and self.settle_s > 0):
+            raise InputError(f"noise settle_s: expected a time > 0 s, found {self.settle_s}")
+        if not (math.isfinite(self.dwell_s) and self.dwell_s >= 0):
+            raise InputError(f"noise dwell_s: expected a time >= 0 s, found {self.dwell_s}")
+        if not (math.isfinite(self.motion_s) and 0 < self.motion_s <= self.settle_s):
+            raise InputError(f"noise motion_s: expected a time in (0, settle_s = "
+                             f"{self.settle_s}] s, found {self.motion_s}")
+
+    @property
+    def period_ns(self) -> int:
+        """Camera frame period, ns."""
+        return round(1e9 / self.frame_rate)
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """How the TRUE hand differs from the nominal description, drawn from the seed.
+
+    pulley_rel: each of r_m, r_p, r_d multiplied by 1 + N(0, pulley_rel^2).
+    spring_rel: each of k_p, k_d multiplied by 1 + N(0, spring_rel^2).
+    contact_sigma: every contact_st coordinate (F, 2) plus N(0, contact_sigma^2), m.
+
+    Factors are clipped to [0.5, 1.5] so that a large relative sigma cannot make a
+    parameter non-positive.
+    """
+
+    pulley_rel: float = 0.02
+    spring_rel: float = 0.10
+    contact_sigma: float = 0.0005
+
+    def __post_init__(self) -> None:
+        for name in ("pulley_rel", "spring_rel", "contact_sigma"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"mismatch {name}: expected a finite value >= 0, found {v}")
+
+    @classmethod
+    def none(cls) -> Mismatch:
+        """The exact model: the true hand is the nominal hand."""
+        return cls(0.0, 0.0, 0.0)
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    def apply(self, hand: HandModel, rng: np.random.Generator) -> HandModel:
+        """The true hand: ``hand`` with its parameters perturbed (draws 5 + 2F normals)."""
+
+        def factor(rel: float, n: int) -> Array:
+            return np.clip(1.0 + rng.normal(0.0, 1.0, n) * rel, 0.5, 1.5)
+
+        fp = factor(self.pulley_rel, 3)
+        fk = factor(self.spring_rel, 2)
+        dst = rng.normal(0.0, 1.0, hand.contact_st.shape) * self.contact_sigma
+        return hand.replace(r_m=hand.r_m * fp[0], r_p=hand.r_p * fp[1], r_d=hand.r_d * fp[2],
+                            k_p=hand.k_p * fk[0], k_d=hand.k_d * fk[1],
+                            contact_st=hand.contact_st + dst)
+
+
+# --------------------------------------------------------------------------- timeline
+
+
+@dataclass
+class SimFrame:
+    """One camera frame (and the motor reading taken with it).
+
+    t_ns: frame time, ns.
+    phase: "initial" (before any command), "moving" (the motors turn), "settling"
+        (motion over, before the settled event) or "dwell" (after it: usable frames).
+    tag_in_camera: (4, 4) observed POM tag pose, or None (dropout).
+    palm_in_camera: (4, 4) observed palm tag pose, or None (dropout or no palm tag).
+    c_true: (2F,) true joint angles at the frame, rad (None on live hardware).
+    motor_position: (n_motors,) reported motor positions, rad from the calibrated zero,
+        hand.motors order (abduction included).
+    motor_velocity: (n_motors,) rad/s.  motor_current: (n_motors,) A, closing positive.
+    """
+
+    t_ns: int
+    phase: str
+    tag_in_camera: Array | None
+    palm_in_camera: Array | None
+    c_true: Array | None
+    motor_position: Array
+    motor_velocity: Array
+    motor_current: Array
+
+
+@dataclass
+class StepTimeline:
+    """Everything that happens in one twiddle step, in time order.
+
+    ok: False when the move was refused (the grasp would break); then nothing moved,
+        no time passed and ``frames`` is empty.
+    du: (F,) commanded finger-motor increment, rad.
+    u_command: (n_motors,) absolute command of every motor (hand.motors order), rad.
+    t_command_ns, t_settled_ns, t_end_ns: command, "settled" event, last frame.
+    frames: the camera frames after the command, each with its phase.
+    reason: why a move was refused.
+    """
+
+    ok: bool
+    du: Array
+    u_command: Array
+    t_command_ns: int
+    t_settled_ns: int
+    t_end_ns: int
+    frames: list[SimFrame] = field(default_factory=list)
+    reason: str = ""
+
+    def usable(self) -> list[SimFrame]:
+        """The frames after the settled event ("dwell")."""
+        return [f for f in self.frames if f.phase == "dwell"]
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _smoothstep(s: Array) -> Array:
+    """Motor position profile on [0, 1] with zero velocity at both ends."""
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _smoothstep_rate(s: Array) -> Array:
+    """d smoothstep / ds."""
+    s = np.asarray(s, dtype=float)
+    return np.where((s > 0) & (s < 1), 6.0 * s * (1.0 - s), 0.0)
+
+
+def _frame_from_z(z: Array, roll: float) -> Array:
+    """A rotation (3, 3) whose third column is unit ``z``, rolled by ``roll`` about it."""
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - z * (ref @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    return R @ se3.matrix_from_rotvec(np.array([0.0, 0.0, roll]))
+
+
+def _cone_direction(axis: Array, max_angle: float, rng: np.random.Generator) -> Array:
+    """A unit vector uniform on the spherical cap of half-angle max_angle about axis."""
+    cos_t = rng.uniform(math.cos(max_angle), 1.0)
+    sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+    az = rng.uniform(0.0, 2.0 * math.pi)
+    R = _frame_from_z(axis, 0.0)
+    return R @ np.array([sin_t * math.cos(az), sin_t * math.sin(az), cos_t])
+
+
+def default_camera_in_hand(target_in_hand: Array, rng: np.random.Generator,
+                           height: float = 0.30, max_tilt_deg: float = 5.0) -> Array:
+    """A camera ``height`` m above the palm looking down at ``target_in_hand`` (3,).
+
+    OpenCV camera frame (z forward, x right, y down), image x roughly along hand x; the
+    optical axis is tilted off the target by up to ``max_tilt_deg`` (uniform on the cap),
+    the camera offset sideways by up to 1 cm and rolled by up to 5 degrees.
+    """
+    pos = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), height])
+    look = target_in_hand - pos
+    look /= np.linalg.norm(look)
+    z = _cone_direction(look, math.radians(max_tilt_deg), rng)
+    # x right along hand +x, y = z x x (down in the image ~ hand -y)
+    x = np.array([1.0, 0.0, 0.0]) - z * z[0]
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z], axis=1)
+    R = R @ se3.matrix_from_rotvec(np.array([0.0, 0.0, rng.uniform(-1, 1) * math.radians(5)]))
+    return se3.make_pose(R, pos)
+
+
+def _noisy_pose(T: Array, pos_sigma: float, rot_sigma: float, rng: np.random.Generator
+                ) -> Array:
+    """T (4, 4) with isotropic position noise and a random rotation vector in its frame."""
+    out = T.copy()
+    out[:3, 3] = T[:3, 3] + rng.normal(0.0, 1.0, 3) * pos_sigma
+    w = rng.normal(0.0, 1.0, 3) * rot_sigma
+    out[:3, :3] = T[:3, :3] @ se3.matrix_from_rotvec(w)
+    return out
+
+
+# --------------------------------------------------------------------------- the world
+
+
+class SimWorld:
+    """A simulated hand holding an object with a POM tag, under a camera.
+
+    Args:
+        hand: the nominal hand description (what the estimator is given).
+        object: preset name (see :mod:`handcli.sim.objects`); must suit the hand.
+        seed: everything random (mismatch, grasp, tag placement, camera, noise) is drawn
+            from it; the same arguments reproduce a run exactly.
+        noise: sensor noise and timing.
+        mismatch: how the true hand differs from ``hand``.
+        camera_in_hand: (4, 4) camera pose in the hand frame; None for the default (0.30 m
+            above the palm looking at the object, seed-dependent small tilt).
+        palm_tag: observe the palm tag when the hand description has one.
+        window: half-width (rad) of the motor window the grasp must tolerate: of up to
+            ``grasp_candidates`` sampled grasps, the first for which Gamma follows direct
+            moves to 24 random points and the 2F axis extremes of [u0 - window, u0 + window]
+            is kept (else the one that followed most of them).
+        grasp: (2F,) force the true initial configuration (rad) instead of sampling one.
+        grasp_candidates: grasps sampled for the selection above.
+
+    Attributes:
+        hand, true_hand, object (ObjectPreset), noise, mismatch, seed;
+        c: (2F,) true configuration, rad;
+        u: (F,) true finger motor positions from the calibrated zero, rad (eq. 16 of
+            true_hand); u_command: (F,) last commanded positions (u0 at the start);
+        u0: (F,) motor positions of the initial grasp;
+        u_all: (n_motors,) every motor in hand.motors order (abduction = its fixed angle);
+        pom_in_hand: (4, 4) true POM tag pose; pom_in_grasp: (4, 4) its fixed offset;
+        camera_in_hand: (4, 4); palm_tag_in_hand: (4, 4) or None;
+        t_ns: simulated clock, ns (starts at 0); rng: the noise generator;
+        refused: moves refused so far.
+    """
+
+    def __init__(self, hand: HandModel, object: str | None = None, seed: int = 0,
+                 noise: NoiseModel | None = None, mismatch: Mismatch | None = None,
+                 camera_in_hand: ArrayLike | None = None, palm_tag: bool = True,
+                 window: float = 0.3, grasp: ArrayLike | None = None,
+                 grasp_candidates: int = 16) -> None:
+        from handcli.model.grasps import sample_grasps
+
+        self.hand = hand
+        self.noise = noise if noise is not None else NoiseModel()
+        self.mismatch = mismatch if mismatch is not None else Mismatch()
+        self.seed = int(seed)
+        if self.seed < 0:
+            raise InputError(f"seed: expected an integer >= 0, found {seed}")
+        hand_key = hand.name if hand.name in DEFAULT_OBJECT else (
+            "model_o" if hand.n_fingers == 3 else "t42")
+        self.object: ObjectPreset = get_object(object or DEFAULT_OBJECT[hand_key], hand_key)
+        if not (math.isfinite(window) and window >= 0):
+            raise InputError(f"window: expected a motor window >= 0 rad, found {window}")
+        self.window = float(window)
+
+        # the object is part of the seed: the same seed gives different grasps per object
+        obj_code = list(OBJECTS).index(self.object.name)
+        ss = np.random.SeedSequence([self.seed, obj_code])
+        s_mismatch, s_grasp, s_scene, s_noise = ss.spawn(4)
+        self.rng = np.random.default_rng(s_noise)
+        self.true_hand = self.mismatch.apply(hand, np.random.default_rng(s_mismatch))
+        th = self.true_hand
+        F = hand.n_fingers
+        self._finger_idx = np.array([hand.motor_names.index(m) for m in hand.finger_motor])
+        self._abduction = np.zeros(len(hand.motors))
+        for k, m in enumerate(hand.motors):
+            if m.kind == "abduction":
+                self._abduction[k] = math.radians(hand.abduction_deg or 0.0)
+
+        # --- the grasp (true hand)
+        g_rng = np.random.default_rng(s_grasp)
+        if grasp is not None:
+            c0 = np.asarray(grasp, dtype=float).reshape(-1)
+            if c0.shape != (hand.d_c,) or not np.all(np.isfinite(c0)):
+                raise InputError(f"grasp: expected {hand.d_c} finite joint angles (rad), "
+                                 f"found shape {c0.shape}")
+            self.grasp_probe_failures = -1
+        else:
+            try:
+                cands = sample_grasps(th, g_rng, grasp_candidates, width=self.object.grasp_width)
+            except ValueError as exc:
+                raise InputError(f"object {self.object.name}: no grasp found for hand "
+                                 f"{hand.name}: {exc}") from None
+            c0, self.grasp_probe_failures = self._pick_grasp(cands, g_rng)
+        self.c0 = c0.copy()
+        self.c = c0.copy()
+        self.u0 = th.tendon_motor(self.c)
+        self.u = self.u0.copy()
+        self.u_command = self.u0.copy()
+
+        # --- the scene: POM tag on top of the object, camera, palm tag
+        rng = np.random.default_rng(s_scene)
+        G0 = self._grasp_frame(self.c)
+        top = G0[:3, 3] + np.array([0.0, 0.0, 0.5 * self.object.height])
+        tag_pos = top + rng.uniform(-0.003, 0.003, 3)
+        if camera_in_hand is None:
+            self.camera_in_hand = default_camera_in_hand(top, rng)
+        else:
+            cam = np.asarray(camera_in_hand, dtype=float)
+            if cam.shape != (4, 4) or not np.all(np.isfinite(cam)):
+                raise InputError(f"camera_in_hand: expected a finite 4x4 pose, found shape "
+                                 f"{cam.shape}")
+            self.camera_in_hand = cam.copy()
+        to_cam = self.camera_in_hand[:3, 3] - tag_pos
+        z = _cone_direction(to_cam / np.linalg.norm(to_cam), math.radians(25.0), rng)
+        self.pom_in_hand = se3.make_pose(_frame_from_z(z, rng.uniform(0, 2 * math.pi)),
+                                         tag_pos)
+        self.pom_in_grasp = se3.inv(G0) @ self.pom_in_hand
+        self.palm_tag_in_hand = (hand.palm_tag.tag_in_hand.copy()
+                                 if palm_tag and hand.palm_tag is not None else None)
+        self.t_ns = 0
+        self._frame_k = 0
+        self.refused = 0
+        self.F = F
+
+    # -------------------------------------------------------------- construction helpers
+
+    def _grasp_frame(self, c: Array) -> Array:
+        return grasp_frame(contacts(self.true_hand, np.asarray(c, dtype=float)[None]))[0]
+
+    def _pick_grasp(self, cands: Array, rng: np.random.Generator) -> tuple[Array, int]:
+        """First candidate (2F,) whose probe moves all succeed, else the best; and its
+        number of failed probes."""
+        th = self.true_hand
+        F = th.n_fingers
+        w = self.window
+        probes = np.concatenate([np.eye(F) * w, -np.eye(F) * w,
+                                 rng.uniform(-w, w, (24, F))]) if w > 0 else np.zeros((1, F))
+        best, best_fail = cands[0], None
+        for c in cands:
+            _, failed = gamma(th, np.repeat(c[None], len(probes), 0), probes)
+            n = int(failed.sum())
+            if best_fail is None or n < best_fail:
+                best, best_fail = c, n
+            if n == 0:
+                break
+        return best.copy(), int(best_fail or 0)
+
+    # -------------------------------------------------------------- state and sensors
+
+    @property
+    def u_all(self) -> Array:
+        """(n_motors,) true positions of every motor, hand.motors order, rad."""
+        out = self._abduction.copy()
+        out[self._finger_idx] = self.u
+        return out
+
+    @property
+    def u_command_all(self) -> Array:
+        """(n_motors,) last commanded positions of every motor, rad."""
+        out = self._abduction.copy()
+        out[self._finger_idx] = self.u_command
+        return out
+
+    @property
+    def motor_names(self) -> list[str]:
+        return self.hand.motor_names
+
+    @property
+    def has_truth(self) -> bool:
+        return True
+
+    def truth(self) -> Array:
+        """(2F,) the true joint angles now, rad."""
+        return self.c.copy()
+
+    def tag_in_camera_true(self) -> Array:
+        """(4, 4) noiseless POM tag pose in the camera frame."""
+        return se3.inv(self.camera_in_hand) @ self.pom_in_hand
+
+    def observe(self) -> Array | None:
+        """(4, 4) noisy POM tag pose in the camera frame, or None on a dropout."""
+        return self._observe(self.pom_in_hand)
+
+    def observe_palm(self) -> Array | None:
+        """(4, 4) noisy palm tag pose in the camera frame; None on a dropout or no palm tag."""
+        if self.palm_tag_in_hand is None:
+            return None
+        return self._observe(self.palm_tag_in_hand)
+
+    def _observe(self, tag_in_hand: Array) -> Array | None:
+        n = self.noise
+        if n.dropout > 0 and self.rng.random() < n.dropout:
+            return None
+        return _noisy_pose(se3.inv(self.camera_in_hand) @ tag_in_hand, n.tag_pos_sigma,
+                           n.tag_rot_sigma, self.rng)
+
+    def tendon_tension(self, c: ArrayLike | None = None) -> Array:
+        """(F,) tendon tension, N, that balances the true springs in the least-squares sense:
+        T = (k_p th_p r_p + k_d th_d r_d) / (r_p^2 + r_d^2) (springs taken as N m/rad).
+
+        A load model for motor currents only (contact forces are not modelled).
+        """
+        th = self.true_hand
+        c = self.c if c is None else np.asarray(c, dtype=float)
+        return (th.k_p * c[..., 0::2] * th.r_p + th.k_d * c[..., 1::2] * th.r_d) / (
+            th.r_p**2 + th.r_d**2)
+
+    def motor_current(self, c: ArrayLike | None = None) -> Array:
+        """(F,) finger motor currents, A (closing positive): tension x r_m / torque constant."""
+        return self.tendon_tension(c) * self.true_hand.r_m / XM430_TORQUE_PER_A
+
+    def motor_reading(self, u: Array | None = None, velocity: Array | None = None,
+                      c: Array | None = None) -> tuple[Array, Array, Array]:
+        """(position, velocity, current) of every motor (n_motors,) as the servos report them:
+        positions quantised to 4096 ticks per turn."""
+        u = self.u if u is None else u
+        pos = self._abduction.copy()
+        pos[self._finger_idx] = u
+        pos = np.round(pos / RAD_PER_TICK) * RAD_PER_TICK
+        vel = np.zeros(len(pos))
+        if velocity is not None:
+            vel[self._finger_idx] = velocity
+        cur = np.zeros(len(pos))
+        cur[self._finger_idx] = self.motor_current(c)
+        return pos, vel, cur
+
+    # -------------------------------------------------------------- motion
+
+    def _check_du(self, du: ArrayLike) -> Array:
+        d = np.asarray(du, dtype=float).reshape(-1)
+        if d.shape != (self.F,) or not np.all(np.isfinite(d)):
+            raise InputError(f"motor move: expected {self.F} finite finger-motor increments "
+                             f"(rad), found shape {d.shape}")
+        return d
+
+    def _path(self, du_true: Array, fractions: Array) -> tuple[Array | None, str]:
+        """Configurations (len(fractions), 2F) along the Gamma path of du_true (true hand)
+        at increasing motor fractions in (0, 1]; None if Gamma fails anywhere."""
+        out = np.empty((len(fractions), self.hand.d_c))
+        c = self.c[None].copy()
+        prev = 0.0
+        for j, s in enumerate(fractions):
+            if s > prev:
+                c, failed = gamma(self.true_hand, c, du_true * (s - prev))
+                if failed[0]:
+                    return None, (f"Gamma failed at {100 * s:.0f}% of the move (the grasp "
+                                  "would break)")
+                prev = s
+            out[j] = c[0]
+        return out, ""
+
+    def move(self, du: ArrayLike) -> bool:
+        """Apply a finger-motor increment (F,) rad at once (no frames; clock + settle_s).
+
+        The command becomes ``u_command + du``; the motors reach it plus motor noise; the
+        configuration follows the true hand's Gamma (in substeps). Returns False, and
+        moves nothing, when Gamma fails (the grasp would break).
+        """
+        du = self._check_du(du)
+        target = self.u_command + du + self.rng.normal(0.0, 1.0, self.F) * self.noise.motor_sigma
+        path, _ = self._path(target - self.u, np.array([0.25, 0.5, 0.75, 1.0]))
+        if path is None:
+            self.refused += 1
+            return False
+        self._commit(path[-1], target, self.u_command + du)
+        self.t_ns += round(self.noise.settle_s * 1e9)
+        return True
+
+    def set_motors(self, u_target: ArrayLike) -> bool:
+        """Move the true motors exactly to u_target (F,) (no noise; for :class:`SimPlant`).
+        Returns False, and moves nothing, when Gamma fails."""
+        u_target = np.asarray(u_target, dtype=float).reshape(self.F)
+        d = u_target - self.u
+        if not np.any(d):
+            return True
+        c, failed = gamma(self.true_hand, self.c[None], d)
+        if failed[0]:
+            return False
+        self._commit(c[0], u_target, u_target)
+        return True
+
+    def _commit(self, c_new: Array, u_new: Array, u_cmd: Array) -> None:
+        G_prev = self._grasp_frame(self.c)
+        G_new = self._grasp_frame(c_new)
+        self.pom_in_hand = propagate_pom(G_prev[None], G_new[None], self.pom_in_hand)[0]  # eq. 8
+        self.c = np.asarray(c_new, dtype=float).copy()
+        self.u = np.asarray(u_new, dtype=float).copy()
+        self.u_command = np.asarray(u_cmd, dtype=float).copy()
+
+    # -------------------------------------------------------------- timelines
+
+    def _frame(self, t: int, phase: str, u: Array, vel: Array | None) -> SimFrame:
+        pos, v, cur = self.motor_reading(u, vel, self.c)
+        return SimFrame(t, phase, self.observe(), self.observe_palm(), self.c.copy(), pos, v,
+                        cur)
+
+    def initial_frames(self, n: int | None = None) -> StepTimeline:
+        """n camera frames (default: as many as a dwell) of the grasp before any command."""
+        if n is None:
+            n = max(1, math.floor(self.noise.dwell_s * self.noise.frame_rate + 1e-9))
+        p = self.noise.period_ns
+        k0 = max(self._frame_k + 1, self.t_ns // p + 1)
+        times = [k * p for k in range(k0, k0 + n)]
+        frames = [self._frame(t, "initial", self.u, None) for t in times]
+        if times:
+            self.t_ns = times[-1]
+            self._frame_k = k0 + n - 1
+        return StepTimeline(True, np.zeros(self.F), self.u_command_all, self.t_ns, self.t_ns,
+                            self.t_ns, frames)
+
+    def step_frames(self, du: ArrayLike) -> StepTimeline:
+        """One twiddle step with every camera frame: move, settle, dwell.
+
+        The command ``u_command + du`` goes out 1 ms after the last frame; the motors
+        follow a smoothstep profile to it (plus motor noise) over ``motion_s``, the
+        configuration follows the true Gamma path; "settled" comes ``settle_s`` after the
+        command; frames continue ``dwell_s`` after that. A refused move (Gamma fails on
+        the way) returns ``ok=False`` with no frames and changes nothing but the noise
+        generator's state and ``refused``.
+        """
+        du = self._check_du(du)
+        n = self.noise
+        u_cmd = self.u_command + du
+        target = u_cmd + self.rng.normal(0.0, 1.0, self.F) * n.motor_sigma
+        u_start = self.u.copy()
+        du_true = target - u_start
+        t_cmd = self.t_ns + COMMAND_LATENCY_NS
+        t_settled = t_cmd + round(n.settle_s * 1e9)
+        t_end_limit = t_settled + round(n.dwell_s * 1e9)
+        cmd_all = self._abduction.copy()
+        cmd_all[self._finger_idx] = u_cmd
+        p = n.period_ns
+        k0 = max(self._frame_k + 1, t_cmd // p + 1)
+        times = np.arange(k0, t_end_limit // p + 1, dtype=np.int64) * p
+        s = (times - t_cmd) / (n.motion_s * 1e9)
+        frac = _smoothstep(s)
+        moving = frac < 1.0
+        fr = np.unique(np.concatenate([frac[moving & (frac > 0)], [1.0]]))
+        path, reason = self._path(du_true, fr)
+        if path is None:
+            self.refused += 1
+            return StepTimeline(False, du, cmd_all, t_cmd, t_settled, t_cmd, [], reason)
+        c_start = self.c.copy()
+        pom_start = self.pom_in_hand.copy()
+        G_start = self._grasp_frame(c_start)
+        frames = []
+        for t, f, si in zip(times.tolist(), frac, s, strict=True):
+            j = int(np.searchsorted(fr, f)) if f > 0 else -1
+            c_t = c_start if j < 0 else path[j]
+            # eq. 8 from the start of the step (the same rigid motion as chaining)
+            self.pom_in_hand = propagate_pom(G_start[None], self._grasp_frame(c_t)[None],
+                                             pom_start)[0]
+            self.c = c_t.copy()
+            u_t = u_start + du_true * f
+            vel = du_true * _smoothstep_rate(si) / n.motion_s
+            phase = "dwell" if t > t_settled else ("moving" if f < 1.0 else "settling")
+            frames.append(self._frame(int(t), phase, u_t, vel))
+        self._commit(path[-1], target, u_cmd)
+        self.pom_in_hand = propagate_pom(G_start[None], self._grasp_frame(self.c)[None],
+                                         pom_start)[0]
+        self.t_ns = int(times[-1]) if len(times) else t_end_limit
+        if len(times):
+            self._frame_k = int(times[-1] // p)
+        return StepTimeline(True, du, cmd_all, t_cmd, t_settled, self.t_ns, frames)
+
+    # -------------------------------------------------------------- description
+
+    def sim_model(self) -> dict[str, Any]:
+        """The declared noise and mismatch model, seed, object and the true parameters
+        (for the log's ``sim_model``; the estimator must not read ``true``)."""
+        th = self.true_hand
+        return {
+            "simulator": "handcli.sim.SimWorld",
+            "seed": self.seed,
+            "object": self.object.to_dict(),
+            "noise": self.noise.to_dict(),
+            "mismatch": self.mismatch.to_dict(),
+            "window_probe_rad": self.window,
+            "grasp_probe_failures": self.grasp_probe_failures,
+            "palm_tag": self.palm_tag_in_hand is not None,
+            "true": {
+                "r_m": th.r_m, "r_p": th.r_p, "r_d": th.r_d, "k_p": th.k_p, "k_d": th.k_d,
+                "contact_st": th.contact_st.tolist(),
+                "c0": self.c0.tolist(),
+                "u0": self.u0.tolist(),
+                "pom_in_grasp": self.pom_in_grasp.tolist(),
+                "camera_in_hand": self.camera_in_hand.tolist(),
+            },
+        }
