@@ -50,6 +50,9 @@ app.add_typer(_calibrate_cli.app, name="calibrate")
 from handcli.cli import hands as _hands_cli  # noqa: E402
 
 app.add_typer(_hands_cli.app, name="hands")
+from handcli.cli.twiddle import twiddle as _twiddle_cmd  # noqa: E402
+
+app.command(name="twiddle")(_twiddle_cmd)
 
 
 def main() -> None:
