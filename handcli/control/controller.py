@@ -1,0 +1,502 @@
+"""Algorithm 3 (manipulation planning and control) as a pure loop over injected callables.
+
+One waypoint::
+
+    perceive phi_{t-1}; track c_{t-1}; phi_diff = phi_goal - phi_{t-1}
+    if |phi_diff| < E: success
+    J = Jacobian(Lambda) (eq. 13); du = step(J, phi_diff); Hand.Execute(du); repeat
+
+at most ``max_iter`` times (10 in the paper). The camera, the tracker and the hand
+are passed in as callables, so the same loop drives the simulator, the hardware
+and the tests (see :class:`ModelPlant` for a perfect-knowledge plant).
+
+Steps:
+    transpose_step: the paper's du = J^T phi_diff (Algorithm 3, line 9) times a gain;
+        with ``gain=None`` the gain is the one that minimises the linearised error along
+        J^T e (Buss's choice, alpha = <e, J J^T e> / |J J^T e|^2), so one setting works
+        for Jacobians whose scale varies by 100x between grasps.
+    dls_step (the default): damped least squares du = J^T (J J^T + lambda^2 I)^-1 e.
+        Differs from the paper; it is Newton-like where J is well conditioned (a
+        waypoint in 2-3 steps) and bounded near singular grasps.
+Both steps are then scaled down to at most ``max_step`` rad on any motor, and every
+commanded move is clipped so that the absolute motor positions stay inside the safe
+window.
+
+SE(3) error (6 rows): ``[p_goal - p (m); w * log(R_goal R^T) (rad)]`` with the
+rotation vector in the hand frame, matching the Jacobian's rotation rows, and
+``w = ROT_WEIGHT = 0.02`` m/rad: 1 rad of orientation error weighs as much as 20 mm
+of position error (0.01 rad ~ 0.2 mm, the position tolerance), which puts the
+paper's SE(3) test ranges (+-5 mm, +-0.2 rad ~ 4 mm) on the same footing.
+
+Reachability (before moving): the same model, Gamma from the current estimate, is
+rolled out open loop with the damped least-squares step inside the window; if the
+model cannot bring the POM within ``unreachable_factor`` tolerances of the goal
+(the window clips it, Gamma fails, or the step stalls at a singular grasp), the
+waypoint is reported unreachable with a reason and nothing is moved.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.control.jacobian import n_rows, pom_jacobian_batch
+from handcli.model.hand import HandModel
+from handcli.model.motion import DEFAULT_OPTIONS, GammaOptions, gamma
+from handcli.model.pom import lambda_pom
+from handcli.model.se3 import geodesic_angle, rotvec_from_matrix
+
+Array = NDArray[np.float64]
+
+ROT_WEIGHT = 0.02          # m/rad: 1 rad of orientation error counts as 20 mm
+DEFAULT_DAMPING = 5e-4     # m/rad: lambda of the damped least-squares step
+DEFAULT_MAX_STEP = 0.5     # rad of motor shaft, largest move of any motor per iteration
+CONTROLLERS = ("dls", "transpose")
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def clip_step(du: Array, max_step: float) -> Array:
+    """Scale du (F,) uniformly so that no motor moves more than max_step rad (keeps direction)."""
+    du = np.asarray(du, dtype=float)
+    big = float(np.max(np.abs(du))) if du.size else 0.0
+    return du * (max_step / big) if big > max_step else du
+
+
+def transpose_step(J: Array, err: Array, gain: float | None = None,
+                   max_step: float = DEFAULT_MAX_STEP) -> Array:
+    """The paper's step du = gain * J^T err (Algorithm 3, line 9).
+
+    Args:
+        J: (r, F) Jacobian (rows weighted like err), m/rad.
+        err: (r,) error phi_goal - phi, m (rotation rows weighted, see ROT_WEIGHT).
+        gain: rad^2/m^2; None picks the gain minimising |err - J du| along J^T err.
+        max_step: largest motor move, rad.
+    Returns:
+        du: (F,) motor increments, rad.
+    """
+    J = np.asarray(J, dtype=float)
+    err = np.asarray(err, dtype=float)
+    g = J.T @ err
+    if gain is None:
+        Jg = J @ g
+        den = float(Jg @ Jg)
+        gain = float(err @ Jg) / den if den > 0 else 0.0
+    return clip_step(gain * g, max_step)
+
+
+def dls_step(J: Array, err: Array, damping: float = DEFAULT_DAMPING,
+             max_step: float = DEFAULT_MAX_STEP) -> Array:
+    """Damped least squares du = J^T (J J^T + lambda^2 I)^-1 err.
+
+    Args:
+        J: (r, F) Jacobian, m/rad.  err: (r,) error, m.
+        damping: lambda, m/rad: directions in which the POM moves less than lambda per
+            rad of motor are damped rather than chased.
+        max_step: largest motor move, rad.
+    Returns:
+        du: (F,) motor increments, rad.
+    """
+    J = np.asarray(J, dtype=float)
+    err = np.asarray(err, dtype=float)
+    A = J @ J.T + damping**2 * np.eye(J.shape[0])
+    return clip_step(J.T @ np.linalg.solve(A, err), max_step)
+
+
+def clip_to_window(du: Array, u: Array, lo: Array, hi: Array) -> tuple[Array, bool]:
+    """Clip a move so the absolute motor positions u + du stay in [lo, hi].
+
+    Args:
+        du, u, lo, hi: (F,) rad. u must itself be inside the window.
+    Returns:
+        (du clipped (F,), whether any motor was clipped).
+    """
+    target = np.clip(np.asarray(u, float) + np.asarray(du, float), lo, hi)
+    out = target - u
+    return out, bool(np.any(np.abs(out - du) > 1e-15))
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def pose_error_vector(goal_in_hand: Array, pom_in_hand: Array, rows: str = "translation",
+                      rot_weight: float = ROT_WEIGHT) -> Array:
+    """phi_diff (Algorithm 3, line 4) as a vector.
+
+    Args:
+        goal_in_hand: (4, 4) goal pose, or (3,) goal position (translation only).
+        pom_in_hand: (4, 4) current POM pose.
+    Returns:
+        (3,) ``p_goal - p`` in m, or (6,) with ``rot_weight * log(R_goal R^T)`` appended.
+    """
+    goal = np.asarray(goal_in_hand, dtype=float)
+    p_goal = goal[:3, 3] if goal.shape == (4, 4) else goal
+    e = p_goal - pom_in_hand[:3, 3]
+    if rows == "translation":
+        return e
+    rv = rotvec_from_matrix(goal[:3, :3] @ pom_in_hand[:3, :3].T)
+    return np.concatenate([e, rot_weight * rv])
+
+
+def _errors(goal: Array, pom: Array, rows: str) -> tuple[float, float | None]:
+    p_goal = goal[:3, 3] if goal.shape == (4, 4) else goal
+    e_m = float(np.linalg.norm(p_goal - pom[:3, 3]))
+    e_r = float(geodesic_angle(goal[:3, :3], pom[:3, :3])) if rows == "se3" else None
+    return e_m, e_r
+
+
+def _weighted(J: Array, rows: str, rot_weight: float) -> Array:
+    if rows == "translation":
+        return J
+    return np.concatenate([J[..., :3, :], rot_weight * J[..., 3:, :]], axis=-2)
+
+
+def _step(controller: str, J: Array, err: Array, damping: float, gain: float | None,
+          max_step: float) -> Array:
+    if controller == "dls":
+        return dls_step(J, err, damping, max_step)
+    return transpose_step(J, err, gain, max_step)
+
+
+# --------------------------------------------------------------------------- prediction
+
+
+def _safe_move(hand: HandModel, c: Array, du: Array, options: GammaOptions,
+               halvings: int = 4) -> tuple[Array, Array | None, str]:
+    """Gamma for a move, halving it (up to ``halvings`` times) while the model fails.
+
+    Returns:
+        (du actually predicted (F,), c_new (2F,) or None when even the smallest move
+        fails, reason naming the failure ("" when it succeeded)).
+    """
+    for _ in range(halvings + 1):
+        c_new, failed = gamma(hand, c[None], du[None], options)
+        if not failed[0]:
+            return du, c_new[0], ""
+        du = du * 0.5
+    return du, None, _failure_reason(hand, c, du * 2.0, options)
+
+
+def _failure_reason(hand: HandModel, c: Array, du: Array, options: GammaOptions) -> str:
+    """Why Gamma fails for (c, du): a joint limit (names the joint) or a singular grasp."""
+    from dataclasses import replace
+
+    loose = replace(options, limit_slack=10.0)
+    c_new, failed = gamma(hand, c[None], du[None], loose)
+    if not failed[0]:
+        lo, hi = hand.limits[:, 0], hand.limits[:, 1]
+        kind = np.tile([0, 1], hand.n_fingers)
+        out = np.flatnonzero((c_new[0] < lo[kind]) | (c_new[0] > hi[kind]))
+        if out.size:
+            return (f"model: the move passes the joint limit of {hand.joint_names[out[0]]} "
+                    f"({c_new[0][out[0]]:.2f} rad, limits [{lo[kind[out[0]]]:.2f}, "
+                    f"{hi[kind[out[0]]]:.2f}])")
+    return "model: Gamma fails for the needed move (singular grasp; the grasp would break)"
+
+
+
+@dataclass
+class Prediction:
+    """What the model predicts for a waypoint before any move.
+
+    reachable: the open-loop rollout got within the tolerance band.
+    error_m, error_rad: predicted final errors (error_rad None for translation goals).
+    iterations: rollout steps used.  reason: why not reachable ("" when reachable).
+    """
+
+    reachable: bool
+    error_m: float
+    error_rad: float | None
+    iterations: int
+    reason: str = ""
+
+
+def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array,
+                  u: Array, safe_window: tuple[Array, Array], rows: str = "translation",
+                  tol: float = 2e-4, tol_rot: float = 0.01, rot_weight: float = ROT_WEIGHT,
+                  damping: float = DEFAULT_DAMPING, max_step: float = DEFAULT_MAX_STEP,
+                  eps: float = 1e-4, max_iter: int = 25, unreachable_factor: float = 5.0,
+                  options: GammaOptions = DEFAULT_OPTIONS) -> Prediction:
+    """Roll the damped least-squares controller out on the model (no hardware).
+
+    Args:
+        c: (2F,) configuration estimate, rad.  pom_in_hand: (4, 4) perceived POM.
+        goal_in_hand: (4, 4) or (3,).  u: (F,) absolute motor positions, rad.
+        safe_window: (lo (F,), hi (F,)) absolute motor limits, rad.
+    Returns:
+        A :class:`Prediction`; reachable when the rollout ends within
+        ``unreachable_factor * tol`` (and ``* tol_rot`` for SE(3)).
+    """
+    lo, hi = (np.asarray(a, float) for a in safe_window)
+    goal = np.asarray(goal_in_hand, float)
+    c = np.asarray(c, float).copy()
+    u = np.asarray(u, float).copy()
+    pom = np.asarray(pom_in_hand, float)
+    band_m, band_r = unreachable_factor * tol, unreachable_factor * tol_rot
+    clipped_any = False
+    blocked = ""
+    k = 0
+    for k in range(max_iter + 1):
+        e_m, e_r = _errors(goal, pom, rows)
+        if e_m < tol and (e_r is None or e_r < tol_rot):
+            break
+        if k == max_iter:
+            break
+        J, ok = pom_jacobian_batch(hand, c[None], pom, eps, rows, options)
+        if not ok.all():
+            return Prediction(False, e_m, e_r, k, "model: Gamma fails for a small move of "
+                              "motor(s) " + ", ".join(hand.finger_motor[i] for i in
+                                                      np.flatnonzero(~ok[0])))
+        err = pose_error_vector(goal, pom, rows, rot_weight)
+        du = dls_step(_weighted(J[0], rows, rot_weight), err, damping, max_step)
+        du, clipped = clip_to_window(du, u, lo, hi)
+        clipped_any |= clipped
+        if np.max(np.abs(du)) < 1e-9:
+            break
+        du, c_new, why = _safe_move(hand, c, du, options)
+        if c_new is None:
+            blocked = why
+            break
+        pom = lambda_pom(hand, c[None], c_new[None], pom)[0]
+        c, u = c_new, u + du
+    e_m, e_r = _errors(goal, pom, rows)
+    if e_m <= band_m and (e_r is None or e_r <= band_r):
+        return Prediction(True, e_m, e_r, k)
+    if blocked:
+        why = f"{blocked}, {e_m * 1e3:.2f} mm from the goal"
+    elif clipped_any:
+        at = [hand.finger_motor[i] for i in range(len(u))
+              if u[i] <= lo[i] + 1e-9 or u[i] >= hi[i] - 1e-9]
+        why = (f"safe motor window: {', '.join(at) or 'a motor'} at its limit, model "
+               f"predicts {e_m * 1e3:.2f} mm left")
+    else:
+        why = (f"model: the step stalls {e_m * 1e3:.2f} mm from the goal (singular grasp or "
+               "outside the grasp's workspace)")
+    if e_r is not None:
+        why += f", {e_r:.3f} rad"
+    return Prediction(False, e_m, e_r, k, why)
+
+
+# --------------------------------------------------------------------------- Algorithm 3
+
+
+@dataclass
+class ReachResult:
+    """Outcome of :func:`reach` for one waypoint.
+
+    reached: within tol (and tol_rot for SE(3)) at the end.
+    iterations: moves executed (Algorithm 3's t increments).
+    error_m: final position error, m.  error_rad: final geodesic angle error, rad (None
+        for translation goals).
+    du_history: (K, F) commanded moves, rad.
+    reachable: False when the waypoint was predicted unreachable (nothing moved) or a
+        move was refused; ``reason`` says why.
+    pom_history: (K + 1, 4, 4) POM poses used by the loop (perceived, or the model's
+        prediction where perceive returned None).
+    c: (2F,) last configuration estimate.  u: (F,) last absolute motor positions.
+    predicted: the model's reachability prediction, when it was made.
+    """
+
+    reached: bool
+    iterations: int
+    error_m: float
+    error_rad: float | None
+    du_history: Array
+    reachable: bool = True
+    reason: str = ""
+    pom_history: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    c: Array = field(default_factory=lambda: np.zeros(0))
+    u: Array = field(default_factory=lambda: np.zeros(0))
+    predicted: Prediction | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (mm and rad)."""
+        return {"reached": self.reached, "reachable": self.reachable,
+                "iterations": self.iterations, "error_mm": self.error_m * 1e3,
+                "error_rad": self.error_rad, "reason": self.reason,
+                "du": self.du_history.tolist()}
+
+
+Perceive = Callable[[], "Array | None"]
+Track = Callable[[Array, Array, "Array | None"], Array]
+Execute = Callable[[Array], bool]
+
+
+def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execute,
+          hand: HandModel, c_estimate: Array, u: Array, safe_window: tuple[Array, Array],
+          max_iter: int = 10, tol: float = 2e-4, tol_rot: float = 0.01,
+          controller: str = "dls", rows: str = "translation", rot_weight: float = ROT_WEIGHT,
+          damping: float = DEFAULT_DAMPING, gain: float | None = None,
+          max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, check_reachable: bool = True,
+          unreachable_factor: float = 5.0, pom_in_hand: Array | None = None,
+          options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
+    """Algorithm 3 for one waypoint.
+
+    Args:
+        goal_in_hand: (4, 4) goal pose or (3,) goal position in the hand frame.
+        perceive: () -> (4, 4) POM pose in the hand frame, or None when not seen (the
+            model's prediction is used for that step).
+        track: (du (F,), pom_before (4, 4), pom_after (4, 4) or None) -> (2F,) new
+            configuration estimate (the tracker's update after a move).
+        execute: (du (F,)) -> bool, move the finger motors by du rad; False = refused.
+        hand: the hand model used for the Jacobian and the predictions.
+        c_estimate: (2F,) current configuration estimate, rad.
+        u: (F,) current absolute finger motor positions, rad.
+        safe_window: (lo (F,), hi (F,)) absolute motor limits, rad; no command leaves it.
+        max_iter: moves at most (the paper: 10).
+        tol, tol_rot: success when the position error < tol (m) and, for SE(3), the
+            angle error < tol_rot (rad).
+        controller: "dls" (default) or "transpose".
+        rows: "translation" (handwriting, Sec. 6.2) or "se3" (goal must be (4, 4)).
+        rot_weight: w in m/rad for the SE(3) error (see module docstring).
+        damping, gain, max_step, eps: step settings (see :func:`dls_step`,
+            :func:`transpose_step`, :func:`~handcli.control.jacobian.pom_jacobian`).
+        check_reachable: predict reachability with the model before moving.
+        unreachable_factor: the prediction must end within this many tolerances.
+        pom_in_hand: (4, 4) the current POM if already perceived (skips one perceive()).
+    Returns:
+        :class:`ReachResult`.
+    """
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {CONTROLLERS}, found {controller!r}")
+    n_rows(rows)
+    goal = np.asarray(goal_in_hand, dtype=float)
+    if rows == "se3" and goal.shape != (4, 4):
+        raise ValueError(f"goal_in_hand: expected a (4, 4) pose for rows='se3', found "
+                         f"shape {goal.shape}")
+    if goal.shape not in ((4, 4), (3,)):
+        raise ValueError(f"goal_in_hand: expected shape (4, 4) or (3,), found {goal.shape}")
+    lo, hi = (np.asarray(a, dtype=float) for a in safe_window)
+    c = np.asarray(c_estimate, dtype=float).copy()
+    u = np.asarray(u, dtype=float).copy()
+    F = hand.n_fingers
+    du_hist: list[Array] = []
+    pom = perceive() if pom_in_hand is None else np.asarray(pom_in_hand, float)
+
+    def result(reached: bool, reachable: bool = True, reason: str = "",
+               predicted: Prediction | None = None) -> ReachResult:
+        e_m, e_r = _errors(goal, poms[-1], rows) if poms else (float("nan"), None)
+        return ReachResult(reached, len(du_hist), e_m, e_r,
+                           np.array(du_hist).reshape(-1, F), reachable, reason,
+                           np.array(poms).reshape(-1, 4, 4), c, u, predicted)
+
+    poms: list[Array] = []
+    if pom is None:
+        return result(False, False, "POM not perceived before the first move")
+    poms.append(pom)
+    outside = np.flatnonzero((u < lo) | (u > hi))
+    if outside.size:
+        i = outside[0]
+        return result(False, False, f"motor {hand.finger_motor[i]}: expected a position in "
+                      f"the safe window [{lo[i]:.3f}, {hi[i]:.3f}] rad, found {u[i]:.3f}")
+    predicted = None
+    e_m, e_r = _errors(goal, pom, rows)
+    done = e_m < tol and (e_r is None or e_r < tol_rot)
+    if check_reachable and not done:
+        predicted = predict_reach(hand, c, pom, goal, u, (lo, hi), rows, tol, tol_rot,
+                                  rot_weight, damping, max_step, eps,
+                                  unreachable_factor=unreachable_factor, options=options)
+        if not predicted.reachable:
+            return result(False, False, predicted.reason, predicted)
+
+    for _ in range(max_iter + 1):
+        e_m, e_r = _errors(goal, pom, rows)                          # line 4-5
+        if e_m < tol and (e_r is None or e_r < tol_rot):
+            return result(True, predicted=predicted)                 # line 6
+        if len(du_hist) >= max_iter:
+            break
+        J, ok = pom_jacobian_batch(hand, c[None], pom, eps, rows, options)   # line 8
+        if not ok.all():
+            return result(False, False, "Gamma fails for a small move of the current "
+                          "estimate (singular grasp or joint limit)", predicted)
+        err = pose_error_vector(goal, pom, rows, rot_weight)
+        du = _step(controller, _weighted(J[0], rows, rot_weight), err, damping, gain,
+                   max_step)                                         # line 9
+        du, _ = clip_to_window(du, u, lo, hi)
+        # never force: shrink a move that the model says breaks the grasp
+        du, c_pred, why = _safe_move(hand, c, du, options)
+        if c_pred is None:
+            return result(False, False, why, predicted)
+        if np.max(np.abs(du)) < 1e-12:
+            return result(False, True, "step is zero (window or stall)", predicted)
+        if not execute(du):                                          # line 10
+            return result(False, False, "the hand refused the move", predicted)
+        du_hist.append(du)
+        u = u + du
+        pom_after = perceive()
+        c_track = track(du, pom, pom_after)
+        if pom_after is None:  # not seen: fall back on the model's prediction
+            pom_after = lambda_pom(hand, c[None], c_pred[None], pom)[0]
+        c = np.asarray(c_track, dtype=float)
+        pom = pom_after
+        poms.append(pom)
+    return result(False, predicted=predicted)
+
+
+def follow(waypoints_in_hand: Array, perceive: Perceive, track: Track, execute: Execute,
+           hand: HandModel, c_estimate: Array, u: Array, safe_window: tuple[Array, Array],
+           **kwargs: Any) -> list[ReachResult]:
+    """Run :func:`reach` on each waypoint in turn, carrying the estimate and motors along.
+
+    Args:
+        waypoints_in_hand: (n, 3) positions or (n, 4, 4) poses in the hand frame.
+        kwargs: passed to :func:`reach`.
+    Returns:
+        n :class:`ReachResult` (an unreachable waypoint is reported and skipped).
+    """
+    out: list[ReachResult] = []
+    c = np.asarray(c_estimate, float)
+    u = np.asarray(u, float)
+    pom = None
+    for w in np.asarray(waypoints_in_hand, float):
+        r = reach(w, perceive, track, execute, hand, c, u, safe_window, pom_in_hand=pom,
+                  **kwargs)
+        out.append(r)
+        c, u = r.c, r.u
+        pom = r.pom_history[-1] if len(r.pom_history) else None
+    return out
+
+
+# --------------------------------------------------------------------------- model plant
+
+
+class ModelPlant:
+    """A perfect-knowledge plant on the model itself, for tests and benchmarks.
+
+    ``execute`` applies Gamma on ``hand`` (refuses a move Gamma fails on),
+    ``perceive`` returns the propagated POM (eq. 8) and ``track`` returns the true
+    configuration. The noisy simulator with model mismatch is ``handcli.sim``.
+
+    Attributes: c (2F,), pom_in_hand (4, 4), u (F,), commanded (list of (F,) moves).
+    """
+
+    def __init__(self, hand: HandModel, c: Array, pom_in_hand: Array, u: Array | None = None,
+                 options: GammaOptions = DEFAULT_OPTIONS) -> None:
+        self.hand = hand
+        self.c = np.asarray(c, float).copy()
+        self.pom_in_hand = np.asarray(pom_in_hand, float).copy()
+        self.u = hand.tendon_motor(self.c) if u is None else np.asarray(u, float).copy()
+        self.options = options
+        self.commanded: list[Array] = []
+
+    def perceive(self) -> Array:
+        return self.pom_in_hand.copy()
+
+    def execute(self, du: Array) -> bool:
+        du = np.asarray(du, float)
+        c_new, failed = gamma(self.hand, self.c[None], du[None], self.options)
+        if failed[0]:
+            return False
+        self.pom_in_hand = lambda_pom(self.hand, self.c[None], c_new, self.pom_in_hand)[0]
+        self.c = c_new[0]
+        self.u = self.u + du
+        self.commanded.append(du.copy())
+        return True
+
+    def track(self, du: Array, pom_before: Array, pom_after: Array | None) -> Array:
+        return self.c.copy()
