@@ -415,6 +415,36 @@ def crlb(hand: HandModel, c0: Array, pom0_in_hand: Array, du_seq: Array, sigma_p
     return CrlbResult(**{**res.__dict__, "joint_names": hand.joint_names})
 
 
+def feasible_twiddles(hand: HandModel, c0: Array, n_steps: int, amplitude: float,
+                      rng: np.random.Generator, max_tries: int = 200) -> Array:
+    """Random twiddles du_t ~ U(-a, a)^F that Gamma can follow from c0 (redrawn if not).
+
+    A step is redrawn when the nominal move, or any of the perturbed moves the bound's
+    finite differences make, fails (joint limits, singular grasp).
+    Returns:
+        (n_steps, F) motor moves, rad.
+    Raises:
+        UnreachableError: no feasible move within ``max_tries`` draws at some step.
+    """
+    from handcli.errors import UnreachableError
+
+    step, _ = hand_model_fns(hand)
+    c = np.asarray(c0, dtype=float)
+    out = np.empty((n_steps, hand.n_fingers))
+    for t in range(n_steps):
+        for _ in range(max_tries):
+            du = rng.uniform(-amplitude, amplitude, hand.n_fingers)
+            E = EPS * np.eye(hand.d_c)
+            c_new, bad = step(np.concatenate([c[None], c + E, c - E]), du)
+            if not bad.any():
+                break
+        else:
+            raise UnreachableError(f"feasible_twiddles: no move of amplitude {amplitude} rad "
+                                   f"that Gamma can follow from {np.round(c, 3)} at step {t}")
+        out[t], c = du, c_new[0]
+    return out
+
+
 # --------------------------------------------------------------------------- incremental
 
 

@@ -1,0 +1,106 @@
+"""DESIGN.md section 8's Cramer-Rao table, recomputed on our Model O.
+
+For each of --grasps seeded grasps (``sample_grasps``, any width 20-60 mm) and each
+row, a random twiddle sequence (du ~ U(-a, a) per finger motor, a step redrawn when
+Gamma cannot follow it: ``feasible_twiddles``) of 12 steps; the bound
+(``handcli.estimation.crlb.crlb``) on the worst joint of the current configuration
+after 3, 5, 8 and 12 twiddles; the median over grasps, printed beside the prototype's
+numbers from DESIGN.md. The POM (tag) sits 20 mm above the contact centroid along the
+hand's z (toward the camera), axes parallel to the hand's. Noise per frame: 0.5 mm and
+0.01 rad (isotropic); "9 frames" divides both by 3. Priors: "box" is the Gaussian
+surrogate (variance w^2/12) of the sample_grasps box; "tendon" adds eq. 16 with a
+Gaussian slack of 0.05 rad of motor per finger (--band uniform: a +-0.05 band).
+
+    python benchmarks/crlb_table.py [--grasps 9] [--seed 0] [--band gaussian]
+        [--motion-noise 0] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from handcli.errors import UnreachableError
+from handcli.estimation.crlb import crlb, feasible_twiddles
+from handcli.model.grasps import sample_grasps
+from handcli.model.hand import load_hand
+from handcli.model.kinematics import fingertip_centres
+from handcli.model.se3 import make_pose
+
+TWIDDLES = (3, 5, 8, 12)
+# (label, prior, amplitude rad, frames per twiddle, DESIGN.md prototype numbers)
+ROWS = [
+    ("box prior, a=0.15, 1 frame", "box", 0.15, 1, (0.24, 0.16, 0.10, 0.07)),
+    ("tendon prior, a=0.15, 1 frame", "tendon", 0.15, 1, (0.12, 0.09, 0.07, 0.06)),
+    ("tendon prior, a=0.3, 1 frame", "tendon", 0.30, 1, (0.08, 0.06, 0.02, 0.02)),
+    ("tendon prior, a=0.15, 9 frames", "tendon", 0.15, 9, (0.05, 0.04, 0.03, 0.02)),
+    ("tendon prior, a=0.3, 9 frames", "tendon", 0.30, 9, (0.04, 0.02, 0.009, 0.007)),
+    ("no prior, a=0.15, 1 frame", "none", 0.15, 1, None),
+]
+SIGMA_P, SIGMA_R = 5e-4, 0.01
+
+
+def run(grasps: int, seed: int, band: str, motion_noise: float) -> dict:
+    hand = load_hand("model_o")
+    rng = np.random.default_rng(seed)
+    cands = sample_grasps(hand, rng, 4 * grasps)
+    t0 = time.perf_counter()
+    rows = []
+    for label, prior, amp, frames, proto in ROWS:
+        worst, used = [], 0
+        sub = np.random.default_rng([seed, round(amp * 1000)])
+        for c0 in cands:
+            if used == grasps:
+                break
+            try:
+                du = feasible_twiddles(hand, c0, max(TWIDDLES), amp, sub, max_tries=50)
+            except UnreachableError:
+                continue
+            used += 1
+            centre = fingertip_centres(hand, c0[None])[0].mean(axis=0)
+            pom_in_hand = make_pose(np.eye(3), centre + np.array([0.0, 0.0, 0.02]))
+            res = crlb(hand, c0, pom_in_hand, du, SIGMA_P, SIGMA_R, frames, prior,
+                       {"band": band}, motion_noise or None)
+            worst.append(res.worst[list(TWIDDLES)])
+        w = np.array(worst)
+        rows.append({"row": label, "prior": prior, "amplitude": amp, "frames": frames,
+                     "grasps": used, "median_worst_std": np.median(w, axis=0).tolist(),
+                     "quartiles": np.percentile(w, [25, 75], axis=0).tolist(),
+                     "prototype": list(proto) if proto else None})
+    return {"hand": "model_o", "twiddles": list(TWIDDLES), "sigma_p_m": SIGMA_P,
+            "sigma_r_rad": SIGMA_R, "tendon_band": band, "motion_noise_rad": motion_noise,
+            "seconds": time.perf_counter() - t0, "rows": rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grasps", type=int, default=9)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--band", choices=["gaussian", "uniform"], default="gaussian")
+    ap.add_argument("--motion-noise", type=float, default=0.0,
+                    help="per-joint jitter std after each step, rad (0: none)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    out = run(a.grasps, a.seed, a.band, a.motion_noise)
+    if a.json:
+        print(json.dumps(out))
+        return
+    print(f"Model O, tag noise {SIGMA_P * 1e3:.1f} mm / {SIGMA_R} rad per frame, tendon band "
+          f"{a.band}, motion noise {a.motion_noise} rad; worst-joint CRLB std (rad), median "
+          f"over grasps [prototype of DESIGN.md section 8]")
+    print(f"{'row':34s}" + "".join(f"{t:>16d}" for t in TWIDDLES))
+    for r in out["rows"]:
+        cells = []
+        for k, v in enumerate(r["median_worst_std"]):
+            p = f" [{r['prototype'][k]:.3g}]" if r["prototype"] else ""
+            cells.append(f"{v:.3g}{p}".rjust(16))
+        print(f"{r['row'] + ' (' + str(r['grasps']) + ')':34s}" + "".join(cells))
+    print(f"{out['seconds']:.1f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
