@@ -168,7 +168,7 @@ def test_step_timeline_structure(model_o):
     np.testing.assert_array_equal(c[-1], w.c)
     np.testing.assert_allclose(np.array([f.c_true for f in tl.usable()]) - w.c, 0)
     # the commanded position is the previous command plus du, in every motor's slot
-    np.testing.assert_allclose(tl.u_command[1:], w.u0 + [0.1, -0.05, 0.08])
+    np.testing.assert_allclose(tl.u_command[1:], w.u0 + np.array([0.1, -0.05, 0.08]))
     # motor readings move monotonically toward the target for a one-signed move
     u_right = np.array([f.motor_position[1] for f in tl.frames])
     assert np.all(np.diff(u_right) >= -1e-12) and u_right[-1] > u_right[0]
@@ -237,7 +237,7 @@ def test_object_presets_and_errors(model_o, t42):
     assert get_object("tc", "t42").grasp_width == 0.015
     with pytest.raises(InputError, match="expected one of C, SC, TTP, TP, DC"):
         SimWorld(model_o, "banana")
-    with pytest.raises(InputError, match="t42 object.*expected one of C, SC"):
+    with pytest.raises(InputError, match=r"t42 object.*expected one of C, SC"):
         SimWorld(model_o, "LC")
     with pytest.raises(InputError, match="TC, MC, LC"):
         SimWorld(t42, "C")
