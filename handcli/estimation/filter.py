@@ -36,13 +36,11 @@ from numpy.typing import NDArray
 
 from handcli.errors import InputError
 from handcli.estimation import resampling
-from handcli.estimation.likelihood import Observation, effective_sigmas, log_likelihood
+from handcli.estimation.likelihood import Observation, effective_sigmas, predict_log_likelihood
 from handcli.estimation.priors import PriorBox, box_prior, tendon_prior
-from handcli.model.grasp_frame import grasp_frame
+from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
-from handcli.model.kinematics import contacts
 from handcli.model.motion import gamma
-from handcli.model.pom import propagate_pom
 
 Array = NDArray[np.float64]
 
@@ -147,7 +145,7 @@ class ParticleFilter:
             c = box_prior(hand, settings.n_particles, rng, settings.box)
         self.particles = c
         self.log_w = np.zeros(len(c))
-        self.anchor_G = grasp_frame(contacts(hand, c))
+        self.anchor_G = grasp_frames_of(hand, c)
         self.anchor: Observation | None = None
         self._anchor_current = True
         self.iteration = 0
@@ -178,7 +176,7 @@ class ParticleFilter:
     def observe_initial(self, obs: Observation) -> None:
         """The perceived POM before the first move (phi_bar_0)."""
         self.anchor = obs
-        self.anchor_G = grasp_frame(contacts(self.hand, self.particles))
+        self.anchor_G = grasp_frames_of(self.hand, self.particles)
         self._anchor_current = True
 
     # ------------------------------------------------------------------ the step
@@ -189,7 +187,7 @@ class ParticleFilter:
         self.iteration += 1
         prev = self.particles
         new, failed = gamma(self.hand, prev, du)                       # eq. 7
-        G_new = grasp_frame(contacts(self.hand, new))
+        G_new = grasp_frames_of(self.hand, new)
         report = StepReport(self.iteration, 0.0, 0.0, 0, int(failed.sum()), obs is not None)
         log_w = np.where(failed, -np.inf, self.log_w)
         if failed.all():
@@ -200,8 +198,8 @@ class ParticleFilter:
 
         if obs is not None and self.anchor is not None:
             sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
-            pred = propagate_pom(self.anchor_G, G_new, self.anchor.pose)    # eq. 9
-            ll = log_likelihood(pred, obs.pose, sp, sr)                     # eq. 11
+            ll = predict_log_likelihood(self.anchor_G, G_new, self.anchor.pose,  # eq. 9, 11
+                                        obs.pose, sp, sr)
             ll = np.where(failed, -np.inf, ll)
             if -2.0 * np.max(ll) > s.gate_chi2:
                 report.rejected = True       # no particle explains it: a wrong detection
@@ -233,8 +231,9 @@ class ParticleFilter:
                 report.recovered = "every weight was zero; re-sampled around the survivors"
                 self._reinflate(parts[1])
                 log_w = self.log_w
-                parts = (self.particles, self.particles, grasp_frame(contacts(
-                    self.hand, self.particles)), np.zeros(len(self.particles)))
+                parts = (self.particles, self.particles,
+                         grasp_frames_of(self.hand, self.particles),
+                         np.zeros(len(self.particles)))
                 break
             if beta_left > 1e-12:
                 parts, log_w = self._rejuvenate(parts, log_w, du, obs)
@@ -281,17 +280,17 @@ class ParticleFilter:
         # the moved particles' anchor frames: exact when the anchor is the previous step
         # (then it is the grasp frame of the pre-move particle itself); otherwise the
         # ancestor's, carried by the kernel move's change of grasp frame
-        G_moved = grasp_frame(contacts(self.hand, moved))
+        G_moved = grasp_frames_of(self.hand, moved)
         if self._anchor_prev_step:
             anchor_G = G_moved
         else:
-            anchor_G = G_moved @ np.linalg.inv(grasp_frame(contacts(self.hand, prev[idx]))) \
+            anchor_G = G_moved @ np.linalg.inv(grasp_frames_of(self.hand, prev[idx])) \
                 @ self.anchor_G[idx]
         self.anchor_G = anchor_G
         new, failed = gamma(self.hand, moved, du)
-        G_new = grasp_frame(contacts(self.hand, new))
+        G_new = grasp_frames_of(self.hand, new)
         sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
-        ll = log_likelihood(propagate_pom(anchor_G, G_new, self.anchor.pose), obs.pose, sp, sr)
+        ll = predict_log_likelihood(anchor_G, G_new, self.anchor.pose, obs.pose, sp, sr)
         ll = np.where(failed, -np.inf, ll)
         return (moved, new, G_new, ll), np.where(failed, -np.inf, 0.0)
 
@@ -318,13 +317,13 @@ class ParticleFilter:
     def _set_particles(self, moved: Array, idx: NDArray[np.int64] | None) -> None:
         """Replace the particles by moved ones (descended from ``idx``), keeping each
         particle's anchor grasp frame consistent with its configuration."""
-        G_moved = grasp_frame(contacts(self.hand, moved))
+        G_moved = grasp_frames_of(self.hand, moved)
         if self._anchor_current:
             self.anchor_G = G_moved
         else:  # anchor several moves back: carry the kernel move's change of frame
             old = self.particles if idx is None else self.particles[idx]
             A = self.anchor_G if idx is None else self.anchor_G[idx]
-            self.anchor_G = G_moved @ np.linalg.inv(grasp_frame(contacts(self.hand, old))) @ A
+            self.anchor_G = G_moved @ np.linalg.inv(grasp_frames_of(self.hand, old)) @ A
         self.particles = moved
 
     def _jitter_motion(self) -> None:
@@ -338,7 +337,7 @@ class ParticleFilter:
         n = len(around)
         self.particles = around + self.rng.normal(0.0, 0.02, around.shape)
         self.log_w = np.zeros(n)
-        self.anchor_G = grasp_frame(contacts(self.hand, self.particles))
+        self.anchor_G = grasp_frames_of(self.hand, self.particles)
 
     # ------------------------------------------------------------------ tracking
     def downsample(self, n: int = 100) -> ParticleFilter:

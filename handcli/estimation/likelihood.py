@@ -82,3 +82,18 @@ def log_likelihood(pred: Array, obs_pose: Array, sigma_p: float, sigma_r: float)
     """
     dp, dr = pose_error(pred, np.asarray(obs_pose)[None])
     return -0.5 * (dp**2 / sigma_p**2 + dr**2 / sigma_r**2)
+
+
+def predict_log_likelihood(anchor_G: Array, G_new: Array, anchor_pose: Array, obs_pose: Array,
+                           sigma_p: float, sigma_r: float) -> Array:
+    """Eq. 9 then eq. 11: log-likelihood (M,) of the observation for every particle.
+
+    Args:
+        anchor_G: (M, 4, 4) each particle's grasp frame when the anchor pose was seen.
+        G_new: (M, 4, 4) each particle's grasp frame now.
+        anchor_pose, obs_pose: (4, 4) the perceived POM then and now, hand frame.
+    """
+    from handcli.model.pom import propagate_pom
+
+    return log_likelihood(propagate_pom(anchor_G, G_new, anchor_pose), obs_pose, sigma_p,
+                          sigma_r)

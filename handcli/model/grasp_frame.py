@@ -42,3 +42,14 @@ def grasp_frame_is_degenerate(p: Array, tol: float = 1e-6) -> bool | Array:
     area2 = np.linalg.norm(np.cross(b, a), axis=-1)
     scale = np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-300)
     return (area2 / scale < tol) | (np.linalg.norm(a, axis=-1) < 1e-9)
+
+
+def grasp_frames_of(hand, c: Array) -> Array:
+    """Grasp frames (M, 4, 4) of configurations c (M, 2F): eq. 5 on the hand's contacts.
+
+    The one entry point the estimator uses, so that its implementation can be swapped
+    for a faster one without touching callers.
+    """
+    from handcli.model.kinematics import contacts
+
+    return grasp_frame(contacts(hand, c))

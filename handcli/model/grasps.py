@@ -18,13 +18,16 @@ Array = NDArray[np.float64]
 
 
 def sample_grasps(hand: HandModel, rng: np.random.Generator, n: int,
-                  width: float | None = None, tol: float = 0.006) -> Array:
+                  width: float | None = None, tol: float = 0.006,
+                  test_move: float = 0.15) -> Array:
     """Sample n configurations (n, 2F) whose finger-contact spacing fits an object.
 
     Args:
         width: target mean distance between finger contact centres, m (None: any
             spacing between 20 and 60 mm).
         tol: accepted deviation from ``width``, m.
+        test_move: every single-motor move of +-test_move rad must keep the grasp
+            (see :func:`well_conditioned`); 0 disables the test.
     Returns:
         (n, 2F) joint angles, rad, each joint at least 0.1 rad inside its limits.
     """
@@ -49,10 +52,31 @@ def sample_grasps(hand: HandModel, rng: np.random.Generator, n: int,
         c = c[ok]
         if hand.n_fingers == 2:
             c = settle(hand, c)
+        c = c[well_conditioned(hand, c, test_move)]
         out = np.concatenate([out, c])
         if len(out) >= n:
             return out[:n]
     raise ValueError(f"could not sample {n} grasps of width {width} for hand {hand.name}")
+
+
+def well_conditioned(hand: HandModel, c: Array, move: float = 0.15,
+                     max_gain: float = 1.5) -> NDArray[np.bool_]:
+    """(M,) True where every single-motor move of +-move rad succeeds (Gamma does not
+    fail) and moves no joint by more than ``max_gain`` times the move: a grasp the hand
+    can twiddle without breaking, away from singular configurations."""
+    if move <= 0 or len(c) == 0:
+        return np.ones(len(c), dtype=bool)
+    from handcli.model.motion import gamma
+
+    F = hand.n_fingers
+    moves = np.concatenate([np.eye(F), -np.eye(F)]) * move            # (2F, F)
+    M = len(c)
+    cc = np.repeat(c, len(moves), axis=0)
+    du = np.tile(moves, (M, 1))
+    c_new, failed = gamma(hand, cc, du)
+    gain = np.max(np.abs(c_new - cc), axis=1) / move
+    bad = failed | (gain > max_gain)
+    return ~bad.reshape(M, len(moves)).any(axis=1)
 
 
 def settle(hand: HandModel, c: Array) -> Array:

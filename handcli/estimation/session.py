@@ -1,0 +1,309 @@
+"""Running the estimator over a run: from a log (offline) or step by step (online).
+
+Thin glue between the log format, the filter, the refinement and the bound: it turns
+a :class:`~handcli.logs.reader.HandLog` into motor moves and hand-frame observations,
+runs Algorithm 2 until convergence, and collects what the CLI prints.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.errors import InputError, LogFormatError
+from handcli.estimation.filter import FilterSettings, ParticleFilter, StepReport
+from handcli.estimation.likelihood import Observation, average_frames
+from handcli.estimation.refine import History, refine
+from handcli.model.hand import HandModel
+from handcli.model.se3 import inv
+
+Array = NDArray[np.float64]
+
+ESTIMATE_FORMAT = "handcli-estimate-1"
+
+
+@dataclass
+class StepData:
+    """One twiddle step as the estimator sees it."""
+
+    du: Array                      # (F,) finger-motor move, rad
+    obs: Observation | None        # the POM in the hand frame, or None (no tag seen)
+    truth: Array | None            # (2F,) ground truth at the end of the step, rad
+    u: Array                       # (F,) absolute finger-motor positions after the step
+
+
+@dataclass
+class RunData:
+    """A run prepared for the estimator."""
+
+    initial: Observation
+    u0: Array                      # (F,) absolute finger-motor positions at the start
+    steps: list[StepData]
+    truth0: Array | None = None
+    camera_in_hand: Array | None = None
+
+
+def finger_motor_index(hand: HandModel, motor_names: list[str]) -> list[int]:
+    """Columns of the finger motors (hand.finger_motor order) in a log's motor vector."""
+    missing = [m for m in hand.finger_motor if m not in motor_names]
+    if missing:
+        raise LogFormatError(f"the log's motors {motor_names} lack the finger motors "
+                             f"{missing} of hand {hand.name!r}: wrong --hand?")
+    return [motor_names.index(m) for m in hand.finger_motor]
+
+
+def _camera_in_hand(log: Any, hand: HandModel) -> Array:
+    if log.camera_in_hand is not None:
+        return np.asarray(log.camera_in_hand, dtype=float)
+    if hand.palm_tag is not None and len(log.palm_in_camera):
+        # palm tag fixed in the hand: camera_in_hand = palm_in_hand inv(palm_in_camera)
+        from handcli.model.se3 import average_poses
+
+        palm = average_poses(log.palm_in_camera[: min(30, len(log.palm_in_camera))])
+        return hand.palm_tag.tag_in_hand @ inv(palm)
+    raise LogFormatError(f"{log.path}: no /handcli/camera_in_hand and no palm tag "
+                         "observations: cannot put the tag poses in the hand frame "
+                         "(run calibrate extrinsics, or record the palm tag)")
+
+
+def run_data_from_log(log: Any, hand: HandModel, sigma_p: float, sigma_r: float,
+                      frames: str = "all") -> RunData:
+    """Observations and moves of a log, in the hand frame.
+
+    Args:
+        frames: "all" (every frame after the step's settled event, averaged on SE(3))
+            or "first" (only the first such frame: one observation per step, as the
+            paper).
+    """
+    if frames not in ("all", "first"):
+        raise InputError(f"--frames: expected 'all' or 'first', found {frames!r}")
+    cols = finger_motor_index(hand, list(log.motor_names))
+    cam = _camera_in_hand(log, hand)
+
+    def observation(tags: Array) -> Observation | None:
+        if tags is None or len(tags) == 0:
+            return None
+        poses = cam[None] @ np.asarray(tags)
+        if frames == "first":
+            return Observation(poses[0], 1)
+        return average_frames(poses, sigma_p, sigma_r)
+
+    first = log.initial()
+    steps = log.steps()
+    if not steps:
+        raise LogFormatError(f"{log.path}: the log has no twiddle steps (no motor commands)")
+    init_obs = observation(first.frames_in_camera)
+    if init_obs is None:
+        raise LogFormatError(f"{log.path}: no POM tag observation before the first move")
+
+    def motors(step: Any) -> Array:
+        u = step.motor_position if step.motor_position is not None else step.u
+        return np.asarray(u, dtype=float)[cols]
+
+    u_prev = np.asarray(first.u, dtype=float)[cols] if first.u is not None else \
+        np.asarray(steps[0].u, dtype=float)[cols]
+    u0 = u_prev.copy()
+    out = []
+    for st in steps:
+        u = motors(st)
+        out.append(StepData(u - u_prev, observation(st.frames_in_camera),
+                            None if st.truth is None else np.asarray(st.truth, float), u))
+        u_prev = u
+    truth0 = None if first.truth is None else np.asarray(first.truth, float)
+    return RunData(init_obs, u0, out, truth0, cam)
+
+
+@dataclass
+class IterationRecord:
+    iteration: int
+    ess: float
+    max_std: float
+    max_abs_error_rad: float | None
+    particle_max_std: float
+    stages: int
+    failed: int
+    observed: bool
+    rejected: bool
+    note: str = ""
+
+
+@dataclass
+class EstimateResult:
+    """What ``handcli estimate`` reports (and ``-o`` saves)."""
+
+    hand: HandModel
+    converged: bool
+    iterations: int
+    mean: Array
+    std: Array
+    max_abs_error_rad: float | None
+    elapsed_s: float
+    per_iteration: list[IterationRecord]
+    particles: Array
+    weights: Array
+    settings: FilterSettings
+    refined: bool
+    crlb_std: Array | None = None
+    truth: Array | None = None
+    notes: list[str] = field(default_factory=list)
+    source: str = ""
+    steps_used: int = 0
+    anchor_pose: Array | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        names = self.hand.joint_names
+        out = {
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "joints": dict(zip(names, self.mean.tolist(), strict=True)),
+            "std": dict(zip(names, self.std.tolist(), strict=True)),
+            "max_abs_error_rad": self.max_abs_error_rad,
+            "particles": int(self.settings.n_particles),
+            "elapsed_s": self.elapsed_s,
+            "per_iteration": [
+                {"iteration": r.iteration, "ess": r.ess, "max_std": r.max_std,
+                 "max_abs_error_rad": r.max_abs_error_rad} for r in self.per_iteration],
+            "refined": self.refined,
+            "prior": self.settings.prior,
+        }
+        if self.crlb_std is not None:
+            out["crlb_std"] = dict(zip(names, self.crlb_std.tolist(), strict=True))
+        if self.truth is not None:
+            out["truth"] = dict(zip(names, self.truth.tolist(), strict=True))
+        if self.notes:
+            out["notes"] = self.notes
+        return out
+
+
+def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
+             rng: np.random.Generator, *, refine_estimate: bool = True,
+             refine_below: float = 0.15, stop_at_convergence: bool = True,
+             on_iteration: Callable[[IterationRecord], None] | None = None,
+             bound: Any = None) -> EstimateResult:
+    """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out).
+
+    Convergence (Sec. 6.1): the largest per-joint standard deviation below
+    ``settings.converge_std``. With ``refine_estimate`` (the default) and once the
+    particles agree to within ``refine_below`` rad, the estimate and its standard
+    deviation are those of the least-squares refinement over all observations
+    (:mod:`handcli.estimation.refine`); otherwise the particles' weighted mean and std.
+
+    Args:
+        bound: optional object with ``update(c_prev, du, anchor_pose, obs)`` and
+            ``std()`` (the Cramer-Rao bound accumulator) fed with every step.
+    """
+    t0 = time.perf_counter()
+    pf = ParticleFilter(hand, settings, rng,
+                        motor_u=data.u0 if settings.prior == "tendon" else None)
+    pf.observe_initial(data.initial)
+    hist = History(data.initial, [], [])
+    records: list[IterationRecord] = []
+    notes: list[str] = []
+    mean, std = pf.mean(), pf.std()
+    refined_ok = False
+    converged = False
+    truth = data.truth0
+    prior_u = data.u0 if settings.prior == "tendon" else None
+    used = 0
+    for k, st in enumerate(data.steps, start=1):
+        c_before = mean
+        rep: StepReport = pf.step(st.du, st.obs)
+        if bound is not None:
+            bound.update(c_before, st.du, st.obs)
+        hist.du.append(st.du)
+        hist.obs.append(st.obs)
+        used = k
+        mean, std = pf.mean(), pf.std()
+        refined_ok = False
+        if refine_estimate and float(np.max(std)) < refine_below:
+            r = refine(hand, hist, mean, settings.sigma_p, settings.sigma_r, prior_u,
+                       settings.tendon_slack)
+            if r.ok and np.all(np.isfinite(r.std)):
+                mean, std, refined_ok = r.c, r.std, True
+        truth = st.truth if st.truth is not None else truth
+        err = None if st.truth is None else float(np.max(np.abs(mean - st.truth)))
+        note = rep.recovered or ("observation rejected by the gate" if rep.rejected else "")
+        if note:
+            notes.append(f"iteration {k}: {note}")
+        rec = IterationRecord(k, rep.ess, float(np.max(std)), err, rep.max_std, rep.stages,
+                              rep.failed, rep.observed, rep.rejected, note)
+        records.append(rec)
+        if on_iteration is not None:
+            on_iteration(rec)
+        converged = float(np.max(std)) < settings.converge_std
+        if converged and stop_at_convergence:
+            break
+    err = None if truth is None or used == 0 or data.steps[used - 1].truth is None else \
+        float(np.max(np.abs(mean - data.steps[used - 1].truth)))
+    return EstimateResult(
+        hand=hand, converged=converged, iterations=used, mean=mean, std=std,
+        max_abs_error_rad=err, elapsed_s=time.perf_counter() - t0, per_iteration=records,
+        particles=pf.particles, weights=pf.weights, settings=settings, refined=refined_ok,
+        crlb_std=None if bound is None else bound.std(), truth=truth, notes=notes,
+        steps_used=used, anchor_pose=None if pf.anchor is None else pf.anchor.pose)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def save_estimate(path: str | Path, result: EstimateResult, n_keep: int = 1000) -> None:
+    """Write the estimate (joint angles, std, particles by weight, settings) as .npz."""
+    from handcli.estimation import resampling
+
+    n = min(n_keep, len(result.particles))
+    idx = resampling.systematic(result.weights, np.random.default_rng(0), n)
+    meta = {
+        "format": ESTIMATE_FORMAT, "hand": result.hand.name,
+        "joint_names": result.hand.joint_names, "converged": result.converged,
+        "iterations": result.iterations, "refined": result.refined,
+        "settings": {k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v)
+                     for k, v in result.settings.__dict__.items()},
+        "source": result.source, "steps_used": result.steps_used,
+    }
+    path = Path(path)
+    with path.open("wb") as fh:
+        np.savez(fh, mean=result.mean, std=result.std, particles=result.particles[idx],
+                 anchor_pose=result.anchor_pose if result.anchor_pose is not None
+                 else np.eye(4), meta=np.array(json.dumps(meta)))
+
+
+@dataclass
+class SavedEstimate:
+    hand_name: str
+    joint_names: list[str]
+    mean: Array
+    std: Array
+    particles: Array
+    meta: dict[str, Any]
+
+
+def load_estimate(path: str | Path, hand: HandModel | None = None) -> SavedEstimate:
+    """Read a file written by :func:`save_estimate`; checks it matches ``hand``."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such estimate file" if not p.exists() else
+                         f"{p}: expected an estimate file, found a directory")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            out = SavedEstimate(meta["hand"], list(meta["joint_names"]), z["mean"].copy(),
+                                z["std"].copy(), z["particles"].copy(), meta)
+    except Exception as exc:  # not npz, missing keys, bad JSON
+        raise InputError(f"{p}: not a handcli estimate file (written by estimate -o): "
+                         f"{type(exc).__name__}") from None
+    if meta.get("format") != ESTIMATE_FORMAT:
+        raise InputError(f"{p}: expected format {ESTIMATE_FORMAT}, found "
+                         f"{meta.get('format')!r}")
+    if hand is not None and (out.joint_names != hand.joint_names):
+        raise InputError(f"{p}: the estimate is for hand {out.hand_name!r} "
+                         f"(joints {out.joint_names}), not {hand.name!r}")
+    if not np.all(np.isfinite(out.particles)) or out.particles.ndim != 2:
+        raise InputError(f"{p}: the particles are not a finite (M, d_c) array")
+    return out
