@@ -1,0 +1,213 @@
+"""Algorithm 3 (reach) on the true model, the two steps, the safe window, reachability."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from handcli.control.controller import (
+    ModelPlant,
+    clip_step,
+    clip_to_window,
+    dls_step,
+    follow,
+    pose_error_vector,
+    reach,
+    transpose_step,
+)
+from handcli.control.letters import lay_in_plane, letter_waypoints
+from handcli.model.grasp_frame import grasp_frame
+from handcli.model.hand import load_hand
+from handcli.model.kinematics import contacts
+from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+GRASPS = np.array([[0.77, 0.78, 1.04, 0.45, 0.49, 0.46],
+                   [1.03, 0.56, 0.92, 0.68, 0.61, 0.55],
+                   [0.93, 0.71, 0.81, 0.78, 0.69, 0.49]])
+
+HAND = load_hand("model_o")
+
+
+def _setup(k):
+    c = GRASPS[k]
+    G = grasp_frame(contacts(HAND, c[None]))[0]
+    pom = make_pose(G[:3, :3], G[:3, 3] + [0.0, 0.0, 0.05])  # the cylinder's top tag
+    plant = ModelPlant(HAND, c, pom)
+    u0 = plant.u.copy()
+    return c, pom, plant, u0, (u0 - 1.0, u0 + 1.0)
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def test_dls_without_damping_is_the_exact_solve(rng):
+    J = rng.normal(size=(3, 3))
+    e = rng.normal(size=3) * 1e-3
+    du = dls_step(J, e, damping=0.0, max_step=1e9)
+    np.testing.assert_allclose(J @ du, e, rtol=1e-10)
+
+
+def test_dls_damping_shrinks_the_step_in_weak_directions():
+    J = np.diag([0.05, 0.01, 1e-4])  # m/rad
+    e = np.array([1e-3, 1e-3, 1e-3])
+    du = dls_step(J, e, damping=1e-3, max_step=1e9)
+    # strong directions solved almost exactly, the weak one damped far below e/sigma = 10 rad
+    assert abs(J[0, 0] * du[0] - 1e-3) < 1e-6
+    assert abs(du[2]) < 0.2
+
+
+def test_transpose_gain_minimises_the_linear_error(rng):
+    J = rng.normal(size=(3, 3)) * 0.02
+    e = rng.normal(size=3) * 1e-3
+    du = transpose_step(J, e, gain=None, max_step=1e9)
+    np.testing.assert_allclose(du / np.linalg.norm(du), J.T @ e / np.linalg.norm(J.T @ e))
+    best = np.linalg.norm(e - J @ du)
+    for f in (0.9, 1.1):
+        assert np.linalg.norm(e - J @ (f * du)) > best
+    fixed = transpose_step(J, e, gain=2.0, max_step=1e9)
+    np.testing.assert_allclose(fixed, 2.0 * J.T @ e)
+
+
+def test_clip_step_keeps_direction_and_window_clip_is_exact():
+    du = np.array([0.4, -1.0, 0.2])
+    c = clip_step(du, 0.5)
+    assert np.max(np.abs(c)) == pytest.approx(0.5)
+    np.testing.assert_allclose(c / np.linalg.norm(c), du / np.linalg.norm(du))
+    u = np.array([0.0, 0.0, 0.0])
+    d, clipped = clip_to_window(du, u, np.array([-0.1, -0.5, -1]), np.array([0.3, 1, 1]))
+    assert clipped
+    np.testing.assert_allclose(d, [0.3, -0.5, 0.2])
+
+
+def test_se3_error_vector_weights_rotation():
+    R = matrix_from_rotvec([0.0, 0.0, 0.1])
+    goal = make_pose(R, [0.001, 0.0, 0.0])
+    e = pose_error_vector(goal, np.eye(4), rows="se3", rot_weight=0.02)
+    np.testing.assert_allclose(e, [0.001, 0, 0, 0, 0, 0.002], atol=1e-15)
+
+
+# --------------------------------------------------------------------------- true model
+
+
+@pytest.mark.parametrize("k", range(len(GRASPS)))
+def test_dls_reaches_the_I_on_the_true_model(k):
+    """Perfect knowledge: 6 mm waypoints of "I" to < 0.05 mm in at most 3 iterations."""
+    c, pom, plant, u0, window = _setup(k)
+    wps = lay_in_plane(letter_waypoints("I").points, pom)
+    assert len(wps) == 4
+    results = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
+                     controller="dls", max_iter=3, tol=5e-5)
+    for r, w in zip(results, wps, strict=True):
+        assert r.reachable and r.reached, r.reason
+        assert r.iterations <= 3
+        assert r.error_m < 5e-5
+        # the error is the real one: measured on the plant, not the loop's belief
+        assert np.linalg.norm(r.pom_history[-1][:3, 3] - w) == pytest.approx(r.error_m)
+    assert np.linalg.norm(plant.pom_in_hand[:3, 3] - wps[-1]) < 5e-5
+    np.testing.assert_allclose(plant.u, results[-1].u, atol=1e-12)
+
+
+def test_transpose_converges_more_slowly_on_the_true_model():
+    c, pom, plant, u0, window = _setup(1)
+    wps = lay_in_plane(letter_waypoints("I").points, pom)
+    res = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
+                 controller="transpose", max_iter=30, tol=2e-4)
+    assert all(r.reached for r in res)
+    assert all(r.error_m < 2e-4 for r in res)
+    _, _, plant2, _, _ = _setup(1)
+    dls = follow(wps, plant2.perceive, plant2.track, plant2.execute, HAND, c, u0, window,
+                 controller="dls", max_iter=30, tol=2e-4)
+    assert sum(r.iterations for r in res) > sum(r.iterations for r in dls)
+    # the transpose error shrinks every iteration on the true model
+    r = res[1]
+    err = [np.linalg.norm(p[:3, 3] - wps[1]) for p in r.pom_history]
+    assert all(b < a for a, b in itertools.pairwise(err))
+
+
+@pytest.mark.parametrize("controller", ["dls", "transpose"])
+def test_se3_goal_on_the_true_model(controller, rng):
+    c, pom, plant, u0, window = _setup(2)
+    # a goal the model can reach: the pose after a known motor move
+    reachable_goal = ModelPlant(HAND, c, pom)
+    assert reachable_goal.execute(np.array([0.15, -0.1, 0.1]))
+    goal = reachable_goal.pom_in_hand
+    start_m = np.linalg.norm(goal[:3, 3] - pom[:3, 3])
+    assert start_m > 2e-3
+    r = reach(goal, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
+              rows="se3", controller=controller, max_iter=30, tol=2e-4, tol_rot=0.005)
+    assert r.reachable
+    if controller == "dls":
+        assert r.reached, r.reason
+        assert r.iterations <= 5
+        assert r.error_m < 2e-4 and r.error_rad < 0.005
+    else:  # the paper's step converges linearly: far closer, not always within tolerance
+        assert r.error_m < start_m / 5 and r.error_rad < 0.01
+
+
+def test_unobserved_steps_fall_back_on_the_model():
+    c, pom, plant, u0, window = _setup(0)
+    seen = iter([True, False, True, False, True, True, True])
+    perceive = lambda: plant.perceive() if next(seen) else None  # noqa: E731
+    goal = pom[:3, 3] + [0.004, 0.0, 0.0]
+    r = reach(goal, perceive, plant.track, plant.execute, HAND, c, u0, window, max_iter=5,
+              tol=5e-5)
+    assert r.reached
+    assert np.linalg.norm(plant.pom_in_hand[:3, 3] - goal) < 5e-5
+
+
+# --------------------------------------------------------------------------- safety
+
+
+def test_unreachable_goal_is_reported_not_forced():
+    c, pom, plant, u0, window = _setup(0)
+    far = pom[:3, 3] + [0.0, 0.04, 0.0]
+    r = reach(far, plant.perceive, plant.track, plant.execute, HAND, c, u0, window)
+    assert not r.reachable and not r.reached
+    assert r.iterations == 0 and plant.commanded == []
+    assert r.reason and r.predicted is not None and r.predicted.error_m > 1e-3
+
+
+def test_narrow_window_makes_a_waypoint_unreachable():
+    c, pom, plant, u0, _ = _setup(1)
+    goal = pom[:3, 3] + [0.0, 0.006, 0.0]
+    tight = (u0 - 0.01, u0 + 0.01)
+    r = reach(goal, plant.perceive, plant.track, plant.execute, HAND, c, u0, tight)
+    assert not r.reachable and "window" in r.reason
+    assert plant.commanded == []
+
+
+def test_motor_outside_the_window_refuses_to_start():
+    c, pom, plant, u0, _ = _setup(1)
+    r = reach(pom[:3, 3] + [0.003, 0, 0], plant.perceive, plant.track, plant.execute, HAND,
+              c, u0, (u0 + 0.1, u0 + 0.5))
+    assert not r.reachable and "safe window" in r.reason and plant.commanded == []
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(k=st.integers(0, 2),
+       lo_w=st.lists(st.floats(0.0, 0.6), min_size=3, max_size=3),
+       hi_w=st.lists(st.floats(0.0, 0.6), min_size=3, max_size=3),
+       goal=st.lists(st.floats(-0.012, 0.012), min_size=3, max_size=3),
+       controller=st.sampled_from(["dls", "transpose"]),
+       check=st.booleans(), max_step=st.floats(0.05, 2.0))
+def test_reach_never_commands_outside_the_window(k, lo_w, hi_w, goal, controller, check,
+                                                 max_step):
+    c, pom, plant, u0, _ = _setup(k)
+    lo, hi = u0 - np.array(lo_w), u0 + np.array(hi_w)
+    u_cmd = [u0.copy()]
+
+    def execute(du):
+        u_cmd.append(u_cmd[-1] + du)
+        return plant.execute(du)
+
+    r = reach(pom[:3, 3] + np.array(goal), plant.perceive, plant.track, execute, HAND, c, u0,
+              (lo, hi), max_iter=4, controller=controller, check_reachable=check,
+              max_step=max_step)
+    U = np.array(u_cmd)
+    assert np.all(U >= lo - 1e-12) and np.all(U <= hi + 1e-12)
+    assert len(U) - 1 == r.iterations
+    assert np.all(np.abs(np.diff(U, axis=0)) <= max_step + 1e-12)
