@@ -416,9 +416,13 @@ def crlb(hand: HandModel, c0: Array, pom0_in_hand: Array, du_seq: Array, sigma_p
 
 
 def feasible_twiddles(hand: HandModel, c0: Array, n_steps: int, amplitude: float,
-                      rng: np.random.Generator, max_tries: int = 200) -> Array:
-    """Random twiddles du_t ~ U(-a, a)^F that Gamma can follow from c0 (redrawn if not).
+                      rng: np.random.Generator, max_tries: int = 200,
+                      mode: str = "walk") -> Array:
+    """Random twiddles that Gamma can follow from c0 (a step is redrawn if not).
 
+    mode "walk": increments du_t ~ U(-a, a)^F (the motors random-walk);
+    mode "around": motor offsets from the start o_t ~ U(-a, a)^F, du_t = o_t - o_{t-1}
+    (the motors stay within +-a of where the grasp was made).
     A step is redrawn when the nominal move, or any of the perturbed moves the bound's
     finite differences make, fails (joint limits, singular grasp).
     Returns:
@@ -428,20 +432,24 @@ def feasible_twiddles(hand: HandModel, c0: Array, n_steps: int, amplitude: float
     """
     from handcli.errors import UnreachableError
 
+    if mode not in ("walk", "around"):
+        raise InputError(f"feasible_twiddles mode: expected 'walk' or 'around', found {mode!r}")
     step, _ = hand_model_fns(hand)
     c = np.asarray(c0, dtype=float)
+    E = EPS * np.eye(hand.d_c)
     out = np.empty((n_steps, hand.n_fingers))
+    offset = np.zeros(hand.n_fingers)
     for t in range(n_steps):
         for _ in range(max_tries):
-            du = rng.uniform(-amplitude, amplitude, hand.n_fingers)
-            E = EPS * np.eye(hand.d_c)
+            draw = rng.uniform(-amplitude, amplitude, hand.n_fingers)
+            du = draw if mode == "walk" else draw - offset
             c_new, bad = step(np.concatenate([c[None], c + E, c - E]), du)
             if not bad.any():
                 break
         else:
             raise UnreachableError(f"feasible_twiddles: no move of amplitude {amplitude} rad "
                                    f"that Gamma can follow from {np.round(c, 3)} at step {t}")
-        out[t], c = du, c_new[0]
+        out[t], c, offset = du, c_new[0], offset + du
     return out
 
 

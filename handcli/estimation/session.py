@@ -182,12 +182,8 @@ class EstimateResult:
         return out
 
 
-def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
-             rng: np.random.Generator, *, refine_estimate: bool = True,
-             refine_below: float = 0.15, stop_at_convergence: bool = True,
-             on_iteration: Callable[[IterationRecord], None] | None = None,
-             bound: Any = None) -> EstimateResult:
-    """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out).
+class Estimation:
+    """Algorithm 2 driven one step at a time (offline from a log, or online).
 
     Convergence (Sec. 6.1): the largest per-joint standard deviation below
     ``settings.converge_std``. With ``refine_estimate`` (the default) and once the
@@ -196,58 +192,89 @@ def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
     (:mod:`handcli.estimation.refine`); otherwise the particles' weighted mean and std.
 
     Args:
-        bound: optional object with ``update(c_prev, du, anchor_pose, obs)`` and
-            ``std()`` (the Cramer-Rao bound accumulator) fed with every step.
+        bound: optional object with ``update(c_prev, du, obs)`` and ``std()`` (the
+            Cramer-Rao bound accumulator), fed with every step.
     """
-    t0 = time.perf_counter()
-    pf = ParticleFilter(hand, settings, rng,
-                        motor_u=data.u0 if settings.prior == "tendon" else None)
-    pf.observe_initial(data.initial)
-    hist = History(data.initial, [], [])
-    records: list[IterationRecord] = []
-    notes: list[str] = []
-    mean, std = pf.mean(), pf.std()
-    refined_ok = False
-    converged = False
-    truth = data.truth0
-    prior_u = data.u0 if settings.prior == "tendon" else None
-    used = 0
-    for k, st in enumerate(data.steps, start=1):
-        c_before = mean
-        rep: StepReport = pf.step(st.du, st.obs)
-        if bound is not None:
-            bound.update(c_before, st.du, st.obs)
-        hist.du.append(st.du)
-        hist.obs.append(st.obs)
-        used = k
-        mean, std = pf.mean(), pf.std()
-        refined_ok = False
-        if refine_estimate and float(np.max(std)) < refine_below:
-            r = refine(hand, hist, mean, settings.sigma_p, settings.sigma_r, prior_u,
-                       settings.tendon_slack)
+
+    def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
+                 initial: Observation, u0: Array, *, truth0: Array | None = None,
+                 refine_estimate: bool = True, refine_below: float = 0.15,
+                 bound: Any = None) -> None:
+        self.t0 = time.perf_counter()
+        self.hand, self.settings = hand, settings
+        self.pf = ParticleFilter(hand, settings, rng,
+                                 motor_u=u0 if settings.prior == "tendon" else None)
+        self.pf.observe_initial(initial)
+        self.hist = History(initial, [], [])
+        self.prior_u = u0 if settings.prior == "tendon" else None
+        self.refine_estimate, self.refine_below = refine_estimate, refine_below
+        self.bound = bound
+        self.records: list[IterationRecord] = []
+        self.notes: list[str] = []
+        self.mean, self.std = self.pf.mean(), self.pf.std()
+        self.refined = False
+        self.truth = truth0
+        self.error: float | None = None
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.records) and float(np.max(self.std)) < self.settings.converge_std
+
+    def step(self, st: StepData) -> IterationRecord:
+        """One iteration: filter step, refinement, bound, record."""
+        c_before = self.mean
+        rep: StepReport = self.pf.step(st.du, st.obs)
+        if self.bound is not None:
+            self.bound.update(c_before, st.du, st.obs)
+        self.hist.du.append(st.du)
+        self.hist.obs.append(st.obs)
+        self.mean, self.std = self.pf.mean(), self.pf.std()
+        self.refined = False
+        if self.refine_estimate and float(np.max(self.std)) < self.refine_below:
+            r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
+                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack)
             if r.ok and np.all(np.isfinite(r.std)):
-                mean, std, refined_ok = r.c, r.std, True
-        truth = st.truth if st.truth is not None else truth
-        err = None if st.truth is None else float(np.max(np.abs(mean - st.truth)))
+                self.mean, self.std, self.refined = r.c, r.std, True
+        if st.truth is not None:
+            self.truth = st.truth
+        self.error = None if st.truth is None else float(np.max(np.abs(self.mean - st.truth)))
+        k = len(self.records) + 1
         note = rep.recovered or ("observation rejected by the gate" if rep.rejected else "")
         if note:
-            notes.append(f"iteration {k}: {note}")
-        rec = IterationRecord(k, rep.ess, float(np.max(std)), err, rep.max_std, rep.stages,
-                              rep.failed, rep.observed, rep.rejected, note)
-        records.append(rec)
+            self.notes.append(f"iteration {k}: {note}")
+        rec = IterationRecord(k, rep.ess, float(np.max(self.std)), self.error, rep.max_std,
+                              rep.stages, rep.failed, rep.observed, rep.rejected, note)
+        self.records.append(rec)
+        return rec
+
+    def result(self) -> EstimateResult:
+        pf = self.pf
+        return EstimateResult(
+            hand=self.hand, converged=self.converged, iterations=len(self.records),
+            mean=self.mean, std=self.std, max_abs_error_rad=self.error,
+            elapsed_s=time.perf_counter() - self.t0, per_iteration=self.records,
+            particles=pf.particles, weights=pf.weights, settings=self.settings,
+            refined=self.refined, crlb_std=None if self.bound is None else self.bound.std(),
+            truth=self.truth, notes=self.notes, steps_used=len(self.records),
+            anchor_pose=None if pf.anchor is None else pf.anchor.pose)
+
+
+def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
+             rng: np.random.Generator, *, refine_estimate: bool = True,
+             refine_below: float = 0.15, stop_at_convergence: bool = True,
+             on_iteration: Callable[[IterationRecord], None] | None = None,
+             bound: Any = None) -> EstimateResult:
+    """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out);
+    see :class:`Estimation`."""
+    est = Estimation(hand, settings, rng, data.initial, data.u0, truth0=data.truth0,
+                     refine_estimate=refine_estimate, refine_below=refine_below, bound=bound)
+    for st in data.steps:
+        rec = est.step(st)
         if on_iteration is not None:
             on_iteration(rec)
-        converged = float(np.max(std)) < settings.converge_std
-        if converged and stop_at_convergence:
+        if est.converged and stop_at_convergence:
             break
-    err = None if truth is None or used == 0 or data.steps[used - 1].truth is None else \
-        float(np.max(np.abs(mean - data.steps[used - 1].truth)))
-    return EstimateResult(
-        hand=hand, converged=converged, iterations=used, mean=mean, std=std,
-        max_abs_error_rad=err, elapsed_s=time.perf_counter() - t0, per_iteration=records,
-        particles=pf.particles, weights=pf.weights, settings=settings, refined=refined_ok,
-        crlb_std=None if bound is None else bound.std(), truth=truth, notes=notes,
-        steps_used=used, anchor_pose=None if pf.anchor is None else pf.anchor.pose)
+    return est.result()
 
 
 # --------------------------------------------------------------------------- files

@@ -1,0 +1,196 @@
+"""Online estimation: the twiddle-estimate loop of Algorithm 2 on a live or simulated hand.
+
+Each iteration picks a motor move (Algorithm 2 step 2), executes it, records every
+frame of the step to the log, and updates the estimator with the frames seen after
+the hand settled. Moves are random (the paper's ``Actuation.Random()``) or active:
+chosen among candidates for the information they add (issue: informative moves).
+
+Active moves (beyond the paper): for each candidate move, a weighted subsample of
+the particles is propagated (Gamma), their predicted POM poses (eq. 9) are whitened
+by the observation noise, and the posterior covariance of the joint angles after
+seeing that move is predicted by the linear-Gaussian update of the ensemble,
+``P = C_cc - C_cy (C_yy + I)^-1 C_yc``. The move with the smallest largest joint
+variance wins. Candidates the particles predict to break the grasp are skipped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.errors import InputError
+from handcli.estimation import resampling
+from handcli.estimation.filter import FilterSettings, ParticleFilter
+from handcli.estimation.likelihood import Observation, average_frames, effective_sigmas
+from handcli.estimation.session import EstimateResult, Estimation, IterationRecord, StepData
+from handcli.model.grasp_frame import grasp_frames_of
+from handcli.model.hand import HandModel
+from handcli.model.motion import gamma
+from handcli.model.se3 import rotvec_from_matrix
+
+Array = NDArray[np.float64]
+
+
+def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude: float,
+                    window: float, u_range: Array | None, n: int) -> Array:
+    """n candidate moves (n, F): random directions pushed to full amplitude, each kept
+    inside the twiddle window and the safe range (never beyond)."""
+    from handcli.sim.twiddle import random_twiddle, twiddle_bounds
+
+    lo, hi = twiddle_bounds(u0, window, u_range)
+    out = []
+    for _ in range(n):
+        du = random_twiddle(rng, u0, u_now, amplitude, window, u_range)
+        big = np.max(np.abs(du))
+        if big > 1e-9:
+            du = du * (amplitude / big)
+        du = np.clip(u_now + du, lo, hi) - u_now
+        out.append(du)
+    return np.array(out)
+
+
+def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: int = 256
+                          ) -> tuple[Array, Array]:
+    """Predicted largest joint variance after each candidate move (K,), and the fraction
+    of particles whose step fails (K,)."""
+    s = pf.settings
+    w = pf.weights
+    idx = resampling.systematic(w, pf.rng, min(n_sub, len(w)))
+    sub = pf.particles[idx]
+    K = len(moves)
+    n = len(sub)
+    rows = np.repeat(sub[None], K, axis=0).reshape(K * n, -1)
+    du = np.repeat(moves, n, axis=0)
+    new, failed = gamma(pf.hand, rows, du)
+    G0 = np.tile(grasp_frames_of(pf.hand, sub), (K, 1, 1))
+    G1 = grasp_frames_of(pf.hand, new)
+    anchor = pf.anchor.pose if pf.anchor is not None else np.eye(4)
+    pred = G1 @ np.linalg.inv(G0) @ anchor
+    sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, frames, frames)
+    pred = pred.reshape(K, n, 4, 4)
+    failed = failed.reshape(K, n)
+    out = np.full(K, np.inf)
+    fail_frac = failed.mean(axis=1)
+    for k in range(K):
+        ok = ~failed[k]
+        if ok.sum() < max(8, n // 4):
+            continue
+        P = pred[k, ok]
+        ref = P[0]
+        y = np.concatenate([(P[:, :3, 3] - ref[:3, 3]) / sp,
+                            rotvec_from_matrix(np.swapaxes(ref[:3, :3], -1, -2)[None] @
+                                               P[:, :3, :3]) / sr], axis=1)
+        c = sub[ok]
+        yc = y - y.mean(axis=0)
+        cc = c - c.mean(axis=0)
+        m = len(c) - 1
+        Cyy = yc.T @ yc / m + np.eye(6)
+        Ccy = cc.T @ yc / m
+        Ccc = cc.T @ cc / m
+        post = Ccc - Ccy @ np.linalg.solve(Cyy, Ccy.T)
+        out[k] = float(np.max(np.diag(post)))
+    return out, fail_frac
+
+
+def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0: Array,
+                u_now: Array, amplitude: float, window: float, u_range: Array | None,
+                frames: int, n_candidates: int = 16) -> Array:
+    """Algorithm 2 step 2: a random move, or the most informative of n candidates."""
+    from handcli.sim.twiddle import random_twiddle
+
+    if strategy == "random":
+        return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
+    if strategy != "active":
+        raise InputError(f"--twiddle: expected 'random' or 'active', found {strategy!r}")
+    moves = candidate_moves(rng, u0, u_now, amplitude, window, u_range, n_candidates)
+    score, fail = expected_max_variance(pf, moves, frames)
+    score = np.where(fail > 0.5, np.inf, score)
+    if not np.any(np.isfinite(score)):
+        return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
+    return moves[int(np.argmin(score))]
+
+
+def _observation(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
+                 mode: str) -> Observation | None:
+    tags = [f.tag_in_camera for f in frames if f.tag_in_camera is not None]
+    if not tags:
+        return None
+    poses = camera_in_hand[None] @ np.array(tags)
+    if mode == "first":
+        return Observation(poses[0], 1)
+    return average_frames(poses, settings.sigma_p, settings.sigma_r)
+
+
+def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generator,
+                    writer: Any, *, max_steps: int = 30, amplitude: float = 0.15,
+                    window: float | None = None, u_range: Array | None = None,
+                    strategy: str = "random", frames: str = "all",
+                    refine_estimate: bool = True,
+                    on_iteration: Callable[[IterationRecord], None] | None = None,
+                    max_tries: int = 20) -> EstimateResult:
+    """Twiddle and estimate until convergence or ``max_steps``, recording everything.
+
+    Args:
+        world: a twiddle backend (:class:`~handcli.sim.world.SimWorld` or live).
+        rng: drives the moves and the filter.
+        writer: an open LogWriter; every step is written and flushed as it happens.
+        strategy: "random" or "active". frames: "all" or "first".
+    """
+    from handcli.sim.twiddle import TwiddleSummary, _write_frames
+
+    hand: HandModel = world.hand
+    if world.camera_in_hand is None:
+        raise InputError("online estimation needs the camera-to-hand transform "
+                         "(calibrate extrinsics, or a palm tag)")
+    cam = np.asarray(world.camera_in_hand, dtype=float)
+    win = 2.0 * amplitude if window is None else window
+    summary = TwiddleSummary(max_steps)
+    first = world.initial_frames()
+    t0 = first.frames[0].t_ns if first.frames else first.t_command_ns
+    writer.camera_in_hand(t0, cam)
+    _write_frames(writer, hand, first, summary, None)
+    writer.flush()
+    init = _observation(first.frames, cam, settings, frames)
+    if init is None:
+        raise InputError("no POM tag seen before the first move")
+    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+    u_meas = np.asarray(first.frames[-1].motor_position, dtype=float)[fi]
+    truth0 = first.frames[-1].c_true
+    est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),
+                     truth0=truth0, refine_estimate=refine_estimate)
+    n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
+    for k in range(max_steps):
+        timeline = None
+        for _ in range(max_tries):
+            du = choose_move(strategy, est.pf, rng, world.u0, world.u_command, amplitude,
+                             win, u_range, n_frames if frames == "all" else 1)
+            timeline = world.step_frames(du)
+            if timeline.ok:
+                break
+            summary.refused += 1
+            timeline = None
+        if timeline is None:
+            est.notes.append(f"step {k + 1}: {max_tries} moves in a row were refused "
+                             "(the grasp would break); stopped")
+            break
+        writer.event(timeline.t_command_ns, "step", index=k)
+        writer.motor_command(timeline.t_command_ns, hand.motor_names, timeline.u_command)
+        _write_frames(writer, hand, timeline, summary, timeline.t_settled_ns)
+        usable = timeline.usable()
+        obs = _observation(usable, cam, settings, frames)
+        last = timeline.frames[-1] if timeline.frames else None
+        u_new = np.asarray(last.motor_position, dtype=float)[fi] if last is not None else \
+            u_meas + du
+        rec = est.step(StepData(u_new - u_meas, obs, None if last is None else last.c_true,
+                                u_new))
+        u_meas = u_new
+        writer.joint_estimate(timeline.t_end_ns, hand.joint_names, est.mean, est.std)
+        writer.flush()
+        if on_iteration is not None:
+            on_iteration(rec)
+        if est.converged:
+            break
+    return est.result()
