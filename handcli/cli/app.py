@@ -53,6 +53,9 @@ app.add_typer(_hands_cli.app, name="hands")
 from handcli.cli.twiddle import twiddle as _twiddle_cmd  # noqa: E402
 
 app.command(name="twiddle")(_twiddle_cmd)
+from handcli.cli.estimate import estimate as _estimate_cmd  # noqa: E402
+
+app.command(name="estimate")(_estimate_cmd)
 
 
 def main() -> None:

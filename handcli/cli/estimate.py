@@ -1,0 +1,240 @@
+"""``handcli estimate``: Algorithm 2 on a recorded log, or online on the simulator.
+
+Offline: ``handcli estimate LOG --hand HAND [--particles N] [--prior box|tendon]
+[--seed S] [--json] [-o OUT]``. Online: ``handcli estimate --sim --hand model_o
+--object C`` twiddles the simulated hand itself (random or active moves), records a
+log as it goes (``--log``), and stops at convergence.
+
+Exit codes: 0 converged, 3 the log (or --max-steps) ran out before convergence,
+2 bad input.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from handcli.cli.common import cli_errors, err_console, print_json
+
+
+def _table_printer(has_truth: bool, quiet: bool):  # -> Callable[[IterationRecord], None]
+    console = err_console()
+    if not quiet:
+        head = f"{'iter':>4} {'ESS':>8} {'max std':>9} {'particles':>9} {'stages':>6}"
+        console.print(head + (f" {'max err':>9}" if has_truth else ""))
+
+    def show(rec) -> None:
+        if quiet:
+            return
+        line = (f"{rec.iteration:>4} {rec.ess:>8.0f} {rec.max_std:>9.4f} "
+                f"{rec.particle_max_std:>9.4f} {rec.stages:>6}")
+        if has_truth and rec.max_abs_error_rad is not None:
+            line += f" {rec.max_abs_error_rad:>9.4f}"
+        if not rec.observed:
+            line += "  (no tag: predict only)"
+        if rec.note:
+            line += f"  ({rec.note})"
+        console.print(line)
+
+    return show
+
+
+def _print_result(result, json_out: bool) -> None:
+    if json_out:
+        print_json(result.to_json())
+        return
+    names = result.hand.joint_names
+    state = "converged" if result.converged else "NOT converged"
+    print(f"{state} after {result.iterations} iterations "
+          f"({result.settings.n_particles} particles, prior {result.settings.prior}, "
+          f"{'refined' if result.refined else 'particle mean'}, {result.elapsed_s:.1f} s)")
+    hdr = f"{'joint':<18} {'estimate':>9} {'std':>8}"
+    if result.crlb_std is not None:
+        hdr += f" {'bound':>8}"
+    if result.truth is not None:
+        hdr += f" {'truth':>9} {'error':>8}"
+    print(hdr + "   (rad)")
+    for j, n in enumerate(names):
+        line = f"{n:<18} {result.mean[j]:>9.4f} {result.std[j]:>8.4f}"
+        if result.crlb_std is not None:
+            line += f" {result.crlb_std[j]:>8.4f}"
+        if result.truth is not None:
+            line += f" {result.truth[j]:>9.4f} {result.mean[j] - result.truth[j]:>+8.4f}"
+        print(line)
+    if result.max_abs_error_rad is not None:
+        print(f"max |error|: {result.max_abs_error_rad:.4f} rad")
+    for note in result.notes:
+        print(f"note: {note}")
+
+
+def _settings(particles: int | None, hand_name: str, prior: str, resampling: str,
+              sigma_p: float, sigma_r: float):
+    from handcli.estimation.filter import FilterSettings
+
+    n = particles if particles is not None else (10_000 if hand_name != "t42" else 1_000)
+    s = FilterSettings(n_particles=n, prior=prior, resampling=resampling, sigma_p=sigma_p,
+                       sigma_r=sigma_r)
+    s.validate()
+    return s
+
+
+@cli_errors
+def estimate(
+    log_path: Path = typer.Argument(None, metavar="[LOG]", help="A handcli MCAP log "
+                                    "(omit with --sim)."),
+    hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or "
+                                  "a YAML path (default: the one stored in the log)."),
+    particles: int = typer.Option(None, "--particles", help="Number of particles (default "
+                                  "10000 on the Model O, 1000 on the T42)."),
+    prior: str = typer.Option("tendon", "--prior", help="tendon (uses the calibrated motor "
+                              "zeros, eq. 16) or box (the paper's uniform box)."),
+    frames: str = typer.Option("all", "--frames", help="all: every frame after the hand "
+                               "settled, averaged on SE(3); first: one frame per step."),
+    resampling: str = typer.Option("systematic", "--resampling", help="systematic, "
+                                   "stratified, multinomial or residual."),
+    sigma_p: float = typer.Option(0.0005, "--sigma-pos", help="Tag position noise per frame "
+                                  "assumed by the likelihood, m."),
+    sigma_r: float = typer.Option(0.01, "--sigma-rot", help="Tag orientation noise per frame "
+                                  "assumed by the likelihood, rad."),
+    no_refine: bool = typer.Option(False, "--no-refine", help="Report the particle mean and "
+                                   "std instead of the least-squares refinement."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the filter (and, with --sim, of the "
+                             "simulated world)."),
+    all_steps: bool = typer.Option(False, "--all-steps", help="Keep going after convergence "
+                                   "until the log ends."),
+    sim: bool = typer.Option(False, "--sim", help="Online on the simulator: twiddle and "
+                             "estimate (Algorithm 2)."),
+    object_name: str = typer.Option(None, "--object", help="--sim: object preset (C, SC, TTP, "
+                                    "TP, DC; TC, MC, LC)."),
+    twiddle: str = typer.Option("active", "--twiddle", help="--sim: random (the paper) or "
+                                "active (the most informative of 16 candidate moves)."),
+    amplitude: float = typer.Option(0.15, "--amplitude", help="--sim: largest move per motor "
+                                    "and step, rad."),
+    max_steps: int = typer.Option(30, "--max-steps", help="--sim: give up after this many "
+                                  "steps."),
+    no_mismatch: bool = typer.Option(False, "--no-mismatch", help="--sim: the true hand is "
+                                     "exactly the description."),
+    log_out: Path = typer.Option(None, "--log", help="--sim: record the run to this MCAP "
+                                 "log (default: a temporary file, deleted)."),
+    output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
+                                "and write) to this .npz file."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing output files."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-iteration table."),
+) -> None:
+    """Estimate the hand's joint angles with the particle filter (Algorithm 2)."""
+    import numpy as np
+
+    from handcli.errors import EXIT_NOT_CONVERGED, InputError
+
+    for p, name in ((output, "-o"), (log_out, "--log")):
+        if p is not None and p.exists() and not overwrite:
+            raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
+    if sim and log_path is not None:
+        raise InputError("give either a LOG or --sim, not both")
+    if not sim and log_path is None:
+        raise InputError("expected a LOG to estimate from, or --sim to run online")
+    if not (0.0 < amplitude <= 0.5):
+        raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
+    if max_steps <= 0:
+        raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
+    rng = np.random.default_rng(seed)
+    if sim:
+        result = _online(hand_name or "model_o", object_name, particles, prior, frames,
+                         resampling, sigma_p, sigma_r, not no_refine, seed, twiddle,
+                         amplitude, max_steps, no_mismatch, log_out, overwrite, json_out,
+                         quiet, rng)
+    else:
+        result = _offline(log_path, hand_name, particles, prior, frames, resampling, sigma_p,
+                          sigma_r, not no_refine, all_steps, json_out, quiet, rng)
+    if output is not None:
+        from handcli.estimation.session import save_estimate
+
+        save_estimate(output, result)
+    _print_result(result, json_out)
+    if not result.converged:
+        src = "the simulated run reached --max-steps" if sim else "the log ran out"
+        print(f"handcli: {src} before convergence (largest std {np.max(result.std):.4f} rad "
+              f"> {result.settings.converge_std} rad after {result.iterations} iterations)",
+              file=sys.stderr)
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior: str,
+             frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
+             all_steps: bool, json_out: bool, quiet: bool, rng):
+    from handcli.errors import InputError
+    from handcli.estimation.session import estimate, run_data_from_log
+    from handcli.logs.reader import read_log
+    from handcli.model.hand import load_hand, parse_hand
+
+    log = read_log(log_path)
+    if log.recovered and not quiet:
+        print(f"handcli: {log_path}: {log.recovery_note}", file=sys.stderr)
+    if hand_name is not None:
+        hand = load_hand(hand_name)
+    elif log.hand_yaml:
+        hand = parse_hand(log.hand_yaml, source=f"{log_path} (hand.yaml)")
+    else:
+        raise InputError(f"{log_path}: the log stores no hand description; pass --hand")
+    if log.hand_name and log.hand_name != hand.name and not quiet:
+        print(f"handcli: warning: the log was recorded with hand {log.hand_name!r}, "
+              f"estimating with {hand.name!r}", file=sys.stderr)
+    settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
+    data = run_data_from_log(log, hand, sigma_p, sigma_r, frames)
+    has_truth = any(s.truth is not None for s in data.steps)
+    result = estimate(hand, data, settings, rng, refine_estimate=refine,
+                      stop_at_convergence=not all_steps,
+                      on_iteration=_table_printer(has_truth, quiet))
+    result.source = str(log_path)
+    return result
+
+
+def _online(hand_name: str, object_name: str | None, particles: int | None, prior: str,
+            frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
+            seed: int, twiddle: str, amplitude: float, max_steps: int, no_mismatch: bool,
+            log_out: Path | None, overwrite: bool, json_out: bool, quiet: bool,
+            rng):
+    import os
+    import tempfile
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.errors import InputError
+    from handcli.estimation.online import estimate_online
+    from handcli.logs.writer import LogWriter
+    from handcli.model.hand import load_hand
+    from handcli.sim.world import Mismatch, SimWorld
+
+    if twiddle not in ("random", "active"):
+        raise InputError(f"--twiddle: expected 'random' or 'active', found {twiddle!r}")
+    hand = load_hand(hand_name)
+    settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
+    world = SimWorld(hand, object_name, seed=seed,
+                     mismatch=Mismatch.none() if no_mismatch else Mismatch())
+    tmp = None
+    if log_out is None:
+        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-estimate-")
+        os.close(fd)
+        os.unlink(tmp)
+        path = Path(tmp)
+    else:
+        path = log_out
+        if path.exists() and overwrite:
+            path.unlink()
+    try:
+        with sigint_as_keyboard_interrupt(), LogWriter(
+                path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
+                sim_model=world.sim_model(),
+                metadata={"twiddle": twiddle, "amplitude_rad": str(amplitude),
+                          "seed": str(seed)}) as writer:
+            result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
+                                     amplitude=amplitude, strategy=twiddle, frames=frames,
+                                     refine_estimate=refine,
+                                     on_iteration=_table_printer(True, quiet))
+    finally:
+        if tmp is not None and Path(tmp).exists():
+            Path(tmp).unlink()
+    result.source = str(log_out) if log_out is not None else "simulator"
+    return result
