@@ -1,18 +1,21 @@
 """DESIGN.md section 8's Cramer-Rao table, recomputed on our Model O.
 
 For each of --grasps seeded grasps (``sample_grasps``, any width 20-60 mm) and each
-row, a random twiddle sequence (du ~ U(-a, a) per finger motor, a step redrawn when
-Gamma cannot follow it: ``feasible_twiddles``) of 12 steps; the bound
+row, a random twiddle sequence of 12 steps (--mode walk: du ~ U(-a, a) per finger
+motor; --mode around: motor offsets from the start ~ U(-a, a); a step is redrawn when
+Gamma cannot follow it: ``feasible_twiddles``); the bound
 (``handcli.estimation.crlb.crlb``) on the worst joint of the current configuration
 after 3, 5, 8 and 12 twiddles; the median over grasps, printed beside the prototype's
 numbers from DESIGN.md. The POM (tag) sits 20 mm above the contact centroid along the
 hand's z (toward the camera), axes parallel to the hand's. Noise per frame: 0.5 mm and
 0.01 rad (isotropic); "9 frames" divides both by 3. Priors: "box" is the Gaussian
-surrogate (variance w^2/12) of the sample_grasps box; "tendon" adds eq. 16 with a
-Gaussian slack of 0.05 rad of motor per finger (--band uniform: a +-0.05 band).
+surrogate (variance w^2/12) of the filter's default PriorBox (proximal 0-1.4, distal
+0-1.2 rad); "tendon" adds eq. 16 with a Gaussian slack of 0.05 rad of distal angle per
+finger, as handcli.estimation.priors.tendon_prior draws it (--band uniform: a +-0.05
+band instead).
 
-    python benchmarks/crlb_table.py [--grasps 9] [--seed 0] [--band gaussian]
-        [--motion-noise 0] [--json]
+    python benchmarks/crlb_table.py [--grasps 15] [--seed 0] [--band gaussian]
+        [--motion-noise 0] [--mode around|walk] [--json]
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ ROWS = [
 SIGMA_P, SIGMA_R = 5e-4, 0.01
 
 
-def run(grasps: int, seed: int, band: str, motion_noise: float) -> dict:
+def run(grasps: int, seed: int, band: str, motion_noise: float, mode: str = "around") -> dict:
     hand = load_hand("model_o")
     rng = np.random.default_rng(seed)
     cands = sample_grasps(hand, rng, 4 * grasps)
@@ -57,7 +60,8 @@ def run(grasps: int, seed: int, band: str, motion_noise: float) -> dict:
             if used == grasps:
                 break
             try:
-                du = feasible_twiddles(hand, c0, max(TWIDDLES), amp, sub, max_tries=50)
+                du = feasible_twiddles(hand, c0, max(TWIDDLES), amp, sub, max_tries=50,
+                                       mode=mode)
             except UnreachableError:
                 continue
             used += 1
@@ -73,25 +77,28 @@ def run(grasps: int, seed: int, band: str, motion_noise: float) -> dict:
                      "prototype": list(proto) if proto else None})
     return {"hand": "model_o", "twiddles": list(TWIDDLES), "sigma_p_m": SIGMA_P,
             "sigma_r_rad": SIGMA_R, "tendon_band": band, "motion_noise_rad": motion_noise,
+            "mode": mode,
             "seconds": time.perf_counter() - t0, "rows": rows}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grasps", type=int, default=9)
+    ap.add_argument("--grasps", type=int, default=15)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--band", choices=["gaussian", "uniform"], default="gaussian")
     ap.add_argument("--motion-noise", type=float, default=0.0,
                     help="per-joint jitter std after each step, rad (0: none)")
+    ap.add_argument("--mode", choices=["walk", "around"], default="around",
+                    help="walk: du ~ U(-a, a) each step; around: motors within +-a of the start")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    out = run(a.grasps, a.seed, a.band, a.motion_noise)
+    out = run(a.grasps, a.seed, a.band, a.motion_noise, a.mode)
     if a.json:
         print(json.dumps(out))
         return
-    print(f"Model O, tag noise {SIGMA_P * 1e3:.1f} mm / {SIGMA_R} rad per frame, tendon band "
-          f"{a.band}, motion noise {a.motion_noise} rad; worst-joint CRLB std (rad), median "
-          f"over grasps [prototype of DESIGN.md section 8]")
+    print(f"Model O, tag noise {SIGMA_P * 1e3:.1f} mm / {SIGMA_R} rad per frame, twiddles "
+          f"{a.mode}, tendon band {a.band}, motion noise {a.motion_noise} rad; worst-joint "
+          f"CRLB std (rad), median over grasps [prototype of DESIGN.md section 8]")
     print(f"{'row':34s}" + "".join(f"{t:>16d}" for t in TWIDDLES))
     for r in out["rows"]:
         cells = []

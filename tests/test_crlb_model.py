@@ -178,8 +178,8 @@ def test_bound_falls_with_twiddles(hand, seed) -> None:
         r = crlb(hand, c0, pom0, du, SIGMA_P, SIGMA_R, 1, prior)
         # information on c_0 only accumulates: its bound never rises
         assert np.all(np.diff(r.std_c0, axis=0) <= 1e-9)
-        # the current configuration's worst joint ends far below where it started
-        assert r.worst[12] < 0.5 * r.worst[3] or r.worst[12] < 0.02
+        # the current configuration's worst joint ends well below where it was
+        assert r.worst[12] < 0.8 * r.worst[3]
         # row 0 (no move yet) is the prior alone: z_0 only fixes the POM in the grasp
         np.testing.assert_allclose(
             r.std[0], np.sqrt(np.diag(np.linalg.inv(prior_information(hand, prior)))),
@@ -217,17 +217,36 @@ def test_step_jacobian_inverts_with_the_reverse_move(hand) -> None:
 
 
 def test_tendon_prior_form(hand) -> None:
-    """Tendon information: e_i = (r_p th_p + r_d th_d)/r_m with std slack; uniform band
-    has variance slack^2/3; the box surrogate w^2/12."""
+    """Tendon information: e_i = (r_p th_p + r_d th_d)/r_d (distal rad, default) or /r_m
+    (motor rad) with std slack; a uniform band has variance slack^2/3; the box
+    surrogate w^2/12, by default of the filter's PriorBox."""
+    from handcli.estimation.priors import PriorBox
+
     n = hand.d_c
     box = prior_information(hand, "box", {"width": 1.2})
     np.testing.assert_allclose(np.diag(box), 12 / 1.2**2)
+    lo, hi = PriorBox().lo_hi(hand)
+    np.testing.assert_allclose(np.diag(prior_information(hand, "box")), 12 / (hi - lo) ** 2)
     g = prior_information(hand, "tendon", {"width": None, "slack": 0.05})
     u = prior_information(hand, "tendon", {"width": None, "slack": 0.05, "band": "uniform"})
+    mot = prior_information(hand, "tendon", {"width": None, "slack": 0.05,
+                                             "slack_unit": "motor"})
     np.testing.assert_allclose(u, 3 * g)
+    np.testing.assert_allclose(mot, g * (hand.r_d / hand.r_m) ** 2)
     v = np.zeros(n)
-    v[0], v[1] = hand.r_d, -hand.r_p          # along finger 1's tendon curve: no information
+    v[0], v[1] = hand.r_d, -hand.r_p          # along finger 1's tendon line: no information
     assert abs(v @ g @ v) < 1e-12
     v = np.zeros(n)
-    v[0] = 1.0                                 # off the curve: (r_p / r_m / slack)^2
-    assert v @ g @ v == pytest.approx((hand.r_p / hand.r_m / 0.05) ** 2)
+    v[1] = 1.0                                 # distal angle off the line: 1 / slack^2
+    assert v @ g @ v == pytest.approx(1 / 0.05**2)
+
+
+def test_tendon_prior_matches_the_filters_samples(hand, rng) -> None:
+    """The slack term is the information of tendon_prior's Gaussian band: the spread of
+    its particles across the eq. 16 line is slack (distal rad)."""
+    from handcli.estimation.priors import tendon_prior
+
+    u = hand.tendon_motor(np.array([0.5, 0.4] * hand.n_fingers))
+    c = tendon_prior(hand, 20000, rng, u, slack=0.05)
+    e = (hand.r_p * c[:, 0::2] + hand.r_d * c[:, 1::2] - hand.r_m * u) / hand.r_d
+    np.testing.assert_allclose(e.std(axis=0), 0.05, rtol=0.05)

@@ -56,19 +56,24 @@ Priors (information on c_0, rad^-2)
 - ``"none"``: no prior information.
 - ``"box"``: the paper's uniform box of width w_j per joint, replaced by its Gaussian
   surrogate of equal variance w_j^2 / 12 (diagonal information 12 / w_j^2).
-  ``prior_params["width"]``: scalar or (2F,) rad; default the box ``sample_grasps``
-  draws from (Model O: proximal [0.1, 1.1], distal [0.1, 1.0]).
+  ``prior_params["box"]``: a ``handcli.estimation.priors.PriorBox`` (default: its
+  default box, clipped to the joint limits, i.e. the box the filter samples), or
+  ``prior_params["width"]``: scalar or (2F,) rad (``None`` or ``inf``: no box).
 - ``"tendon"``: the box surrogate plus, per finger i, eq. 16 with calibrated motor
-  zeros: the tendon residual (in rad of motor shaft)
+  zeros, as ``handcli.estimation.priors.tendon_prior`` samples it: the tendon residual
 
-      e_i(c) = (r_p th_pi + r_d th_di) / r_m - u_i
+      e_i(c) = (r_p th_pi + r_d th_di - r_m u_i) / r_d     (slack_unit "distal", default)
+      e_i(c) = (r_p th_pi + r_d th_di) / r_m - u_i          (slack_unit "motor")
 
-  lies in a slack band; modelled as Gaussian with std ``slack`` (``band="gaussian"``)
-  or as a uniform band |e_i| <= slack with its equal-variance surrogate std
-  slack / sqrt(3) (``band="uniform"``). Information (r/r_m)(r/r_m)^T / std^2 with
-  r = (r_p, r_d) on finger i's joints. prior_params: ``slack`` (default 0.05 rad of
-  motor), ``band`` (default "gaussian"), ``width`` (the box, as above; ``width=None``
-  or ``inf`` for no box). The mean (u_i) does not enter a Fisher information.
+  (rad of distal angle at fixed proximal angle, or rad of motor shaft) is Gaussian
+  with std ``slack`` (``band="gaussian"``, default, as tendon_prior draws it) or
+  uniform in |e_i| <= slack, replaced by its equal-variance surrogate std
+  slack / sqrt(3) (``band="uniform"``). Information g_i g_i^T / std^2 with
+  g_i = de_i/dc = (r_p, r_d) / r_d (or / r_m) on finger i's joints. prior_params:
+  ``slack`` (default 0.05), ``slack_unit``, ``band``, and the box as above. The
+  surrogate treats the along-the-line spread as the box's (tendon_prior draws th_p
+  uniformly on the part of the line inside the box). The mean (u_i) does not enter a
+  Fisher information.
 """
 
 from __future__ import annotations
@@ -104,11 +109,12 @@ def observation_weight(sigma_p: float, sigma_r: float, frames: float = 1) -> Arr
     return np.diag([frames / sigma_p**2] * 3 + [frames / sigma_r**2] * 3)
 
 
-def default_box_width(hand: HandModel) -> Array:
-    """(2F,) widths, rad, of the box ``sample_grasps`` draws from."""
-    lo = [max(hand.limits[0, 0] + 0.1, 0.1), max(hand.limits[1, 0] + 0.1, 0.1)]
-    hi = [min(hand.limits[0, 1] - 0.1, 1.1), min(hand.limits[1, 1] - 0.1, 1.0)]
-    return np.tile(np.subtract(hi, lo), hand.n_fingers)
+def default_box_width(hand: HandModel, box: Any = None) -> Array:
+    """(2F,) widths, rad, of a ``priors.PriorBox`` (default: the filter's default box)."""
+    from handcli.estimation.priors import PriorBox
+
+    lo, hi = (box if box is not None else PriorBox()).lo_hi(hand)
+    return np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)
 
 
 def prior_information(hand: HandModel, prior: str = "box",
@@ -121,9 +127,7 @@ def prior_information(hand: HandModel, prior: str = "box",
     info = np.zeros((n, n))
     if prior == "none":
         return info
-    width = p.get("width", "default")
-    if isinstance(width, str):
-        width = default_box_width(hand)
+    width = p["width"] if "width" in p else default_box_width(hand, p.get("box"))
     if width is not None:
         w = np.broadcast_to(np.asarray(width, dtype=float), (n,))
         if np.any(~(w > 0)):
@@ -132,13 +136,17 @@ def prior_information(hand: HandModel, prior: str = "box",
     if prior == "tendon":
         slack = float(p.get("slack", 0.05))
         band = p.get("band", "gaussian")
-        if not slack > 0 or band not in ("gaussian", "uniform"):
-            raise InputError(f"crlb tendon prior: expected slack > 0 and band 'gaussian' or "
-                             f"'uniform', found slack={slack}, band={band!r}")
+        unit = p.get("slack_unit", "distal")
+        if not slack > 0 or band not in ("gaussian", "uniform") or \
+                unit not in ("distal", "motor"):
+            raise InputError(f"crlb tendon prior: expected slack > 0, band 'gaussian' or "
+                             f"'uniform', slack_unit 'distal' or 'motor', found slack={slack}, "
+                             f"band={band!r}, slack_unit={unit!r}")
         std = slack if band == "gaussian" else slack / np.sqrt(3.0)
+        scale = hand.r_d if unit == "distal" else hand.r_m
         for i in range(hand.n_fingers):
             g = np.zeros(n)
-            g[2 * i], g[2 * i + 1] = hand.r_p / hand.r_m, hand.r_d / hand.r_m   # de_i/dc, eq. 16
+            g[2 * i], g[2 * i + 1] = hand.r_p / scale, hand.r_d / scale   # de_i/dc, eq. 16
             info += np.outer(g, g) / std**2
     return info
 
