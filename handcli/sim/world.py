@@ -217,6 +217,25 @@ class StepTimeline:
 # --------------------------------------------------------------------------- helpers
 
 
+def _gamma(hand: HandModel, c_prev: Array, du: Array) -> tuple[Array, NDArray[np.bool_]]:
+    """Gamma (eq. 7) for the world's few configurations, on one numba thread.
+
+    The compiled kernel runs particles in parallel; for one configuration its thread
+    pool costs about 20 ms a call on a busy 2-core machine against 0.06 ms on one
+    thread, so the simulator asks for one thread (and restores the setting).
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        return gamma(hand, c_prev, du)
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        return gamma(hand, c_prev, du)
+    finally:
+        numba.set_num_threads(before)
+
+
 def _smoothstep(s: Array) -> Array:
     """Motor position profile on [0, 1] with zero velocity at both ends."""
     s = np.clip(s, 0.0, 1.0)
@@ -410,7 +429,7 @@ class SimWorld:
                                  rng.uniform(-w, w, (24, F))]) if w > 0 else np.zeros((1, F))
         best, best_fail = cands[0], None
         for c in cands:
-            _, failed = gamma(th, np.repeat(c[None], len(probes), 0), probes)
+            _, failed = _gamma(th, np.repeat(c[None], len(probes), 0), probes)
             n = int(failed.sum())
             if best_fail is None or n < best_fail:
                 best, best_fail = c, n
@@ -514,7 +533,7 @@ class SimWorld:
         prev = 0.0
         for j, s in enumerate(fractions):
             if s > prev:
-                c, failed = gamma(self.true_hand, c, du_true * (s - prev))
+                c, failed = _gamma(self.true_hand, c, du_true * (s - prev))
                 if failed[0]:
                     return None, (f"Gamma failed at {100 * s:.0f}% of the move (the grasp "
                                   "would break)")
@@ -546,7 +565,7 @@ class SimWorld:
         d = u_target - self.u
         if not np.any(d):
             return True
-        c, failed = gamma(self.true_hand, self.c[None], d)
+        c, failed = _gamma(self.true_hand, self.c[None], d)
         if failed[0]:
             return False
         self._commit(c[0], u_target, u_target)
