@@ -164,3 +164,29 @@ def test_existing_output_refused_unless_overwrite(tmp_path: Path):
     res = run("--sim", "--steps", "1", "-o", str(path), "--overwrite")
     assert res.exit_code == 0, res.output
     assert read_log(path).motor_command.shape[0] == 1
+
+
+def test_calibrated_safe_range_bounds_the_moves(tmp_path: Path):
+    from handcli.devices.calibration import HandCalibration, MotorCalibration, save_calibration
+
+    hand = load_hand("model_o")
+    u0 = SimWorld(hand, "C", seed=5).u0
+    motors = {}
+    for m in hand.motors:
+        if m.kind == "finger":
+            k = hand.finger_motor.index(m.name)
+            lo, hi = u0[k] - 0.05, u0[k] + 0.08
+        else:
+            lo, hi = -1.0, 1.0
+        motors[m.name] = MotorCalibration(m.id, 3.0, m.direction, lo, hi, m.kind)
+    cal_path = tmp_path / "cal.yaml"
+    save_calibration(HandCalibration("model_o", motors), cal_path)
+    path = tmp_path / "c.mcap"
+    res = run("--sim", "--seed", "5", "--steps", "12", "--amplitude", "0.1",
+              "--calibration", str(cal_path), "-o", str(path))
+    assert res.exit_code == 0, res.output
+    log = read_log(path)
+    cmd = log.motor_command[:, 1:]
+    assert np.all(cmd >= u0 - 0.05 - 1e-12) and np.all(cmd <= u0 + 0.08 + 1e-12)
+    assert np.ptp(cmd, axis=0).min() > 0.02  # every motor moved within the range
+    assert log.calibration_yaml is not None and "handcli-hand-calibration" in log.calibration_yaml
