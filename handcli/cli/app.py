@@ -56,6 +56,9 @@ app.command(name="twiddle")(_twiddle_cmd)
 from handcli.cli.estimate import estimate as _estimate_cmd  # noqa: E402
 
 app.command(name="estimate")(_estimate_cmd)
+from handcli.cli.track import track as _track_cmd  # noqa: E402
+
+app.command(name="track")(_track_cmd)
 
 
 def main() -> None:

@@ -112,8 +112,9 @@ def estimate(
                                 "active (the most informative of 16 candidate moves)."),
     amplitude: float = typer.Option(0.15, "--amplitude", help="--sim: largest move per motor "
                                     "and step, rad."),
-    max_steps: int = typer.Option(30, "--max-steps", help="--sim: give up after this many "
-                                  "steps."),
+    max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "
+                                  "the log; with --sim, give up after this many (default "
+                                  "30)."),
     no_mismatch: bool = typer.Option(False, "--no-mismatch", help="--sim: the true hand is "
                                      "exactly the description."),
     log_out: Path = typer.Option(None, "--log", help="--sim: record the run to this MCAP "
@@ -138,17 +139,17 @@ def estimate(
         raise InputError("expected a LOG to estimate from, or --sim to run online")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
-    if max_steps <= 0:
+    if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     rng = np.random.default_rng(seed)
     if sim:
         result = _online(hand_name or "model_o", object_name, particles, prior, frames,
                          resampling, sigma_p, sigma_r, not no_refine, seed, twiddle,
-                         amplitude, max_steps, no_mismatch, log_out, overwrite, json_out,
+                         amplitude, max_steps or 30, no_mismatch, log_out, overwrite, json_out,
                          quiet, rng)
     else:
         result = _offline(log_path, hand_name, particles, prior, frames, resampling, sigma_p,
-                          sigma_r, not no_refine, all_steps, json_out, quiet, rng)
+                          sigma_r, not no_refine, all_steps, max_steps, json_out, quiet, rng)
     if output is not None:
         from handcli.estimation.session import save_estimate
 
@@ -164,7 +165,7 @@ def estimate(
 
 def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior: str,
              frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
-             all_steps: bool, json_out: bool, quiet: bool, rng):
+             all_steps: bool, max_steps: int | None, json_out: bool, quiet: bool, rng):
     from handcli.errors import InputError
     from handcli.estimation.session import estimate, run_data_from_log
     from handcli.logs.reader import read_log
@@ -184,6 +185,8 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
               f"estimating with {hand.name!r}", file=sys.stderr)
     settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
     data = run_data_from_log(log, hand, sigma_p, sigma_r, frames)
+    if max_steps is not None:
+        data.steps = data.steps[:max_steps]
     has_truth = any(s.truth is not None for s in data.steps)
     result = estimate(hand, data, settings, rng, refine_estimate=refine,
                       stop_at_convergence=not all_steps,
