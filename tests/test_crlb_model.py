@@ -250,3 +250,16 @@ def test_tendon_prior_matches_the_filters_samples(hand, rng) -> None:
     c = tendon_prior(hand, 20000, rng, u, slack=0.05)
     e = (hand.r_p * c[:, 0::2] + hand.r_d * c[:, 1::2] - hand.r_m * u) / hand.r_d
     np.testing.assert_allclose(e.std(axis=0), 0.05, rtol=0.05)
+
+
+def test_t42_singular_gamma_jacobian_batch_fallback() -> None:
+    """The T42's springs settle one freedom: dc_t/dc_{t-1} is singular. The bound is
+    still finite and the accumulator (batch fallback) equals crlb."""
+    hand = load_hand("t42")
+    c0, du, pom0 = _setup(hand, 0, 5, 0.15)
+    r = crlb(hand, c0, pom0, du, SIGMA_P, SIGMA_R, 1, "tendon")
+    assert np.all(np.isfinite(r.std)) and r.worst[-1] < r.worst[0]
+    acc = CrlbAccumulator(hand, SIGMA_P, SIGMA_R, 1, "tendon")
+    for t in range(len(du)):
+        acc.update(r.configs[t], du[t], r.poms[t])
+    np.testing.assert_allclose(acc.std, r.std[-1], rtol=1e-6)

@@ -331,10 +331,9 @@ def crlb_model(step: StepFn, frame: FrameFn, c0: Array, pom0_in_hand: Array, du_
             cov, std[t], _, std0[t] = _noisy_bound(Hs[: k + 1], As[:k], Wk, prior_info, Qinv)
         end = kept[k + 1] if k + 1 < len(kept) else T + 1
         std[t:end], std0[t:end] = std[t], std0[t]     # unchanged over failed steps
-    if np.all(np.isfinite(std[-1])):
-        fisher = np.linalg.inv(cov)
-    else:
-        fisher = np.linalg.pinv(cov)
+    # Phi_T is singular when Gamma settles a freedom by the springs (T42): pinv then
+    full = np.all(np.isfinite(std[-1])) and np.linalg.cond(cov) < 1e12
+    fisher = np.linalg.inv(cov) if full else np.linalg.pinv(cov)
     return CrlbResult(std=std, std_c0=std0, worst=std.max(axis=1), cov=cov,
                       fisher=0.5 * (fisher + fisher.T), fisher_c0=S, configs=np.array(cs),
                       poms=np.array(poms), failed_steps=failed)
@@ -479,6 +478,9 @@ class CrlbAccumulator:
     and one grasp-frame call per ``update``. Because each step is linearised at the
     estimator's current estimate (not along one consistent trajectory) it is an
     approximation of ``crlb`` at the truth, equal to it when the estimates are exact.
+    When a Gamma Jacobian is singular (the T42: the springs settle one freedom, so
+    dc_t/dc_{t-1} has rank 2F-1) F^-1 does not exist and the bound is recomputed from
+    the stored step Jacobians by the stacked formula (cost growing with t).
 
     Usage:
         acc = CrlbAccumulator(hand, sigma_p, sigma_r, frames_per_step=9, prior="tendon")
@@ -502,14 +504,23 @@ class CrlbAccumulator:
         self.Qinv = _noise_info(include_motion_noise, self.n)
         self.Y = np.zeros((self.n + 6, self.n + 6))
         self.Y[:self.n, :self.n] = prior_information(hand, prior, prior_params)
+        self.prior_info = self.Y[:self.n, :self.n].copy()
         self.steps = 0
         self.started = False
+        # history for the batch fallback (a singular Gamma Jacobian, e.g. the T42's
+        # spring-settled freedom, has no F^-1): H_t, A_t, R^-1 of every kept step
+        self._H: list[Array] = []
+        self._A: list[Array] = []
+        self._W: list[Array] = []
+        self._singular = False
 
     def _observe(self, c: Array, psi: Array, frames: float | None) -> None:
         W = self.W if frames is None else observation_weight(self.sigma_p, self.sigma_r, frames)
         _, H = pose_jacobian(self._frame, c, psi)
         row = np.concatenate([H, np.eye(6)], axis=1)
         self.Y += row.T @ W @ row
+        self._H.append(H)
+        self._W.append(W)
 
     def update(self, c_prev_est: Array, du: Array, pom_prev_in_hand: Array,
                frames: float | None = None, frames_prev: float | None = None) -> bool:
@@ -535,6 +546,12 @@ class CrlbAccumulator:
         if bad:
             return True
         n = self.n
+        self._A.append(A)
+        self._singular |= bool(np.linalg.cond(A) > 1e10)
+        if self._singular:                                        # batch fallback only
+            self._observe(c_new, psi, frames)
+            self.steps += 1
+            return False
         Finv = np.eye(n + 6)
         Finv[:n, :n] = np.linalg.inv(A)
         self.Y = Finv.T @ self.Y @ Finv                           # predict (deterministic)
@@ -546,14 +563,36 @@ class CrlbAccumulator:
         self.steps += 1
         return False
 
+    def _batch(self) -> tuple[Array, Array]:
+        """(cov, std) of the current configuration by the stacked formula (crlb_model)."""
+        n = self.n
+        if self.Qinv is not None:
+            cov, std, _, _ = _noisy_bound(self._H, self._A, self._W, self.prior_info, self.Qinv)
+            return cov, std
+        J = np.zeros((n + 6, n + 6))
+        J[:n, :n] = self.prior_info
+        Phi = np.eye(n)
+        for k, (H, W) in enumerate(zip(self._H, self._W, strict=True)):
+            if k > 0:
+                Phi = self._A[k - 1] @ Phi
+            row = np.concatenate([H @ Phi, np.eye(6)], axis=1)
+            J += row.T @ W @ row
+        return bound_covariance(_schur(J, n), Phi)
+
     @property
     def fisher(self) -> Array:
         """(2F, 2F) information on the current configuration (nuisance marginalised)."""
-        return _schur(self.Y, self.n) if self.started else self.Y[:self.n, :self.n].copy()
+        if not self.started:
+            return self.Y[:self.n, :self.n].copy()
+        if self._singular:
+            return np.linalg.pinv(self._batch()[0])
+        return _schur(self.Y, self.n)
 
     @property
     def std(self) -> Array:
         """(2F,) bound on each joint of the current configuration, rad (inf: unobserved)."""
+        if self._singular:
+            return self._batch()[1]
         return bound_covariance(self.fisher)[1]
 
     def as_dict(self) -> dict[str, float]:
