@@ -160,7 +160,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     u_meas = np.asarray(first.frames[-1].motor_position, dtype=float)[fi]
     truth0 = first.frames[-1].c_true
     est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),
-                     truth0=truth0, refine_estimate=refine_estimate)
+                     truth0=truth0, refine_estimate=refine_estimate, bound=True)
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
     for k in range(max_steps):
         timeline = None

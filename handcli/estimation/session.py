@@ -192,8 +192,8 @@ class Estimation:
     (:mod:`handcli.estimation.refine`); otherwise the particles' weighted mean and std.
 
     Args:
-        bound: optional object with ``update(c_prev, du, obs)`` and ``std()`` (the
-            Cramer-Rao bound accumulator), fed with every step.
+        bound: True to accumulate the Cramer-Rao bound (:mod:`handcli.estimation.crlb`)
+            for the moves made, linearised at the estimates, or a CrlbAccumulator.
     """
 
     def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
@@ -208,7 +208,15 @@ class Estimation:
         self.hist = History(initial, [], [])
         self.prior_u = u0 if settings.prior == "tendon" else None
         self.refine_estimate, self.refine_below = refine_estimate, refine_below
+        if bound is True:
+            from handcli.estimation.crlb import CrlbAccumulator
+
+            bound = CrlbAccumulator(hand, settings.sigma_p, settings.sigma_r,
+                                    frames_per_step=initial.frames, prior=settings.prior,
+                                    prior_params={"box": settings.box,
+                                                  "slack": settings.tendon_slack})
         self.bound = bound
+        self._anchor = initial
         self.records: list[IterationRecord] = []
         self.notes: list[str] = []
         self.mean, self.std = self.pf.mean(), self.pf.std()
@@ -224,8 +232,13 @@ class Estimation:
         """One iteration: filter step, refinement, bound, record."""
         c_before = self.mean
         rep: StepReport = self.pf.step(st.du, st.obs)
-        if self.bound is not None:
-            self.bound.update(c_before, st.du, st.obs)
+        if self.bound is not None and st.obs is not None:
+            # the bound for the moves made, linearised at the estimate (crlb.py); a step
+            # without an observation is left out of it (an approximation)
+            self.bound.update(c_before, st.du, self._anchor.pose, frames=st.obs.frames,
+                              frames_prev=self._anchor.frames)
+        if st.obs is not None:
+            self._anchor = st.obs
         self.hist.du.append(st.du)
         self.hist.obs.append(st.obs)
         self.mean, self.std = self.pf.mean(), self.pf.std()
@@ -254,7 +267,7 @@ class Estimation:
             mean=self.mean, std=self.std, max_abs_error_rad=self.error,
             elapsed_s=time.perf_counter() - self.t0, per_iteration=self.records,
             particles=pf.particles, weights=pf.weights, settings=self.settings,
-            refined=self.refined, crlb_std=None if self.bound is None else self.bound.std(),
+            refined=self.refined, crlb_std=None if self.bound is None else self.bound.std,
             truth=self.truth, notes=self.notes, steps_used=len(self.records),
             anchor_pose=None if pf.anchor is None else pf.anchor.pose)
 
@@ -263,7 +276,7 @@ def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
              rng: np.random.Generator, *, refine_estimate: bool = True,
              refine_below: float = 0.15, stop_at_convergence: bool = True,
              on_iteration: Callable[[IterationRecord], None] | None = None,
-             bound: Any = None) -> EstimateResult:
+             bound: Any = True) -> EstimateResult:
     """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out);
     see :class:`Estimation`."""
     est = Estimation(hand, settings, rng, data.initial, data.u0, truth0=data.truth0,

@@ -33,24 +33,63 @@ def inv(T: ArrayLike) -> Array:
     return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
 
+def matrix_from_quat(q_xyzw: ArrayLike) -> Array:
+    """Rotation matrices (..., 3, 3) of quaternions (..., 4) xyzw (normalised here)."""
+    q = np.asarray(q_xyzw, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty((*q.shape[:-1], 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def quat_from_matrix(R: ArrayLike) -> Array:
+    """Quaternions (..., 4) xyzw with w >= 0 of rotation matrices (..., 3, 3).
+
+    Shepperd's method: the largest of w, x, y, z is computed from the diagonal and the
+    others from it, which stays accurate for every rotation.
+    """
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cand, axis=-1)
+    q = np.empty((*R.shape[:-2], 4))
+    r = np.sqrt(np.maximum(1.0 + 2.0 * np.take_along_axis(cand, k[..., None], -1)[..., 0] - tr,
+                           1e-300))
+    s = 0.5 / r
+    # k == 0: w largest
+    w0 = np.stack([(R[..., 2, 1] - R[..., 1, 2]) * s, (R[..., 0, 2] - R[..., 2, 0]) * s,
+                   (R[..., 1, 0] - R[..., 0, 1]) * s, 0.5 * r], -1)
+    x0 = np.stack([0.5 * r, (R[..., 0, 1] + R[..., 1, 0]) * s,
+                   (R[..., 0, 2] + R[..., 2, 0]) * s, (R[..., 2, 1] - R[..., 1, 2]) * s], -1)
+    y0 = np.stack([(R[..., 0, 1] + R[..., 1, 0]) * s, 0.5 * r,
+                   (R[..., 1, 2] + R[..., 2, 1]) * s, (R[..., 0, 2] - R[..., 2, 0]) * s], -1)
+    z0 = np.stack([(R[..., 0, 2] + R[..., 2, 0]) * s, (R[..., 1, 2] + R[..., 2, 1]) * s,
+                   0.5 * r, (R[..., 1, 0] - R[..., 0, 1]) * s], -1)
+    q = np.where((k == 0)[..., None], w0, np.where((k == 1)[..., None], x0,
+                                                   np.where((k == 2)[..., None], y0, z0)))
+    q = q * np.where(q[..., 3:4] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def pose_from_pq(p: ArrayLike, q_xyzw: ArrayLike) -> Array:
     """Pose from position (..., 3) in m and quaternion (..., 4) xyzw (normalised here)."""
-    from scipy.spatial.transform import Rotation
-
-    q = np.asarray(q_xyzw, dtype=float)
-    shape = q.shape[:-1]
-    R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(*shape, 3, 3)
-    return make_pose(R, p)
+    return make_pose(matrix_from_quat(q_xyzw), p)
 
 
 def pq_from_pose(T: ArrayLike) -> tuple[Array, Array]:
-    """(position (..., 3), quaternion xyzw (..., 4)) of poses (..., 4, 4)."""
-    from scipy.spatial.transform import Rotation
-
+    """(position (..., 3), quaternion xyzw (..., 4), w >= 0) of poses (..., 4, 4)."""
     T = np.asarray(T, dtype=float)
-    shape = T.shape[:-2]
-    q = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*shape, 4)
-    return T[..., :3, 3].copy(), q
+    return T[..., :3, 3].copy(), quat_from_matrix(T[..., :3, :3])
 
 
 def rotvec_from_matrix(R: ArrayLike) -> Array:

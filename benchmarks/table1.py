@@ -1,0 +1,142 @@
+"""Reproduce Table 1 of the paper in simulation: iterations to convergence and the
+maximum joint error at convergence, 5 seeds for each of the 8 objects.
+
+Runs the online estimator (Algorithm 2: twiddle, observe, update) on the built-in
+simulator with the declared noise and mismatch model (handcli.sim.world defaults:
+tag noise 0.5 mm / 0.01 rad per frame at 30 Hz, 9 frames after each move settles,
+motor noise 0.002 rad, pulley radii 2 %, springs 10 %, contact points 0.5 mm off),
+10,000 particles on the Model O and 1,000 on the T42, and prints the figures beside
+the paper's (real hardware). Configurations compared side by side, same seeds:
+
+- ``active``: informative moves, every frame (the default of ``handcli estimate --sim``);
+- ``random``: the paper's random moves, every frame;
+- ``random-1frame``: random moves, one frame per step (the paper's data).
+
+Usage: python benchmarks/table1.py [--seeds 5] [--objects C,SC,...] [--configs ...]
+[--max-steps 30] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {  # Table 1: iterations mean, std; max joint error (rad) mean, std
+    "C": (9.2, 1.4, 0.082, 0.021), "SC": (10.3, 1.0, 0.091, 0.014),
+    "TTP": (11.6, 1.6, 0.122, 0.023), "TP": (8.7, 1.2, 0.076, 0.011),
+    "DC": (9.6, 0.9, 0.095, 0.013), "TC": (8.8, 1.9, 0.054, 0.031),
+    "MC": (12.1, 2.4, 0.071, 0.022), "LC": (9.9, 1.2, 0.108, 0.021),
+}
+HAND = {"C": "model_o", "SC": "model_o", "TTP": "model_o", "TP": "model_o", "DC": "model_o",
+        "TC": "t42", "MC": "t42", "LC": "t42"}
+CONFIGS = {"active": ("active", "all"), "random": ("random", "all"),
+           "random-1frame": ("random", "first")}
+
+
+def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) -> dict:
+    from handcli.estimation.filter import FilterSettings
+    from handcli.estimation.online import estimate_online
+    from handcli.logs.writer import LogWriter
+    from handcli.model.hand import load_hand
+    from handcli.sim.world import SimWorld
+
+    strategy, frames = CONFIGS[config]
+    hand = load_hand(HAND[obj])
+    n = 10_000 if hand.n_fingers == 3 else 1_000
+    world = SimWorld(hand, obj, seed=seed)
+    fd, tmp = tempfile.mkstemp(suffix=".mcap")
+    os.close(fd)
+    os.unlink(tmp)
+    t = time.perf_counter()
+    try:
+        with LogWriter(tmp, hand_yaml=Path(hand.source).read_text(encoding="utf-8")) as wr:
+            res = estimate_online(world, FilterSettings(n_particles=n),
+                                  np.random.default_rng(1000 + seed), wr,
+                                  max_steps=max_steps, amplitude=amplitude,
+                                  strategy=strategy, frames=frames)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    out = {"object": obj, "hand": hand.name, "seed": seed, "config": config,
+           "converged": res.converged, "iterations": res.iterations,
+           "max_abs_error_rad": res.max_abs_error_rad, "max_std": float(np.max(res.std)),
+           "wall_s": time.perf_counter() - t}
+    if res.crlb_std is not None:
+        out["crlb_max_std"] = float(np.max(res.crlb_std))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--objects", default=",".join(PAPER))
+    ap.add_argument("--configs", default=",".join(CONFIGS))
+    ap.add_argument("--max-steps", type=int, default=30)
+    ap.add_argument("--amplitude", type=float, default=0.15)
+    ap.add_argument("--json", action="store_true", help="one JSON object per run, then a "
+                    "summary object per (object, config)")
+    args = ap.parse_args()
+    objs = [o for o in args.objects.split(",") if o]
+    configs = [c for c in args.configs.split(",") if c]
+    for o in objs:
+        if o not in PAPER:
+            sys.exit(f"unknown object {o!r}; expected one of {', '.join(PAPER)}")
+    for c in configs:
+        if c not in CONFIGS:
+            sys.exit(f"unknown config {c!r}; expected one of {', '.join(CONFIGS)}")
+    rows = []
+    for obj in objs:
+        for config in configs:
+            runs = []
+            for seed in range(args.seeds):
+                r = run_one(obj, seed, config, args.max_steps, args.amplitude)
+                runs.append(r)
+                if args.json:
+                    print(json.dumps(r), flush=True)
+                else:
+                    print(f"  {obj:<4} {config:<14} seed {seed}: "
+                          f"{'converged' if r['converged'] else 'not converged'} after "
+                          f"{r['iterations']} iterations, max error "
+                          f"{r['max_abs_error_rad']:.4f} rad ({r['wall_s']:.1f} s)",
+                          file=sys.stderr, flush=True)
+            it = np.array([r["iterations"] for r in runs], float)
+            er = np.array([r["max_abs_error_rad"] for r in runs], float)
+            row = {"object": obj, "hand": HAND[obj], "config": config, "runs": len(runs),
+                   "converged": int(sum(r["converged"] for r in runs)),
+                   "iterations_mean": float(it.mean()), "iterations_std": float(it.std()),
+                   "iterations_median": float(np.median(it)),
+                   "error_mean": float(er.mean()), "error_std": float(er.std()),
+                   "error_max": float(er.max()),
+                   "paper_iterations": PAPER[obj][:2], "paper_error": PAPER[obj][2:]}
+            if all("crlb_max_std" in r for r in runs):
+                ratio = [r["max_abs_error_rad"] / r["crlb_max_std"] for r in runs]
+                row["error_to_bound_median"] = float(np.median(ratio))
+            rows.append(row)
+            if args.json:
+                print(json.dumps({"summary": row}), flush=True)
+    if not args.json:
+        print("Table 1 in simulation (tag noise 0.5 mm / 0.01 rad per frame, 30 Hz, 9 frames "
+              "per step, motor noise 0.002 rad, mismatch: pulleys 2 %, springs 10 %, contacts "
+              f"0.5 mm; amplitude {args.amplitude} rad; {args.seeds} seeds; at most "
+              f"{args.max_steps} iterations)")
+        print(f"{'obj':<4} {'hand':<8} {'config':<14} {'conv':>5} {'iterations':>14} "
+              f"{'max error (rad)':>17} {'worst':>7}   paper: iterations, error")
+        for r in rows:
+            b = f"  err/bound {r['error_to_bound_median']:.1f}" if "error_to_bound_median" \
+                in r else ""
+            print(f"{r['object']:<4} {r['hand']:<8} {r['config']:<14} "
+                  f"{r['converged']:>2}/{r['runs']:<2} {r['iterations_mean']:>6.1f} +- "
+                  f"{r['iterations_std']:<4.1f} {r['error_mean']:>8.4f} +- "
+                  f"{r['error_std']:<6.4f} {r['error_max']:>7.4f}   "
+                  f"{r['paper_iterations'][0]} +- {r['paper_iterations'][1]}, "
+                  f"{r['paper_error'][0]} +- {r['paper_error'][1]}{b}")
+
+
+if __name__ == "__main__":
+    main()
