@@ -88,11 +88,38 @@ def predict_log_likelihood(anchor_G: Array, G_new: Array, anchor_pose: Array, ob
                            sigma_p: float, sigma_r: float) -> Array:
     """Eq. 9 then eq. 11: log-likelihood (M,) of the observation for every particle.
 
+    Runs the compiled kernel of :mod:`handcli.estimation._lik_kernels` (the same maths
+    in one pass over the particles, no (M, 4, 4) temporaries); falls back to
+    :func:`predict_log_likelihood_numpy` without numba or for other shapes.
+
     Args:
         anchor_G: (M, 4, 4) each particle's grasp frame when the anchor pose was seen.
         G_new: (M, 4, 4) each particle's grasp frame now.
         anchor_pose, obs_pose: (4, 4) the perceived POM then and now, hand frame.
+        sigma_p, sigma_r: effective residual noise, m and rad (:func:`effective_sigmas`).
+    Returns:
+        (M,) log-likelihoods -0.5 (|dp|^2 / sigma_p^2 + angle^2 / sigma_r^2).
     """
+    anchor_G = np.asarray(anchor_G, dtype=float)
+    G_new = np.asarray(G_new, dtype=float)
+    anchor_pose = np.asarray(anchor_pose, dtype=float)
+    obs_pose = np.asarray(obs_pose, dtype=float)
+    try:
+        from handcli.estimation import _lik_kernels
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        _lik_kernels = None
+    if _lik_kernels is None or anchor_G.ndim != 3 or anchor_G.shape[1:] != (4, 4) or \
+            G_new.shape != anchor_G.shape or anchor_pose.shape != (4, 4) or \
+            obs_pose.shape != (4, 4):
+        return predict_log_likelihood_numpy(anchor_G, G_new, anchor_pose, obs_pose, sigma_p,
+                                            sigma_r)
+    return _lik_kernels.predict_ll(anchor_G, G_new, anchor_pose, obs_pose, sigma_p, sigma_r)
+
+
+def predict_log_likelihood_numpy(anchor_G: Array, G_new: Array, anchor_pose: Array,
+                                 obs_pose: Array, sigma_p: float, sigma_r: float) -> Array:
+    """Numpy reference of :func:`predict_log_likelihood`: eq. 9 by
+    :func:`~handcli.model.pom.propagate_pom`, then :func:`log_likelihood`."""
     from handcli.model.pom import propagate_pom
 
     return log_likelihood(propagate_pom(anchor_G, G_new, anchor_pose), obs_pose, sigma_p,

@@ -1,0 +1,160 @@
+"""Compiled (numba) kernel behind :func:`handcli.model.grasp_frame.grasp_frames_of`.
+
+Why: the estimator asks for the grasp frames (eq. 5) of every particle several
+times per iteration. In numpy, ``contacts`` then ``grasp_frame`` make about forty
+passes over (M, N, 3) temporaries (about 3.5 ms for 10,000 particles on this
+machine); one compiled loop over particles keeps everything in registers.
+
+The maths is exactly that of :func:`handcli.model.kinematics.contacts` (planar 2R
+finger, Sec. 5.1) followed by :func:`handcli.model.grasp_frame.grasp_frame` (eq. 5),
+restricted to the first three contacts, the only ones eq. 5 uses:
+
+    q_up = L cos th_p + s cos phi - t sin phi,  q_in = L sin th_p + s sin phi + t cos phi
+    p_n  = base_f + q_up up_f + q_in inward_f + lateral_n axis_f      (phi = th_p + th_d)
+    rho_o = (p1 + p2 + p3) / 3, rho_x = unit(p2 - p1), rho_z = unit((p3 - p2) x rho_x),
+    rho_y = rho_z x rho_x.
+
+``error_model="numpy"``: a degenerate grasp (coincident or colinear contacts) gives
+NaN, as the numpy code does, instead of raising ZeroDivisionError.
+
+Two drivers share one inlined per-particle body: a parallel one (prange over
+particles, for the 10,000-particle estimator) and a serial one (for the
+100-particle tracker, where starting threads costs more than the work).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# below this many particles the serial driver is faster (thread start-up ~ 10-30 us)
+PARALLEL_MIN = 2000
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact(c: np.ndarray, m: int, n: int, finger: np.ndarray, lateral: np.ndarray,
+             base: np.ndarray, up: np.ndarray, inward: np.ndarray, axis: np.ndarray,
+             st: np.ndarray, L: float) -> tuple[float, float, float]:
+    """Contact n of particle m in the hand frame (3 floats, m)."""
+    f = finger[n]
+    th_p = c[m, 2 * f]
+    phi = th_p + c[m, 2 * f + 1]
+    cp = math.cos(th_p)
+    sp = math.sin(th_p)
+    cf = math.cos(phi)
+    sf = math.sin(phi)
+    s = st[f, 0]
+    t = st[f, 1]
+    qu = L * cp + (s * cf - t * sf)
+    qn = L * sp + (s * sf + t * cf)
+    lat = lateral[n]
+    return (base[f, 0] + qu * up[f, 0] + qn * inward[f, 0] + lat * axis[f, 0],
+            base[f, 1] + qu * up[f, 1] + qn * inward[f, 1] + lat * axis[f, 1],
+            base[f, 2] + qu * up[f, 2] + qn * inward[f, 2] + lat * axis[f, 2])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _frame_one(c: np.ndarray, m: int, out: np.ndarray, finger: np.ndarray,
+               lateral: np.ndarray, base: np.ndarray, up: np.ndarray, inward: np.ndarray,
+               axis: np.ndarray, st: np.ndarray, L: float) -> None:
+    """Eq. 5 for particle m, written into out[m] (4, 4)."""
+    p1 = _contact(c, m, 0, finger, lateral, base, up, inward, axis, st, L)
+    p2 = _contact(c, m, 1, finger, lateral, base, up, inward, axis, st, L)
+    p3 = _contact(c, m, 2, finger, lateral, base, up, inward, axis, st, L)
+    # rho_x = unit(p2 - p1)
+    x0 = p2[0] - p1[0]
+    x1 = p2[1] - p1[1]
+    x2 = p2[2] - p1[2]
+    nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0 /= nx
+    x1 /= nx
+    x2 /= nx
+    # rho_z = unit((p3 - p2) x rho_x)
+    a0 = p3[0] - p2[0]
+    a1 = p3[1] - p2[1]
+    a2 = p3[2] - p2[2]
+    z0 = a1 * x2 - a2 * x1
+    z1 = a2 * x0 - a0 * x2
+    z2 = a0 * x1 - a1 * x0
+    nz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+    z0 /= nz
+    z1 /= nz
+    z2 /= nz
+    # rho_y = rho_z x rho_x
+    y0 = z1 * x2 - z2 * x1
+    y1 = z2 * x0 - z0 * x2
+    y2 = z0 * x1 - z1 * x0
+    out[m, 0, 0] = x0
+    out[m, 1, 0] = x1
+    out[m, 2, 0] = x2
+    out[m, 0, 1] = y0
+    out[m, 1, 1] = y1
+    out[m, 2, 1] = y2
+    out[m, 0, 2] = z0
+    out[m, 1, 2] = z1
+    out[m, 2, 2] = z2
+    out[m, 0, 3] = (p1[0] + p2[0] + p3[0]) / 3.0
+    out[m, 1, 3] = (p1[1] + p2[1] + p3[1]) / 3.0
+    out[m, 2, 3] = (p1[2] + p2[2] + p3[2]) / 3.0
+    out[m, 3, 0] = 0.0
+    out[m, 3, 1] = 0.0
+    out[m, 3, 2] = 0.0
+    out[m, 3, 3] = 1.0
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def grasp_frames_parallel(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray,
+                          base: np.ndarray, up: np.ndarray, inward: np.ndarray,
+                          axis: np.ndarray, st: np.ndarray, L: float) -> np.ndarray:
+    """Grasp frames (M, 4, 4) of configurations c (M, 2F), particles in parallel.
+
+    Args:
+        c: (M, 2F) joint angles [th_p1, th_d1, ...], rad (C-contiguous float64).
+        finger: (N,) int64 finger of each contact (N >= 3; only the first 3 are used).
+        lateral: (N,) offset of each contact along its finger's flexion axis, m.
+        base, up, inward, axis: (F, 3) finger geometry, m and unit vectors.
+        st: (F, 2) contact in the distal link frame [along, inward], m.
+        L: proximal link length, m.
+    Returns:
+        (M, 4, 4) grasp_in_hand poses.
+    """
+    M = c.shape[0]
+    out = np.empty((M, 4, 4))
+    for m in prange(M):
+        _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def grasp_frames_serial(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray,
+                        base: np.ndarray, up: np.ndarray, inward: np.ndarray,
+                        axis: np.ndarray, st: np.ndarray, L: float) -> np.ndarray:
+    """As :func:`grasp_frames_parallel`, on one thread (small M)."""
+    M = c.shape[0]
+    out = np.empty((M, 4, 4))
+    for m in range(M):
+        _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L)
+    return out
+
+
+def grasp_frames(hand, c: np.ndarray) -> np.ndarray:
+    """Dispatch on M: the parallel driver from :data:`PARALLEL_MIN` particles on.
+
+    Args:
+        hand: a :class:`~handcli.model.hand.HandModel` with at least 3 contacts.
+        c: (M, 2F) float64 joint angles, rad.
+    Returns:
+        (M, 4, 4) grasp_in_hand poses.
+    """
+    fn = grasp_frames_parallel if c.shape[0] >= PARALLEL_MIN else grasp_frames_serial
+    return fn(np.ascontiguousarray(c, dtype=np.float64),
+              np.ascontiguousarray(hand.contact_finger, dtype=np.int64),
+              np.ascontiguousarray(hand.contact_lateral, dtype=np.float64),
+              np.ascontiguousarray(hand.base, dtype=np.float64),
+              np.ascontiguousarray(hand.up, dtype=np.float64),
+              np.ascontiguousarray(hand.inward, dtype=np.float64),
+              np.ascontiguousarray(hand.axis, dtype=np.float64),
+              np.ascontiguousarray(hand.contact_st, dtype=np.float64),
+              float(hand.link_proximal))
