@@ -11,7 +11,9 @@ with time constant ``tau_s``, speed-limited). Finger motors move the world: ever
 :meth:`SimPlant.advance` hands the new finger positions to
 :meth:`SimWorld.set_motors`, which moves the true configuration by Gamma (eq. 7); a
 move Gamma cannot follow (the grasp would break) is not made and the motor stalls
-where it is. Present current is the world's tendon load
+where it is until its goal changes. To keep the emulator's bus thread fast, the world
+is moved only when a finger motor is ``dead_band`` (1e-4 rad, 1/15 of a tick) away
+from it, or has come to rest at its goal. Present current is the world's tendon load
 (:meth:`SimWorld.motor_current`, closing positive) times the motor's direction, plus a
 viscous term. The abduction motor is a plain servo (the hand model holds abduction
 fixed at the description's angle).
@@ -76,6 +78,8 @@ class SimPlant:
         self.tau = float(tau_s)
         self.damping = float(damping_A_per_rad_s)
         self.stalls = 0
+        self.dead_band = 1e-4
+        self._blocked: np.ndarray | None = None
         self._index = {i: k for k, i in enumerate(self.ids)}
 
     def u_of_raw(self, raw_rad: np.ndarray) -> np.ndarray:
@@ -94,16 +98,26 @@ class SimPlant:
         err = self.goal - self.x
         v = np.clip(err / self.tau, -self.max_speed, self.max_speed)
         step = v * dt_s
-        over = np.abs(step) > np.abs(err)
+        over = (np.abs(step) >= np.abs(err)) | (np.abs(err) < 1e-9)
         step = np.where(over, err, step)
-        v = np.where(over, err / dt_s, v)
+        v = np.where(over, 0.0, v)
         x_new = self.x + step
-        u_fingers = self.u_of_raw(x_new)[self._finger]
-        if np.any(x_new[self._finger] != self.x[self._finger]):
-            if not self.world.set_motors(u_fingers):
+        f = self._finger
+        if self._blocked is not None and np.array_equal(self.goal[f], self._blocked):
+            # stalled against the grasp and the goal has not changed: hold
+            x_new[f], v[f] = self.x[f], 0.0
+        else:
+            self._blocked = None
+            u_fingers = self.u_of_raw(x_new)[f]
+            lag = np.abs(u_fingers - self.world.u)
+            settled = np.all(over[f])
+            # Gamma only when the fingers moved by a dead band (or came to rest), so that a
+            # servo creeping toward its goal costs nothing
+            if (lag.max() >= self.dead_band or (settled and lag.max() > 0)) and \
+                    not self.world.set_motors(u_fingers):
                 # the grasp would break: the finger motors stall where they are
-                x_new[self._finger] = self.x[self._finger]
-                v[self._finger] = 0.0
+                x_new[f], v[f] = self.x[f], 0.0
+                self._blocked = self.goal[f].copy()
                 self.stalls += 1
         self.x = x_new
         self.v = v
