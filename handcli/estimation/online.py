@@ -130,7 +130,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     strategy: str = "random", frames: str = "all",
                     refine_estimate: bool = True,
                     on_iteration: Callable[[IterationRecord], None] | None = None,
-                    max_tries: int = 20) -> EstimateResult:
+                    max_tries: int = 20, stop_at_convergence: bool = True) -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -138,6 +138,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         rng: drives the moves and the filter.
         writer: an open LogWriter; every step is written and flushed as it happens.
         strategy: "random" or "active". frames: "all" or "first".
+        stop_at_convergence: False keeps twiddling (random moves once converged) until
+            ``max_steps``, e.g. to record a log for tracking.
     """
     from handcli.sim.twiddle import TwiddleSummary, _write_frames
 
@@ -165,7 +167,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     for k in range(max_steps):
         timeline = None
         for _ in range(max_tries):
-            du = choose_move(strategy, est.pf, rng, world.u0, world.u_command, amplitude,
+            how = "random" if est.converged else strategy
+            du = choose_move(how, est.pf, rng, world.u0, world.u_command, amplitude,
                              win, u_range, n_frames if frames == "all" else 1)
             timeline = world.step_frames(du)
             if timeline.ok:
@@ -191,6 +194,6 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         writer.flush()
         if on_iteration is not None:
             on_iteration(rec)
-        if est.converged:
+        if est.converged and stop_at_convergence:
             break
     return est.result()

@@ -2,24 +2,22 @@
 
 Beyond the paper (DESIGN.md section 8): a particle set cannot resolve a likelihood
 much sharper than its own spacing, so once the particles agree on a mode, the
-estimate is refined by Gauss-Newton (Levenberg-Marquardt) on the same model the
-filter uses. The unknown is the configuration c_0 at the first observation; the
-configuration after step t is c_t = Gamma(c_{t-1}, du_t) (eq. 7), and every
-observed step t contributes the whitened eq. 9 residual
+estimate is refined by Gauss-Newton (Levenberg-Marquardt) on the model of eq. 8-9
+written for all observations at once (the same model as the Cramer-Rao bound of
+:mod:`handcli.estimation.crlb`): the POM is fixed in the grasp frame (eq. 6), at an
+unknown pose psi, so the perceived pose at step t is z_t = G(c_t) psi + noise with
+c_t = Gamma(c_{t-1}, du_t) (eq. 7). The unknowns are the configuration c_0 at the first
+observation and psi (6); every observation, the first included, contributes
 
-    r_t = [ (p(phi_t^pred) - p(phi_t^obs)) / sigma_p ;  log(R_t^obs^T R_t^pred) / sigma_r ],
-    phi_t^pred = G(c_t) inv(G(c_a)) phi_a^obs,
+    r_t = [ (p(G(c_t) psi) - p(z_t)) / s_p ;  log(R(z_t)^T R(G(c_t) psi)) / s_r ],
 
-with a the previous observed step (the anchor) and sigmas the effective ones of
-:func:`~handcli.estimation.likelihood.effective_sigmas`; the tendon prior adds
-(r_p th_p + r_d th_d - r_m u_0) / (r_d slack) per finger. The Laplace approximation
-(J^T J)^-1 at the optimum, carried to c_T by dc_T/dc_0, is the estimate's covariance.
-Jacobians are central finite differences through Gamma, batched (all 2 d_c
-perturbations in one Gamma call per step).
-
-The residuals of consecutive steps share the anchor's noise; like the filter, the
-refinement treats them as independent (the effective sigmas account for the
-variance, not the correlation).
+with s = sigma / sqrt(K_t) for K_t averaged frames, and the tendon prior adds
+(r_p th_p + r_d th_d - r_m u_0) / (r_d slack) per finger. Unlike eq. 9 from the
+perceived previous pose, each frame's noise enters once, so no information is lost
+to the anchor's noise. The Laplace approximation (J^T J)^-1 at the optimum, its c_0
+block (psi marginalised) carried to c_T by dc_T/dc_0, is the estimate's covariance.
+Jacobians are central finite differences through Gamma, batched (all perturbations
+in one Gamma call per step).
 """
 
 from __future__ import annotations
@@ -29,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.estimation.likelihood import Observation, effective_sigmas
+from handcli.estimation.likelihood import Observation
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
@@ -77,34 +75,40 @@ def replay_backward(hand: HandModel, c_T: Array, du: list[Array]) -> tuple[Array
     return c[0], True
 
 
-def _residuals(hand: HandModel, hist: History, c0: Array, sigma_p: float, sigma_r: float,
-               prior_u: Array | None, slack: float) -> tuple[Array, Array, Array]:
-    """Whitened residuals for a batch of c_0 (B, 2F) -> (B, R), plus c_T (B, 2F) and a
-    failure mask (B,)."""
-    c = np.array(c0, dtype=float)
+def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
+               sigma_r: float, prior_u: Array | None, slack: float
+               ) -> tuple[Array, Array, Array]:
+    """Whitened residuals for a batch of parameters x = [c_0 (2F), dpsi (6)] (B, 2F+6)
+    -> (B, R), plus c_T (B, 2F) and a failure mask (B,). psi = psi0 exp(dpsi), dpsi =
+    [position offset (m), rotation vector (rad)] in the grasp frame."""
+    from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+    d = hand.d_c
+    c = np.array(x[:, :d], dtype=float)
+    dpsi = x[:, d:]
+    psi = psi0[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])
     B = len(c)
     failed = np.zeros(B, dtype=bool)
-    G_anchor = grasp_frames_of(hand, c)
-    anchor = hist.initial
     res = []
+
+    def observe(c: Array, obs: Observation) -> None:
+        pred = grasp_frames_of(hand, c) @ psi
+        k = np.sqrt(max(obs.frames, 1))
+        dp = (pred[:, :3, 3] - obs.pose[:3, 3]) * (k / sigma_p)
+        dr = rotvec_from_matrix(np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3])
+        res.extend([dp, dr * (k / sigma_r)])
+
+    observe(c, hist.initial)
     for du, obs in zip(hist.du, hist.obs, strict=True):
         c, f = gamma(hand, c, du)
         failed |= f
-        if obs is None:
-            continue
-        G = grasp_frames_of(hand, c)
-        pred = G @ np.linalg.inv(G_anchor) @ anchor.pose
-        sp, sr = effective_sigmas(sigma_p, sigma_r, obs.frames, anchor.frames)
-        dp = (pred[:, :3, 3] - obs.pose[:3, 3]) / sp
-        dr = rotvec_from_matrix(np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3])
-        res += [dp, dr / sr]
-        G_anchor, anchor = G, obs
+        if obs is not None:
+            observe(c, obs)
     if prior_u is not None:
-        th = np.asarray(c0, dtype=float)
+        th = x[:, :d]
         tendon = hand.r_p * th[:, 0::2] + hand.r_d * th[:, 1::2] - hand.r_m * prior_u
         res.append(tendon / (hand.r_d * slack))
-    r = np.concatenate(res, axis=1) if res else np.zeros((B, 0))
-    return r, c, failed
+    return np.concatenate(res, axis=1), c, failed
 
 
 def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sigma_r: float,
@@ -120,18 +124,23 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     c0, ok = replay_backward(hand, c_T_guess, hist.du)
     if not ok:
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf, False)
-    E = np.eye(d) * eps
+    from handcli.model.se3 import inv
+
+    psi0 = inv(grasp_frames_of(hand, c0[None])[0]) @ hist.initial.pose
+    n = d + 6
+    E = np.eye(n) * eps
 
     def evaluate(x: Array) -> tuple[Array, Array, Array, Array, bool]:
         batch = np.concatenate([x[None], x + E, x - E])
-        r, cT, failed = _residuals(hand, hist, batch, sigma_p, sigma_r, prior_u, slack)
+        r, cT, failed = _residuals(hand, hist, batch, psi0, sigma_p, sigma_r, prior_u, slack)
         if failed.any():
-            return r[0], np.zeros((r.shape[1], d)), cT[0], np.zeros((d, d)), False
-        J = ((r[1 : d + 1] - r[d + 1 :]) / (2 * eps)).T               # (R, d)
-        A = ((cT[1 : d + 1] - cT[d + 1 :]) / (2 * eps)).T             # dc_T / dc_0
+            return r[0], np.zeros((r.shape[1], n)), cT[0], np.zeros((d, d)), False
+        J = ((r[1 : n + 1] - r[n + 1 :]) / (2 * eps)).T               # (R, n)
+        A = ((cT[1 : d + 1] - cT[n + 1 : n + 1 + d]) / (2 * eps)).T   # dc_T / dc_0
         return r[0], J, cT[0], A, True
 
-    r, J, cT, A, good = evaluate(c0)
+    x = np.concatenate([c0, np.zeros(6)])
+    r, J, cT, A, good = evaluate(x)
     if not good:
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf, False)
     cost = float(r @ r)
@@ -140,10 +149,10 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         H = J.T @ J
         g = J.T @ r
         step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
-        r2, J2, cT2, A2, good2 = evaluate(c0 + step)
+        r2, J2, cT2, A2, good2 = evaluate(x + step)
         cost2 = float(r2 @ r2) if good2 else np.inf
         if cost2 < cost:
-            c0, r, J, cT, A = c0 + step, r2, J2, cT2, A2
+            x, r, J, cT, A = x + step, r2, J2, cT2, A2
             done = cost - cost2 < 1e-10 * max(cost, 1.0) and np.max(np.abs(step)) < 1e-7
             cost = cost2
             lam = max(lam / 10, 1e-9)
@@ -153,9 +162,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             lam *= 10
             if lam > 1e8:
                 break
-    H = J.T @ J
     try:
-        cov0 = np.linalg.inv(H)
+        cov_c0 = np.linalg.inv(J.T @ J)[:d, :d]    # psi marginalised
     except np.linalg.LinAlgError:
-        cov0 = np.full((d, d), np.inf)
-    return Refined(cT, A @ cov0 @ A.T, c0, cost, bool(np.all(np.isfinite(cov0))))
+        cov_c0 = np.full((d, d), np.inf)
+    return Refined(cT, A @ cov_c0 @ A.T, x[:d], cost, bool(np.all(np.isfinite(cov_c0))))
