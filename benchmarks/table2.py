@@ -119,7 +119,7 @@ def letters(trials: int, seed: int, controller: str, noise: Noise, height: float
     nominal = load_hand("model_o")
     out = {}
     for k, L in enumerate("IJR"):
-        errs, iters, reached, unreachable = [], [], 0, 0
+        errs, iters, reached, unreachable, ok_errs = [], [], 0, 0, []
         for t in range(trials):
             plant = Plant(nominal, np.random.default_rng([seed, k, t]), noise)
             wps = lay_in_plane(letter_waypoints(L, height=height).points, plant.pom)
@@ -129,8 +129,12 @@ def letters(trials: int, seed: int, controller: str, noise: Noise, height: float
                 iters.append(r.iterations)
                 reached += r.reached
                 unreachable += not r.reachable
+                if r.reachable:
+                    ok_errs.append(e_m)
         out[L] = {"mean_error_mm": 1e3 * float(np.mean(errs)),
                   "std_error_mm": 1e3 * float(np.std(errs)),
+                  "mean_error_mm_reachable": 1e3 * float(np.mean(ok_errs)) if ok_errs
+                  else None,
                   "mean_iterations": float(np.mean(iters)), "std_iterations": float(
                       np.std(iters)), "waypoints": len(errs), "reached": reached,
                   "unreachable": unreachable, "paper_error_mm": PAPER[L][0],
@@ -206,9 +210,12 @@ def main() -> None:
         return
     print(f"noise model: {noise.__dict__}; letters {a.height * 1e3:.0f} mm, {a.trials} trials")
     for ctl, r in res["controllers"].items():
-        print(f"\n[{ctl}]  letter: error mm (paper) | iterations/waypoint (paper) | reached")
+        print(f"\n[{ctl}]  letter: error mm (paper) [over predicted-reachable] | "
+              "iterations/waypoint (paper) | reached")
         for L, v in r["letters"].items():
-            print(f"  {L}: {v['mean_error_mm']:.3f} ({v['paper_error_mm']}) | "
+            ok = v["mean_error_mm_reachable"]
+            print(f"  {L}: {v['mean_error_mm']:.3f} ({v['paper_error_mm']}) "
+                  f"[{ok if ok is None else round(ok, 3)}] | "
                   f"{v['mean_iterations']:.2f} ({v['paper_iterations']}) | "
                   f"{v['reached']}/{v['waypoints']} ({v['unreachable']} unreachable)")
         for key in ("se3_paper", "se3_reachable"):
