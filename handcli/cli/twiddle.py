@@ -3,8 +3,10 @@
 ``handcli twiddle --sim --hand model_o --object C --steps 30 --amplitude 0.15 --seed 1
 -o run.mcap`` runs on the built-in simulator (:mod:`handcli.sim`); with no backend
 option at all it also runs on the simulator and says so on stderr. The hand and the
-tag-pose source are a :class:`~handcli.sim.twiddle.TwiddleBackend`; the live hardware
-backend (``--port`` + ``--camera``) is not built yet and is refused with exit 2.
+tag-pose source are a :class:`~handcli.sim.twiddle.TwiddleBackend`. Live hardware:
+``--port PORT --camera CAM`` (each may be ``virtual``: the servo emulator and a
+rendered camera on the simulated hand), with the rest from the setup file
+(``handcli.yaml`` or ``--setup FILE``, docs/setup.md); same log format.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ def twiddle(
     output: Path = typer.Option(..., "-o", "--output", help="The .mcap log to write."),
     sim: bool = typer.Option(False, "--sim", help="Run on the built-in simulator (the "
                              "default when no --port/--camera is given)."),
-    hand_name: str = typer.Option("model_o", "--hand", help="Hand description: model_o, t42 "
-                                  "or a YAML path."),
+    hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 "
+                                  "or a YAML path (default model_o, or the setup's)."),
     object_name: str = typer.Option(None, "--object", help="Object preset: C, SC, TTP, TP, DC "
                                     "(Model O), TC, MC, LC (T42). Default C / MC."),
     steps: int = typer.Option(30, "--steps", help="Number of twiddle steps."),
@@ -52,8 +54,24 @@ def twiddle(
                                      "tag."),
     calibration: Path = typer.Option(None, "--calibration", help="Hand calibration YAML: its "
                                      "safe range bounds the moves; stored in the log."),
-    port: str = typer.Option(None, "--port", help="Live hardware: servo bus port."),
-    camera: str = typer.Option(None, "--camera", help="Live hardware: camera index or video."),
+    port: str = typer.Option(None, "--port", help="Live hardware: servo bus port, or "
+                             "virtual (the servo emulator on the simulated hand)."),
+    camera: str = typer.Option(None, "--camera", help="Live hardware: camera index, video "
+                               "file, image folder, or virtual (rendered frames)."),
+    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
+                               "./handcli.yaml when present; see docs/setup.md)."),
+    baud: int = typer.Option(None, "--baud", help="Live: bus baud rate (default 57600)."),
+    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics "
+                                   "YAML (FILE or FILE#GROUP)."),
+    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand from "
+                                    "`calibrate extrinsics` (default: from the palm tag)."),
+    pom_tag_id: int = typer.Option(None, "--pom-tag-id", help="Live: POM tag id."),
+    pom_tag_size: float = typer.Option(None, "--pom-tag-size", help="Live: POM tag size, m."),
+    palm_tag_id: int = typer.Option(None, "--palm-tag-id", help="Live: palm tag id."),
+    palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Live: palm tag size, "
+                                        "m."),
+    safe_state: str = typer.Option(None, "--safe-state", help="Live: hold (default) or "
+                                   "release: the motors' state on Ctrl-C or a fault."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
@@ -63,11 +81,17 @@ def twiddle(
     live = port is not None or camera is not None
     if live and sim:
         raise InputError("--sim cannot be combined with --port/--camera (live hardware)")
-    if live:
-        if port is None or camera is None:
-            raise InputError("live twiddle needs --port and --camera (or use --sim)")
-        raise InputError("live twiddle (--port/--camera) is not available yet in this "
-                         "version; use --sim")
+    live_setup = None
+    if not sim:
+        from handcli.devices.setup import resolve_setup
+
+        live_setup = resolve_setup(
+            setup, hand=hand_name, port=port, baud=baud, camera=camera,
+            intrinsics=intrinsics, calibration=calibration, extrinsics=extrinsics,
+            pom_tag_id=pom_tag_id, pom_tag_size=pom_tag_size, palm_tag_id=palm_tag_id,
+            palm_tag_size=palm_tag_size, safe_state=safe_state)
+        live = live_setup.port is not None or live_setup.camera is not None
+    hand_name = hand_name or "model_o"
     if steps <= 0:
         raise InputError(f"--steps: expected a number of steps > 0, found {steps}")
     if not (0.0 < amplitude <= 0.5):
@@ -78,6 +102,10 @@ def twiddle(
         raise InputError(f"-o {output}: file exists; pass --overwrite to replace it")
     if output.is_dir():
         raise InputError(f"-o {output}: is a directory, expected a file name")
+    if live:
+        _run_live(live_setup, output, object_name, steps, amplitude, window, seed,
+                  frame_rate, settle, dwell, no_mismatch, overwrite, json_out)
+        return
     if not sim:
         print("handcli: no --port/--camera given: running on the simulator (--sim)",
               file=sys.stderr, flush=True)
@@ -169,6 +197,64 @@ def _run_sim(output: Path, hand_name: str, object_name: str | None, steps: int,
         f"refused: {summary.refused} moves (the grasp would break)",
         f"time:    {summary.sim_duration_s:.1f} s simulated, {summary.wall_s:.2f} s wall, "
         f"{summary.messages} messages",
+    ]
+    if summary.stopped_early:
+        lines.append(f"stopped early: {summary.stopped_early}")
+    print("\n".join(lines))
+
+
+def _run_live(setup, output: Path, object_name: str | None, steps: int, amplitude: float,
+              window: float | None, seed: int, frame_rate: float, settle: float,
+              dwell: float, no_mismatch: bool, overwrite: bool, json_out: bool) -> None:
+    """Twiddle on live hardware (or the virtual bus + camera) and record the log."""
+    import numpy as np
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.devices.live import LiveTiming, live_log_writer, open_live
+    from handcli.errors import InputError
+    from handcli.model.hand import load_hand
+    from handcli.sim.twiddle import record_twiddle
+
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, found {seed}")
+    hand = load_hand(setup.hand or "model_o")
+    win = 2.0 * amplitude if window is None else window
+    timing = LiveTiming(frame_rate=frame_rate, settle_s=settle, dwell_s=dwell)
+    rng = np.random.default_rng([seed, 1])
+    meta = {"seed": str(seed), "steps": str(steps), "amplitude_rad": repr(amplitude),
+            "window_rad": repr(win)}
+    print(f"handcli: live twiddle on port {setup.port}, camera {setup.camera}"
+          + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
+    with sigint_as_keyboard_interrupt(), open_live(
+            setup, hand, timing=timing, seed=seed, object_name=object_name,
+            no_mismatch=no_mismatch, window=win) as run:
+        backend = run.backend
+        with live_log_writer(run, output, hand, meta, overwrite) as writer:
+            try:
+                summary = record_twiddle(backend, writer, steps, amplitude, rng, window=win,
+                                         u_range=backend.u_range)
+            finally:
+                run.safe_stop(writer)
+    out = {"output": str(output), "backend": run.backend_name, "hand": hand.name,
+           "port": setup.port, "camera": setup.camera, "seed": seed,
+           "amplitude_rad": amplitude, "window_rad": win, "motors": run.motors,
+           "safe_stop": backend.stopped, **backend.describe(), **summary.to_dict()}
+    if json_out:
+        print_json(out)
+        return
+    lines = [
+        f"wrote {output} ({run.backend_name}, hand {hand.name}, port {setup.port}, "
+        f"camera {setup.camera})",
+        f"steps:   {summary.steps_done} of {steps} (amplitude {amplitude} rad, window "
+        f"+-{win:g} rad, largest excursion {summary.max_excursion_rad:.3f} rad)",
+        f"frames:  {summary.pom_frames} POM tag frames ({summary.dwell_frames} after settled), "
+        f"{summary.palm_frames} palm tag frames, {summary.dropped_frames} without the POM tag",
+        f"camera:  camera_in_hand from the {backend.camera_source}"
+        + (f" ({backend.registration_views} views)" if backend.camera_source == "palm tag"
+           else ""),
+        f"refused: {summary.refused} moves (outside the calibrated safe range)",
+        f"time:    {summary.sim_duration_s:.1f} s, {summary.messages} messages",
+        f"motors:  {run.describe_stop()}",
     ]
     if summary.stopped_early:
         lines.append(f"stopped early: {summary.stopped_early}")

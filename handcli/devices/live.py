@@ -1,0 +1,613 @@
+"""Live twiddle backend: a Dynamixel hand and a camera with AprilTag detection.
+
+:class:`LiveBackend` implements :class:`~handcli.sim.twiddle.TwiddleBackend`, so that
+``record_twiddle`` (``handcli twiddle``), ``estimate_online`` (``handcli estimate``)
+and the tracker run on hardware exactly as on the simulator and record the same log.
+
+One step (:meth:`LiveBackend.step_frames`):
+
+1. the command ``u_command + du`` (absolute finger-motor positions, rad from the
+   calibrated zero) is checked against the calibrated safe range; outside it the step
+   is refused (``ok=False``) and nothing is sent;
+2. the finger motors get it by one sync write (the abduction motor keeps holding);
+3. camera frames are read one after another (a real camera paces itself; the virtual
+   camera is paced to ``frame_rate``), each followed by a sync read of every motor,
+   until ``settle_s + dwell_s`` after the command; every frame's POM and palm tags are
+   detected (pupil-apriltags + IPPE_SQUARE) with the calibrated intrinsics. Frames up
+   to ``settle_s`` are "moving" (a motor still turning or more than two ticks from
+   its command) or "settling"; later ones are "dwell" (the usable frames).
+
+Times are wall-clock ns since the epoch (monotonic clock plus a fixed offset, so they
+never jump), taken when a frame arrives.
+
+The camera-to-hand transform comes from an extrinsics file (``calibrate extrinsics``)
+or, without one, from the palm tag: at start-up ``register_frames`` frames are read
+and ``camera_in_hand = palm_in_hand @ inv(mean palm_in_camera)`` (SE(3) mean).
+
+``--port virtual --camera virtual`` (:func:`open_live`): a
+:class:`~handcli.sim.world.SimWorld` is the truth; the XM430 emulator serves it on a
+pseudo-terminal through :class:`~handcli.sim.plant.SimPlant`, so every command and
+reading goes through ``dynamixel_sdk`` packets; a
+:class:`~handcli.devices.camera.VirtualCamera` renders the world's POM and palm tags
+at their true poses (blur and pixel noise), and the real detector measures them. The
+world's own tag and motor noise are not used (rendering + detection and the servo's
+4096-tick quantisation are the noise); frames carry the true joint angles.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from handcli.devices.setup import Setup, TagSpec
+from handcli.errors import DeviceError, InputError
+from handcli.sim.world import SimFrame, StepTimeline
+
+Array = NDArray[np.float64]
+
+RAD_PER_TICK = 2.0 * math.pi / 4096
+MOVING_SPEED_RAD_S = 0.05
+"""A motor turning faster than this is "moving"."""
+DEFAULT_VIRTUAL_INTRINSICS = (640, 480, 60.0)
+"""Virtual camera without an intrinsics file: 640 x 480, 60 degrees horizontal field."""
+
+
+@dataclass(frozen=True)
+class LiveTiming:
+    """Timing of live steps.
+
+    frame_rate: the virtual camera's rate, Hz (a real camera runs at its own rate).
+    settle_s: command to the "settled" event, s. dwell_s: frames after it, s.
+    register_frames: frames read at start-up to register the camera on the palm tag
+        (and to check that the POM tag is in view).
+    """
+
+    frame_rate: float = 30.0
+    settle_s: float = 0.3
+    dwell_s: float = 0.3
+    register_frames: int = 15
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.frame_rate) and 0.5 <= self.frame_rate <= 1000):
+            raise InputError(f"frame rate: expected 0.5..1000 Hz, found {self.frame_rate}")
+        if not (math.isfinite(self.settle_s) and self.settle_s > 0):
+            raise InputError(f"settle: expected a time > 0 s, found {self.settle_s}")
+        if not (math.isfinite(self.dwell_s) and self.dwell_s >= 0):
+            raise InputError(f"dwell: expected a time >= 0 s, found {self.dwell_s}")
+        if self.register_frames < 1:
+            raise InputError(f"register frames: expected at least 1, found "
+                             f"{self.register_frames}")
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.frame_rate)
+
+
+def epoch_clock() -> Callable[[], int]:
+    """A clock of wall-clock ns since the epoch that never jumps (monotonic + offset)."""
+    offset = time.time_ns() - time.monotonic_ns()
+    return lambda: time.monotonic_ns() + offset
+
+
+def camera_in_hand_from_palm(palm_in_hand: Array, palm_in_camera: Array) -> Array:
+    """camera_in_hand (4, 4) from a palm tag pose in the hand (4, 4) and its views
+    (K, 4, 4) in the camera: ``palm_in_hand @ inv(mean palm_in_camera)``."""
+    from handcli.model.se3 import average_poses, inv
+
+    views = np.asarray(palm_in_camera, dtype=float).reshape(-1, 4, 4)
+    return np.asarray(palm_in_hand, dtype=float) @ inv(average_poses(views))
+
+
+class LiveBackend:
+    """A :class:`~handcli.sim.twiddle.TwiddleBackend` on a Dynamixel hand and a camera.
+
+    Args:
+        hand: the nominal HandModel (motors, fingers, joint names).
+        dyn: an open :class:`~handcli.devices.dynamixel.DynamixelHand` with a calibration,
+            motors in ``hand.motors`` order, torque on (see :func:`prepare_motors`).
+        source: a FrameSource (``read() -> (t_ns, gray) | None``).
+        intrinsics: the camera's Intrinsics (image size must match the frames).
+        pom_tag: id and size of the POM tag. palm_tag: id and size of the palm tag
+            (None: not detected).
+        palm_in_hand: (4, 4) palm tag pose in the hand frame (None: unknown).
+        camera_in_hand: (4, 4) from an extrinsics file; None: registered on the palm
+            tag at construction.
+        timing: :class:`LiveTiming`. detector: a TagDetector (default: the shared one).
+        truth: for the virtual world, returns the (2F,) true joint angles at the last
+            rendered frame; None on hardware.
+        pace: sleep to ``timing.frame_rate`` between frames (a virtual camera renders
+            instantly; a real camera blocks in read()).
+        clock: ns clock (default :func:`epoch_clock`).
+        camera_name: for messages.
+
+    Attributes (TwiddleBackend): hand, u0 (F,), u_command (F,), camera_in_hand (4, 4),
+    has_truth; plus u_range (F, 2) the calibrated safe range of the finger motors, rad,
+    u_all0 (n_motors,) every motor at start, camera_source ("extrinsics" | "palm tag").
+    """
+
+    def __init__(self, hand: Any, dyn: Any, source: Any, intrinsics: Any, pom_tag: TagSpec,
+                 palm_tag: TagSpec | None = None, palm_in_hand: Array | None = None,
+                 camera_in_hand: Array | None = None, timing: LiveTiming | None = None,
+                 detector: Any = None, truth: Callable[[], Array] | None = None,
+                 pace: bool = False, clock: Callable[[], int] | None = None,
+                 camera_name: str = "camera") -> None:
+        from handcli.devices.tags import default_detector
+
+        self.hand = hand
+        self.dyn = dyn
+        self.source = source
+        self.intrinsics = intrinsics
+        self.pom_tag = pom_tag
+        self.palm_tag = palm_tag
+        self.timing = timing if timing is not None else LiveTiming()
+        self.detector = detector if detector is not None else default_detector()
+        self._truth = truth
+        self.pace = bool(pace)
+        self.clock = clock if clock is not None else epoch_clock()
+        self.camera_name = camera_name
+        self._sizes = {pom_tag.id: pom_tag.size}
+        if palm_tag is not None:
+            self._sizes[palm_tag.id] = palm_tag.size
+        names = list(hand.motor_names)
+        if list(dyn.motor_names) != names:
+            raise InputError(f"live hand: expected the motors {names} of hand {hand.name}, "
+                             f"found {list(dyn.motor_names)}")
+        self._fi = np.array([names.index(m) for m in hand.finger_motor])
+        cal = dyn.calibration
+        if cal is None:
+            raise InputError("live hand: no calibration (run `handcli calibrate hand` and "
+                             "give --calibration)")
+        self.u_range = np.array([[cal.motors[m].min_rad, cal.motors[m].max_rad]
+                                 for m in hand.finger_motor])
+        self._last_frame_ns: int | None = None
+        self._last_ids: list[int] = []
+        self.frames_read = 0
+        self.stopped: dict[str, str] | None = None
+
+        u, _v, _c = dyn.read()
+        self.u_all0 = np.asarray(u, dtype=float)
+        self._cmd_all = self.u_all0.copy()
+        self.u0 = self.u_all0[self._fi].copy()
+        self.u_command = self.u0.copy()
+        lo, hi = self.u_range[:, 0], self.u_range[:, 1]
+        tol = RAD_PER_TICK
+        out = (self.u0 < lo - tol) | (self.u0 > hi + tol)
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            src = f" ({cal.source})" if cal.source else ""
+            raise InputError(f"live hand: motor {hand.finger_motor[k]!r} is at "
+                             f"{self.u0[k]:.4f} rad, outside its calibrated safe range "
+                             f"[{lo[k]:.4f}, {hi[k]:.4f}] rad{src}; move it back first")
+
+        # camera registration (and a check that the POM tag is in view)
+        self.camera_source = "extrinsics"
+        self.registration_spread_rad = 0.0
+        palms, seen = [], set()
+        pom_seen = 0
+        for _ in range(self.timing.register_frames):
+            f = self._capture("initial")
+            seen.update(self._last_ids)
+            pom_seen += f.tag_in_camera is not None
+            if f.palm_in_camera is not None:
+                palms.append(f.palm_in_camera)
+        if camera_in_hand is not None:
+            self.camera_in_hand = np.asarray(camera_in_hand, dtype=float).reshape(4, 4)
+        else:
+            if palm_tag is None or palm_in_hand is None:
+                raise InputError("camera_in_hand: expected an extrinsics file (`handcli "
+                                 "calibrate extrinsics`) or a palm tag in the hand "
+                                 f"description, found neither for hand {hand.name}")
+            if not palms:
+                raise InputError(f"palm tag id {palm_tag.id}: expected it in view of "
+                                 f"{camera_name} to register the camera (no extrinsics "
+                                 f"file), found it in none of {self.timing.register_frames} "
+                                 f"frames (tags seen: {sorted(seen) or 'none'})")
+            from handcli.model.se3 import geodesic_angle
+
+            views = np.array(palms)
+            self.camera_in_hand = camera_in_hand_from_palm(palm_in_hand, views)
+            mean = np.asarray(palm_in_hand) @ np.linalg.inv(self.camera_in_hand)
+            self.registration_spread_rad = float(np.max(geodesic_angle(
+                views[:, :3, :3], np.broadcast_to(mean[:3, :3], views[:, :3, :3].shape))))
+            self.camera_source = "palm tag"
+        self.registration_views = len(palms)
+        if pom_seen == 0:
+            raise InputError(f"POM tag id {pom_tag.id}: expected it in view of {camera_name}, "
+                             f"found it in none of {self.timing.register_frames} frames "
+                             f"(tags seen: {sorted(seen) or 'none'})")
+
+    # -------------------------------------------------------------- TwiddleBackend
+
+    @property
+    def has_truth(self) -> bool:
+        return self._truth is not None
+
+    @property
+    def u_command_all(self) -> Array:
+        """(n_motors,) last commanded positions, hand.motors order (abduction: its start)."""
+        out = self._cmd_all.copy()
+        out[self._fi] = self.u_command
+        return out
+
+    def initial_frames(self, n: int | None = None) -> StepTimeline:
+        """n frames (default: one dwell's worth at the frame rate) before any command."""
+        t = self.timing
+        if n is None:
+            n = max(1, math.floor(t.dwell_s * t.frame_rate + 1e-9))
+        frames = [self._capture("initial") for _ in range(max(1, int(n)))]
+        t_end = frames[-1].t_ns
+        return StepTimeline(True, np.zeros(len(self._fi)), self.u_command_all, t_end, t_end,
+                            t_end, frames)
+
+    def step_frames(self, du: ArrayLike) -> StepTimeline:
+        """Command ``u_command + du`` (F,) rad and record frames until settle + dwell.
+
+        Refused (``ok=False``, nothing sent, no frames) when the command leaves the
+        calibrated safe range.
+        """
+        d = np.asarray(du, dtype=float).reshape(-1)
+        F = len(self._fi)
+        if d.shape != (F,) or not np.all(np.isfinite(d)):
+            raise InputError(f"motor move: expected {F} finite finger-motor increments (rad), "
+                             f"found shape {d.shape}")
+        target = self.u_command + d
+        lo, hi = self.u_range[:, 0], self.u_range[:, 1]
+        cmd_all = self.u_command_all
+        cmd_all[self._fi] = target
+        out = (target < lo) | (target > hi)
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            t = self.clock()
+            return StepTimeline(False, d, cmd_all, t, t, t, [], (
+                f"refused: motor {self.hand.finger_motor[k]!r} {target[k]:.4f} rad is outside "
+                f"its calibrated safe range [{lo[k]:.4f}, {hi[k]:.4f}] rad; nothing was sent"))
+        t_cmd = self.clock()
+        self.dyn.command(dict(zip(self.hand.finger_motor, target.tolist(), strict=True)))
+        self.u_command = target.copy()
+        tm = self.timing
+        t_settled = t_cmd + round(tm.settle_s * 1e9)
+        t_end = t_settled + round(tm.dwell_s * 1e9)
+        frames: list[SimFrame] = []
+        while True:
+            f = self._capture("moving")
+            if f.t_ns > t_settled:
+                f.phase = "dwell"
+            else:
+                u_f = f.motor_position[self._fi]
+                moving = (np.max(np.abs(f.motor_velocity)) > MOVING_SPEED_RAD_S or
+                          np.max(np.abs(u_f - target)) > 2 * RAD_PER_TICK)
+                f.phase = "moving" if moving else "settling"
+            frames.append(f)
+            if f.t_ns >= t_end:
+                break
+        return StepTimeline(True, d, cmd_all, t_cmd, t_settled, frames[-1].t_ns, frames)
+
+    # -------------------------------------------------------------- frames
+
+    def _capture(self, phase: str) -> SimFrame:
+        """One frame: wait for the camera (or the pace), detect tags, read every motor."""
+        if self.pace and self._last_frame_ns is not None:
+            wait = self._last_frame_ns + self.timing.period_ns - self.clock()
+            if wait > 0:
+                time.sleep(wait * 1e-9)
+        got = self.source.read()
+        t = self.clock()
+        if got is None:
+            raise DeviceError(f"{self.camera_name}: no more frames (the video or image "
+                              "folder ended, or the camera stopped)")
+        _t_src, gray = got
+        truth = self._truth() if self._truth is not None else None
+        if gray.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise InputError(f"{self.camera_name}: frames are {gray.shape[1]}x{gray.shape[0]} "
+                             f"px, expected {self.intrinsics.width}x{self.intrinsics.height} "
+                             "(the intrinsics' image size)")
+        dets = self.detector.detect(gray, self.intrinsics, self._sizes)
+        self._last_ids = [d.id for d in dets]
+        pom = next((d.tag_in_camera for d in dets if d.id == self.pom_tag.id), None)
+        palm = None
+        if self.palm_tag is not None:
+            palm = next((d.tag_in_camera for d in dets if d.id == self.palm_tag.id), None)
+        if pom is not None and not np.all(np.isfinite(pom)):
+            pom = None
+        if palm is not None and not np.all(np.isfinite(palm)):
+            palm = None
+        u, v, c = self.dyn.read()
+        self._last_frame_ns = t
+        self.frames_read += 1
+        return SimFrame(int(t), phase, pom, palm, None if truth is None else
+                        np.asarray(truth, dtype=float).copy(), np.asarray(u, dtype=float),
+                        np.asarray(v, dtype=float), np.asarray(c, dtype=float))
+
+    # -------------------------------------------------------------- safety
+
+    def stop(self) -> dict[str, str]:
+        """Safe state now (motors holding by default); returns motor -> state."""
+        self.stopped = self.dyn.stop()
+        return self.stopped
+
+    def describe(self) -> dict[str, Any]:
+        """What the run used (for logs and --json)."""
+        return {"camera_in_hand_source": self.camera_source,
+                "registration_views": self.registration_views,
+                "registration_spread_rad": self.registration_spread_rad,
+                "pom_tag": self.pom_tag.to_dict(),
+                "palm_tag": None if self.palm_tag is None else self.palm_tag.to_dict(),
+                "u_range_rad": self.u_range.tolist(),
+                "u0_rad": self.u0.tolist(),
+                "image_size": [self.intrinsics.width, self.intrinsics.height]}
+
+
+# --------------------------------------------------------------------------- set-up
+
+
+def prepare_motors(dyn: Any) -> str:
+    """Current-based position mode at the driver's current cap, then torque on holding
+    the present positions. Returns what was done.
+
+    Motors already in current-based position mode with a Current Limit at or below
+    the cap are left configured (only torque on): reconfiguring needs torque off,
+    which would let a grasped object drop.
+    """
+    from handcli.devices.servo_emulator import (
+        ADDR_CURRENT_LIMIT,
+        ADDR_OPERATING_MODE,
+        ADDR_TORQUE_ENABLE,
+        CURRENT_UNIT_A,
+        MODE_CURRENT_BASED_POSITION,
+    )
+
+    cap = dyn.current_limit_fraction * dyn.stall_current_A
+    ready = True
+    for k in range(len(dyn.motor_names)):
+        mode = dyn._read(k, ADDR_OPERATING_MODE, 1, "reading Operating Mode")
+        limit = dyn._read(k, ADDR_CURRENT_LIMIT, 2, "reading Current Limit") * CURRENT_UNIT_A
+        torque = dyn._read(k, ADDR_TORQUE_ENABLE, 1, "reading Torque Enable")
+        if mode != MODE_CURRENT_BASED_POSITION or limit > cap + CURRENT_UNIT_A or not torque:
+            ready = False
+    if ready:
+        dyn.torque(True)
+        return "already in current-based position mode; holding"
+    limit = dyn.set_current_based_position_mode()
+    dyn.torque(True)
+    return f"current-based position mode, current limit {limit:.3f} A; holding"
+
+
+@dataclass
+class VirtualScene:
+    """The virtual camera's view of a SimWorld (snapshots taken under the bus lock).
+
+    poses(t_ns) -> {pom id: tag_in_camera, palm id: tag_in_camera}; the true joint
+    angles of the same instant are kept in ``c`` (2F,).
+    """
+
+    world: Any
+    lock: Any
+    pom_id: int
+    palm_id: int | None
+    c: Array | None = None
+
+    def poses(self, t_ns: int) -> dict[int, Array]:
+        from handcli.model.se3 import inv
+
+        with self.lock:
+            w = self.world
+            hand_in_camera = inv(w.camera_in_hand)
+            out = {self.pom_id: hand_in_camera @ w.pom_in_hand}
+            if self.palm_id is not None and w.palm_tag_in_hand is not None:
+                out[self.palm_id] = hand_in_camera @ w.palm_tag_in_hand
+            self.c = np.asarray(w.c, dtype=float).copy()
+        return out
+
+    def truth(self) -> Array:
+        if self.c is None:
+            raise RuntimeError("virtual scene: no frame rendered yet")
+        return self.c
+
+
+@dataclass
+class LiveRun:
+    """What :func:`open_live` yields: the backend plus what a log should store."""
+
+    backend: LiveBackend
+    setup: Setup
+    calibration_yaml: str | None
+    sim_model: dict[str, Any] | None
+    motors: str
+    world: Any = None
+
+    @property
+    def backend_name(self) -> str:
+        return "virtual" if self.world is not None else "live"
+
+    def metadata(self) -> dict[str, str]:
+        """Run metadata for the log (str -> str)."""
+        import json
+
+        return {"backend": self.backend_name,
+                "port": str(self.setup.port), "camera": str(self.setup.camera),
+                "setup": str(self.setup.source), "motors": self.motors, "live": json.dumps(
+                    self.setup.to_dict() | self.backend.describe())}
+
+    def safe_stop(self, writer: Any = None) -> dict[str, str]:
+        """Put the motors in the safe state now and note it in the log (best effort:
+        for ``finally`` blocks, also after Ctrl-C)."""
+        try:
+            report = self.backend.stop()
+        except Exception as exc:  # the stop itself failed: say so, keep closing
+            report = {"error": f"{type(exc).__name__}: {exc}"}
+            self.backend.stopped = report
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.event(self.backend.clock(), "note", text="safe stop", motors=report)
+        return report
+
+    def describe_stop(self) -> str:
+        """'holding: abduction, right, ...' (what the safe stop left the motors in)."""
+        report = self.backend.stopped or {}
+        groups: dict[str, list[str]] = {}
+        for name, state in report.items():
+            groups.setdefault(state, []).append(name)
+        return "; ".join(f"{s}: {', '.join(n)}" for s, n in groups.items()) or "not stopped"
+
+
+def live_log_writer(run: LiveRun, path: Any, hand: Any, metadata: dict[str, str] | None = None,
+                    overwrite: bool = False) -> Any:
+    """A LogWriter for a live run: the hand YAML, the calibration, the simulator model
+    (virtual only) and the run metadata (:meth:`LiveRun.metadata` plus ``metadata``)."""
+    from pathlib import Path
+
+    from handcli.logs.writer import LogWriter
+
+    p = Path(path)
+    hand_yaml = Path(hand.source).read_text(encoding="utf-8") if hand.source else ""
+    return LogWriter(p, hand_yaml=hand_yaml, metadata=run.metadata() | (metadata or {}),
+                     overwrite=overwrite, calibration_yaml=run.calibration_yaml,
+                     sim_model=run.sim_model)
+
+
+def _tag_specs(setup: Setup, hand: Any, default_pom_size: float | None
+               ) -> tuple[TagSpec, TagSpec | None, Array | None]:
+    palm_in_hand = hand.palm_tag.tag_in_hand if hand.palm_tag is not None else None
+    palm = setup.palm_tag
+    if palm is None and hand.palm_tag is not None:
+        palm = TagSpec(int(hand.palm_tag.id), float(hand.palm_tag.size))
+    pom = setup.pom_tag
+    if pom is None:
+        if default_pom_size is None:
+            raise InputError("pom_tag: expected the POM tag's id and size (setup key pom_tag "
+                             "{id, size}, or --pom-tag-id and --pom-tag-size), found none")
+        pom_id = 0 if palm is None or palm.id != 0 else 2
+        pom = TagSpec(pom_id, default_pom_size)
+    if palm is not None and palm.id == pom.id:
+        raise InputError(f"palm_tag.id: expected an id other than the POM tag's ({pom.id}), "
+                         f"found {palm.id}")
+    return pom, palm, palm_in_hand
+
+
+@contextlib.contextmanager
+def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed: int = 0,
+              object_name: str | None = None, no_mismatch: bool = False,
+              window: float = 0.3, camera_noise_std: float = 1.5,
+              camera_blur_px: float = 0.5, camera_supersample: int = 2
+              ) -> Iterator[LiveRun]:
+    """Open the hand and the camera of ``setup`` and yield a :class:`LiveRun`.
+
+    Both ``port`` and ``camera`` must be given; ``virtual`` must be used for both or
+    neither (a real camera cannot see the simulated hand). On exit (normal, error or
+    Ctrl-C) the motors are put in the safe state (``setup.safe_state``: holding by
+    default), the port and the camera are closed and the emulator (virtual) stopped.
+
+    Virtual only: seed, object_name, no_mismatch and window shape the SimWorld (as
+    ``--sim``); camera_noise_std (grey levels), camera_blur_px and camera_supersample
+    (anti-aliasing factor; 2 renders 640 x 480 in about 11 ms) the rendering.
+    """
+    from handcli.devices.calibration import load_calibration
+    from handcli.devices.dynamixel import DynamixelHand, open_port
+    from handcli.devices.intrinsics import Intrinsics, load_camera_in_hand, load_intrinsics
+
+    timing = timing if timing is not None else LiveTiming()
+    if setup.port is None or setup.camera is None:
+        missing = "--port" if setup.port is None else "--camera"
+        raise InputError(f"{missing}: expected a value for live hardware (or `virtual`; or "
+                         f"the setup file key {missing[2:]}), found none")
+    vport, vcam = setup.port == "virtual", setup.camera == "virtual"
+    if vport != vcam:
+        raise InputError(f"--port {setup.port} --camera {setup.camera}: expected both virtual "
+                         "or neither (a real camera cannot see the simulated hand, and the "
+                         "virtual camera renders only the simulated one)")
+    cal = load_calibration(setup.calibration) if setup.calibration is not None else None
+    cal_yaml = setup.calibration.read_text(encoding="utf-8") if setup.calibration else None
+    cam_in_hand = load_camera_in_hand(setup.extrinsics) if setup.extrinsics else None
+    intr = load_intrinsics(setup.intrinsics) if setup.intrinsics is not None else None
+
+    with contextlib.ExitStack() as stack:
+        world = plant = scene = None
+        sim_model = None
+        if vport:
+            from handcli.devices.camera import VirtualCamera
+            from handcli.devices.servo_emulator import running_bus
+            from handcli.sim.plant import SimPlant, sim_calibration
+            from handcli.sim.world import Mismatch, NoiseModel, SimWorld
+
+            noise = NoiseModel(tag_pos_sigma=0.0, tag_rot_sigma=0.0, motor_sigma=0.0,
+                               frame_rate=timing.frame_rate, settle_s=timing.settle_s,
+                               dwell_s=timing.dwell_s, motion_s=min(0.2, timing.settle_s))
+            world = SimWorld(hand, object_name, seed=seed, noise=noise,
+                             mismatch=Mismatch.none() if no_mismatch else Mismatch(),
+                             window=window)
+            if cal is None:
+                cal = sim_calibration(world)
+            plant = SimPlant(world, cal)
+            if intr is None:
+                w, h, fov = DEFAULT_VIRTUAL_INTRINSICS
+                intr = Intrinsics.from_fov(w, h, fov)
+            if vcam and camera_supersample < 1:
+                raise InputError(f"camera supersample: expected >= 1, found "
+                                 f"{camera_supersample}")
+            pom, palm, palm_in_hand = _tag_specs(setup, hand, world.object.tag_size)
+            port_path = stack.enter_context(open_port("virtual", hand.motors, plant=plant))
+            bus = running_bus(port_path)
+            scene = VirtualScene(world, bus.lock, pom.id, None if palm is None else palm.id)
+            rng = np.random.default_rng([seed, 7])
+            source: Any = VirtualCamera(scene.poses, intr, {pom.id: pom.size} | (
+                {palm.id: palm.size} if palm is not None else {}), rng=rng,
+                blur_sigma_px=camera_blur_px, noise_std=camera_noise_std,
+                supersample=camera_supersample)
+            sim_model = world.sim_model() | {
+                "backend": "virtual (servo emulator + SimPlant, rendered camera + detection)",
+                "camera": {"K": intr.K.tolist(), "width": intr.width, "height": intr.height,
+                           "noise_std_grey": camera_noise_std, "blur_sigma_px": camera_blur_px,
+                           "note": "tag noise comes from rendering and detection; the "
+                                   "world's tag and motor noise are not used"}}
+            camera_name = "camera virtual"
+        else:
+            from handcli.devices.camera import open_source
+
+            if cal is None:
+                raise InputError("--calibration: expected the hand calibration file for live "
+                                 "hardware (`handcli calibrate hand`; or the setup key "
+                                 "calibration), found none")
+            if intr is None:
+                raise InputError("--intrinsics: expected the camera intrinsics file for live "
+                                 "hardware (`handcli calibrate camera`; or the setup key "
+                                 "intrinsics), found none")
+            pom, palm, palm_in_hand = _tag_specs(setup, hand, None)
+            port_path = stack.enter_context(open_port(setup.port, hand.motors))
+            source = open_source(setup.camera)
+            camera_name = f"camera {setup.camera}"
+        stack.callback(source.close)
+        dyn = DynamixelHand(port_path, hand.motors, cal, baud=setup.baud,
+                            safe_state=setup.safe_state)
+        stack.enter_context(dyn)
+        # from here on, whatever happens, the motors end in the safe state
+        stack.callback(_safe_stop, dyn)
+        motors = prepare_motors(dyn)
+        backend = LiveBackend(hand, dyn, source, intr, pom, palm, palm_in_hand, cam_in_hand,
+                              timing, truth=None if scene is None else scene.truth,
+                              pace=vcam, camera_name=camera_name)
+        yield LiveRun(backend, setup, cal_yaml if setup.calibration else
+                      _cal_text(cal), sim_model, motors, world)
+
+
+def _cal_text(cal: Any) -> str | None:
+    import yaml
+
+    if cal is None:
+        return None
+    return yaml.safe_dump(cal.to_dict(), sort_keys=False)
+
+
+def _safe_stop(dyn: Any) -> None:
+    with contextlib.suppress(Exception):
+        dyn.stop()
+
+
+__all__ = ["LiveBackend", "LiveRun", "LiveTiming", "VirtualScene", "camera_in_hand_from_palm",
+           "epoch_clock", "live_log_writer", "open_live", "prepare_motors"]
