@@ -146,3 +146,122 @@ def predict_ll(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
               np.ascontiguousarray(anchor_pose, dtype=np.float64),
               np.ascontiguousarray(obs_pose, dtype=np.float64),
               float(sigma_p), float(sigma_r))
+
+
+# --------------------------------------------------------------------------- weights
+# Compiled helpers for the weighting that follows the likelihood (wrapped, with the
+# numpy semantics documented, in handcli.estimation.resampling).
+
+
+@njit(cache=True)
+def _ess_compact(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
+    """ESS of normalise(lw + b ll) for finite lw, ll (no -inf, NaN or inf)."""
+    n = lw.shape[0]
+    if n == 0:
+        return 0.0
+    m = -np.inf
+    for i in range(n):
+        x = lw[i] + b * ll[i]
+        if x > m:
+            m = x
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n):
+        e = math.exp(lw[i] + b * ll[i] - m)
+        s1 += e
+        s2 += e * e
+    return s1 * s1 / s2
+
+
+@njit(cache=True)
+def _ess_full(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
+    """ESS of normalise(lw + b ll) with numpy's rules: a NaN or +inf anywhere, or every
+    entry -inf, gives 0 (normalise_log_weights then returns zeros)."""
+    n = lw.shape[0]
+    m = -np.inf
+    for i in range(n):
+        x = lw[i] + b * ll[i]
+        if math.isnan(x) or x == np.inf:
+            return 0.0
+        if x > m:
+            m = x
+    if m == -np.inf:
+        return 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n):
+        e = math.exp(lw[i] + b * ll[i] - m)
+        s1 += e
+        s2 += e * e
+    return s1 * s1 / s2
+
+
+@njit(cache=True)
+def next_beta(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target: float,
+              iterations: int, min_fraction: float, check_first: bool) -> float:
+    """Largest exponent b <= beta_left with ESS(normalise(log_w + b ll)) >= target, by
+    bisection (``iterations`` halvings from [0, beta_left]), at least
+    ``beta_left * min_fraction``; beta_left itself when ``check_first`` and it already
+    passes. Particles with log_w or ll = -inf weigh nothing at every b > 0 and are
+    dropped once before the search; with a NaN or +inf anywhere the numpy rules apply.
+    """
+    n = log_w.shape[0]
+    clean = True
+    keep = 0
+    for i in range(n):
+        a = log_w[i]
+        c = ll[i]
+        if math.isnan(a) or math.isnan(c) or a == np.inf or c == np.inf:
+            clean = False
+            break
+        if a > -np.inf and c > -np.inf:
+            keep += 1
+    if clean:
+        lw = np.empty(keep)
+        lk = np.empty(keep)
+        j = 0
+        for i in range(n):
+            if log_w[i] > -np.inf and ll[i] > -np.inf:
+                lw[j] = log_w[i]
+                lk[j] = ll[i]
+                j += 1
+    else:
+        lw = log_w
+        lk = ll
+    if check_first:
+        e = _ess_compact(lw, lk, beta_left) if clean else _ess_full(lw, lk, beta_left)
+        if e >= target:
+            return beta_left
+    lo = 0.0
+    hi = beta_left
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        e = _ess_compact(lw, lk, mid) if clean else _ess_full(lw, lk, mid)
+        if e >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, beta_left * min_fraction)
+
+
+@njit(cache=True)
+def systematic_indices(weights: np.ndarray, u: float, n: int) -> np.ndarray:
+    """Systematic resampling indices (n,) for points (u + k) / n, by one merge pass over
+    the cumulative weights (numpy's cumsum order, last entry set to 1, side="right"
+    search, clipped to M - 1: the same indices as resampling.systematic)."""
+    M = weights.shape[0]
+    cdf = np.empty(M)
+    acc = 0.0
+    for i in range(M):
+        acc += weights[i]
+        cdf[i] = acc
+    if M > 0:
+        cdf[M - 1] = 1.0
+    out = np.empty(n, dtype=np.int64)
+    j = 0
+    for k in range(n):
+        p = (u + k) / n
+        while j < M and cdf[j] <= p:
+            j += 1
+        out[k] = min(j, M - 1)
+    return out

@@ -72,3 +72,54 @@ def ess(weights: NDArray[np.float64]) -> float:
     """Effective sample size 1 / sum w^2 of normalised weights."""
     s = float(np.dot(weights, weights))
     return 1.0 / s if s > 0 else 0.0
+
+
+# --------------------------------------------------------------------------- compiled
+# Faster equivalents for the filter's inner loop (numba, in handcli.estimation._lik_kernels;
+# imported on first use). Same results as the numpy code they replace.
+
+
+def systematic_compiled(weights: NDArray[np.float64], rng: np.random.Generator, n: int
+                        ) -> Indices:
+    """:func:`systematic` by one compiled merge pass instead of a binary search: the same
+    draw from ``rng`` and the same indices (n,), about ten times faster for M = 10,000."""
+    from handcli.estimation import _lik_kernels
+
+    u = rng.random()
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    return _lik_kernels.systematic_indices(w, u, int(n))
+
+
+def tempered_ess(log_w: NDArray[np.float64], ll: NDArray[np.float64], beta: float) -> float:
+    """``ess(normalise_log_weights(log_w + beta * ll)[0])`` in one compiled pass, without
+    the (M,) temporaries (a NaN or +inf anywhere, or every entry -inf, gives 0)."""
+    from handcli.estimation import _lik_kernels
+
+    return float(_lik_kernels._ess_full(np.ascontiguousarray(log_w, dtype=np.float64),
+                                        np.ascontiguousarray(ll, dtype=np.float64),
+                                        float(beta)))
+
+
+def next_tempering_exponent(log_w: NDArray[np.float64], ll: NDArray[np.float64],
+                            beta_left: float, target_ess: float, iterations: int = 30,
+                            min_fraction: float = 1e-3, last: bool = False) -> float:
+    """The tempering exponent of one stage: the largest b <= beta_left keeping
+    ``ess(normalise_log_weights(log_w + b ll))`` >= target_ess.
+
+    Returns beta_left when ``last`` or when beta_left already keeps the target; else
+    bisection on [0, beta_left] with ``iterations`` halvings, at least
+    ``beta_left * min_fraction``: the rule of ``ParticleFilter._next_beta``, compiled,
+    with particles of zero weight (log_w or ll = -inf) dropped once before the search.
+
+    Args:
+        log_w: (M,) log-weights before the stage.  ll: (M,) the step's log-likelihoods.
+        target_ess: effective sample size to keep (e.g. 0.5 M).
+    """
+    if last:
+        return float(beta_left)
+    from handcli.estimation import _lik_kernels
+
+    return float(_lik_kernels.next_beta(np.ascontiguousarray(log_w, dtype=np.float64),
+                                        np.ascontiguousarray(ll, dtype=np.float64),
+                                        float(beta_left), float(target_ess), int(iterations),
+                                        float(min_fraction), True))

@@ -1,0 +1,91 @@
+"""Compiled weighting helpers (resampling.py) against their numpy definitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handcli.estimation import resampling
+from handcli.estimation.resampling import (
+    ess,
+    next_tempering_exponent,
+    normalise_log_weights,
+    systematic,
+    systematic_compiled,
+    tempered_ess,
+)
+
+
+def _numpy_next_beta(log_w, ll, beta_left, target, iterations=30, min_fraction=1e-3):
+    """The bisection rule written with the numpy functions (the oracle)."""
+    def ess_at(b):
+        return ess(normalise_log_weights(log_w + b * ll)[0])
+
+    if ess_at(beta_left) >= target:
+        return beta_left
+    lo, hi = 0.0, beta_left
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if ess_at(mid) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, beta_left * min_fraction)
+
+
+def _case(rng, m, failed_fraction, scale):
+    log_w = rng.normal(0.0, 1.0, m)
+    ll = -0.5 * scale * rng.chisquare(6, m)
+    dead = rng.random(m) < failed_fraction
+    log_w[dead] = -np.inf
+    ll[rng.random(m) < failed_fraction / 2] = -np.inf
+    return log_w, ll
+
+
+@pytest.mark.parametrize("scale", [0.01, 1.0, 30.0, 3000.0])
+@pytest.mark.parametrize("failed", [0.0, 0.4])
+def test_next_exponent_matches_numpy_bisection(rng, scale, failed):
+    log_w, ll = _case(rng, 5000, failed, scale)
+    for beta_left in (1.0, 0.37):
+        target = 0.5 * len(log_w)
+        fast = next_tempering_exponent(log_w, ll, beta_left, target)
+        ref = _numpy_next_beta(log_w, ll, beta_left, target)
+        assert fast == pytest.approx(ref, rel=1e-7, abs=1e-12)
+        assert 0 < fast <= beta_left
+        # the rule itself: the chosen exponent keeps the target (unless at the floor)
+        if fast > beta_left * 1e-3:
+            assert ess(normalise_log_weights(log_w + fast * ll)[0]) >= target * (1 - 1e-9)
+    assert next_tempering_exponent(log_w, ll, 0.5, 1e9, last=True) == 0.5
+    f12 = next_tempering_exponent(log_w, ll, 1.0, 2500.0, iterations=12)
+    assert f12 == pytest.approx(_numpy_next_beta(log_w, ll, 1.0, 2500.0, iterations=12),
+                                rel=1e-7, abs=1e-12)
+
+
+def test_tempered_ess_and_nonfinite_rules(rng):
+    log_w, ll = _case(rng, 1000, 0.3, 1.0)
+    for b in (1e-6, 0.1, 1.0):
+        assert tempered_ess(log_w, ll, b) == pytest.approx(
+            ess(normalise_log_weights(log_w + b * ll)[0]), rel=1e-10)
+    bad = ll.copy()
+    bad[5] = np.nan                         # numpy: max is NaN -> zero weights -> ESS 0
+    assert tempered_ess(log_w, bad, 0.5) == 0.0
+    assert next_tempering_exponent(log_w, bad, 1.0, 10.0) == pytest.approx(
+        _numpy_next_beta(log_w, bad, 1.0, 10.0))
+    dead = np.full(10, -np.inf)
+    assert tempered_ess(dead, np.zeros(10), 1.0) == 0.0
+    assert next_tempering_exponent(dead, np.zeros(10), 1.0, 5.0) == pytest.approx(1e-3)
+
+
+@pytest.mark.parametrize("m,n", [(1, 5), (7, 7), (10_000, 10_000), (10_000, 100), (50, 3000)])
+def test_systematic_compiled_gives_the_same_indices(rng, m, n):
+    w = rng.random(m) ** 4
+    w[rng.random(m) < 0.3] = 0.0
+    if w.sum() == 0:
+        w[0] = 1.0
+    w /= w.sum()
+    seed = int(rng.integers(1 << 30))
+    a = systematic(w, np.random.default_rng(seed), n)
+    b = systematic_compiled(w, np.random.default_rng(seed), n)
+    np.testing.assert_array_equal(a, b)
+    assert b.dtype == np.int64 and b.shape == (n,)
+    assert "systematic" in resampling.SCHEMES        # the registry itself is untouched
