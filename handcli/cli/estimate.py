@@ -110,15 +110,35 @@ def estimate(
                                     "TP, DC; TC, MC, LC)."),
     twiddle: str = typer.Option("active", "--twiddle", help="--sim: random (the paper) or "
                                 "active (the most informative of 16 candidate moves)."),
-    amplitude: float = typer.Option(0.15, "--amplitude", help="--sim: largest move per motor "
+    amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: largest move per motor "
                                     "and step, rad."),
     max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "
                                   "the log; with --sim, give up after this many (default "
                                   "30)."),
     no_mismatch: bool = typer.Option(False, "--no-mismatch", help="--sim: the true hand is "
                                      "exactly the description."),
-    log_out: Path = typer.Option(None, "--log", help="--sim: record the run to this MCAP "
-                                 "log (default: a temporary file, deleted)."),
+    log_out: Path = typer.Option(None, "--log", help="--sim/live: record the run to this "
+                                 "MCAP log (default: a temporary file, deleted)."),
+    port: str = typer.Option(None, "--port", help="Online on live hardware: servo bus port, "
+                             "or virtual (the servo emulator on the simulated hand)."),
+    camera: str = typer.Option(None, "--camera", help="Live: camera index, video file, image "
+                               "folder, or virtual (rendered frames)."),
+    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
+                               "./handcli.yaml when present; see docs/setup.md)."),
+    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration "
+                                     "YAML (its safe range bounds every move)."),
+    baud: int = typer.Option(None, "--baud", help="Live: bus baud rate (default 57600)."),
+    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics "
+                                   "YAML (FILE or FILE#GROUP)."),
+    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand from "
+                                    "`calibrate extrinsics` (default: from the palm tag)."),
+    pom_tag_id: int = typer.Option(None, "--pom-tag-id", help="Live: POM tag id."),
+    pom_tag_size: float = typer.Option(None, "--pom-tag-size", help="Live: POM tag size, m."),
+    palm_tag_id: int = typer.Option(None, "--palm-tag-id", help="Live: palm tag id."),
+    palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Live: palm tag size, "
+                                        "m."),
+    safe_state: str = typer.Option(None, "--safe-state", help="Live: hold (default) or "
+                                   "release: the motors' state on Ctrl-C or a fault."),
     output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
                                 "and write) to this .npz file."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing output files."),
@@ -133,16 +153,32 @@ def estimate(
     for p, name in ((output, "-o"), (log_out, "--log")):
         if p is not None and p.exists() and not overwrite:
             raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
+    live_setup = None
+    if (port is not None or camera is not None) and (sim or log_path is not None):
+        raise InputError("--port/--camera (live) cannot be combined with a LOG or --sim")
     if sim and log_path is not None:
         raise InputError("give either a LOG or --sim, not both")
     if not sim and log_path is None:
-        raise InputError("expected a LOG to estimate from, or --sim to run online")
+        from handcli.devices.setup import resolve_setup
+
+        live_setup = resolve_setup(
+            setup, hand=hand_name, port=port, baud=baud, camera=camera,
+            intrinsics=intrinsics, calibration=calibration, extrinsics=extrinsics,
+            pom_tag_id=pom_tag_id, pom_tag_size=pom_tag_size, palm_tag_id=palm_tag_id,
+            palm_tag_size=palm_tag_size, safe_state=safe_state)
+        if live_setup.port is None and live_setup.camera is None:
+            raise InputError("expected a LOG to estimate from, --sim to run online, or "
+                             "--port/--camera (or a setup file) for live hardware")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
     if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     rng = np.random.default_rng(seed)
-    if sim:
+    if live_setup is not None:
+        result = _online_live(live_setup, object_name, particles, prior, frames, resampling,
+                              sigma_p, sigma_r, not no_refine, seed, twiddle, amplitude,
+                              max_steps or 30, no_mismatch, log_out, overwrite, quiet, rng)
+    elif sim:
         result = _online(hand_name or "model_o", object_name, particles, prior, frames,
                          resampling, sigma_p, sigma_r, not no_refine, seed, twiddle,
                          amplitude, max_steps or 30, no_mismatch, log_out, overwrite, json_out,
@@ -156,7 +192,8 @@ def estimate(
         save_estimate(output, result)
     _print_result(result, json_out)
     if not result.converged:
-        src = "the simulated run reached --max-steps" if sim else "the log ran out"
+        src = ("the simulated run reached --max-steps" if sim else "the log ran out"
+               if live_setup is None else "the live run reached --max-steps")
         print(f"handcli: {src} before convergence (largest std {np.max(result.std):.4f} rad "
               f"> {result.settings.converge_std} rad after {result.iterations} iterations)",
               file=sys.stderr)
@@ -240,4 +277,55 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
         if tmp is not None and Path(tmp).exists():
             Path(tmp).unlink()
     result.source = str(log_out) if log_out is not None else "simulator"
+    return result
+
+
+def _online_live(setup, object_name: str | None, particles: int | None, prior: str,
+                 frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
+                 seed: int, twiddle: str, amplitude: float, max_steps: int,
+                 no_mismatch: bool, log_out: Path | None, overwrite: bool, quiet: bool, rng):
+    """Algorithm 2 online on live hardware (or the virtual bus + camera), logged."""
+    import os
+    import tempfile
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.devices.live import live_log_writer, open_live
+    from handcli.errors import InputError
+    from handcli.estimation.online import estimate_online
+    from handcli.model.hand import load_hand
+
+    if twiddle not in ("random", "active"):
+        raise InputError(f"--twiddle: expected 'random' or 'active', found {twiddle!r}")
+    hand = load_hand(setup.hand or "model_o")
+    settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
+    tmp = None
+    if log_out is None:
+        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-estimate-")
+        os.close(fd)
+        os.unlink(tmp)
+        path = Path(tmp)
+    else:
+        path = log_out
+    print(f"handcli: live estimate on port {setup.port}, camera {setup.camera}"
+          + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
+    try:
+        with sigint_as_keyboard_interrupt(), open_live(
+                setup, hand, seed=seed, object_name=object_name, no_mismatch=no_mismatch,
+                window=2.0 * amplitude) as run:
+            meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude), "seed": str(seed)}
+            with live_log_writer(run, path, hand, meta, overwrite) as writer:
+                try:
+                    result = estimate_online(
+                        run.backend, settings, rng, writer, max_steps=max_steps,
+                        amplitude=amplitude, u_range=run.backend.u_range, strategy=twiddle,
+                        frames=frames, refine_estimate=refine,
+                        on_iteration=_table_printer(run.backend.has_truth, quiet))
+                finally:
+                    run.safe_stop(writer)
+    finally:
+        if tmp is not None and Path(tmp).exists():
+            Path(tmp).unlink()
+    if not quiet:
+        print(f"handcli: motors {run.describe_stop()}", file=sys.stderr)
+    result.source = str(log_out) if log_out is not None else f"live ({setup.port})"
     return result

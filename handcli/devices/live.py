@@ -55,6 +55,8 @@ Array = NDArray[np.float64]
 RAD_PER_TICK = 2.0 * math.pi / 4096
 MOVING_SPEED_RAD_S = 0.05
 """A motor turning faster than this is "moving"."""
+VIRTUAL_TIMEOUT_MARGIN_MS = 250.0
+"""Extra status-packet timeout on the virtual bus (see :func:`_lenient_timeouts`)."""
 DEFAULT_VIRTUAL_INTRINSICS = (640, 480, 60.0)
 """Virtual camera without an intrinsics file: 640 x 480, 60 degrees horizontal field."""
 
@@ -586,6 +588,8 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
         dyn = DynamixelHand(port_path, hand.motors, cal, baud=setup.baud,
                             safe_state=setup.safe_state)
         stack.enter_context(dyn)
+        if vport:
+            _lenient_timeouts(dyn, VIRTUAL_TIMEOUT_MARGIN_MS)
         # from here on, whatever happens, the motors end in the safe state
         stack.callback(_safe_stop, dyn)
         motors = prepare_motors(dyn)
@@ -594,6 +598,24 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
                               pace=vcam, camera_name=camera_name)
         yield LiveRun(backend, setup, cal_yaml if setup.calibration else
                       _cal_text(cal), sim_model, motors, world)
+
+
+def _lenient_timeouts(dyn: Any, margin_ms: float) -> None:
+    """Add ``margin_ms`` to every status-packet timeout of ``dyn``'s port.
+
+    The SDK waits 2 x 16 ms (its USB latency timer) + the bytes' time for a reply. The
+    in-process emulator answers in about 0.3 ms, but on a loaded machine its thread
+    can wait longer than that for a CPU, and three timeouts in a row end the run.
+    Only for the virtual bus: a real bus keeps the SDK's timing.
+    """
+    port = dyn._port
+    original = port.setPacketTimeout
+
+    def set_packet_timeout(packet_length: int) -> None:
+        original(packet_length)
+        port.packet_timeout += margin_ms
+
+    port.setPacketTimeout = set_packet_timeout
 
 
 def _cal_text(cal: Any) -> str | None:
