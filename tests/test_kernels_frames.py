@@ -21,7 +21,7 @@ def _configs(hand, rng, n):
     return rng.uniform(-0.5, 2.0, size=(n, hand.d_c))
 
 
-@pytest.mark.parametrize("n", [1, 7, 300, _frame_kernels.PARALLEL_MIN + 13])
+@pytest.mark.parametrize("n", [1, 7, 300, 5013])
 def test_matches_numpy_reference(hand, rng, n):
     c = _configs(hand, rng, n)
     fast = grasp_frames_of(hand, c)

@@ -25,7 +25,7 @@ def _poses(rng, n, spread=1.0, centre=None):
     return T if centre is None else centre @ T
 
 
-@pytest.mark.parametrize("n", [1, 9, 400, _lik_kernels.PARALLEL_MIN + 5])
+@pytest.mark.parametrize("n", [1, 9, 400, 5005])
 def test_matches_numpy_reference(rng, n):
     anchor_G = _poses(rng, n)
     G_new = anchor_G @ _poses(rng, n, 0.02)           # small grasp motions, as in the filter

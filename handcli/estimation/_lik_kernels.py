@@ -16,8 +16,8 @@ The maths is exactly that of :func:`handcli.model.pom.propagate_pom` followed by
     ll   = -0.5 (dp^2 / sigma_p^2 + ang^2 / sigma_r^2)                  (eq. 11, log)
 
 ``inv`` is the rigid inverse (R^T), as :func:`handcli.model.se3.inv`. NaN in gives
-NaN out, as numpy does. A parallel driver (prange) for the estimator's 10,000
-particles and a serial one for the tracker's 100.
+NaN out, as numpy does. A serial driver (the default, see :data:`PARALLEL_MIN`) and a
+parallel one (prange) for very large batches.
 """
 
 from __future__ import annotations
@@ -27,7 +27,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
-PARALLEL_MIN = 2000
+# The parallel driver only from this many particles on. Measured on the 2-core machine
+# shared with other jobs (benchmarks/bench_filter.py, components): at 10,000 particles the
+# serial loop takes about 1 ms (frames) / 0.5 ms (likelihood) and the parallel one about the
+# same median with 3-10x slower outliers (a launch waits for a descheduled worker, and the
+# Gamma kernel's own parallel launches run just before), so serial is the default here.
+PARALLEL_MIN = 200_000
 
 
 @njit(cache=True, inline="always")

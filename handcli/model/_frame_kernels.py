@@ -17,9 +17,10 @@ restricted to the first three contacts, the only ones eq. 5 uses:
 ``error_model="numpy"``: a degenerate grasp (coincident or colinear contacts) gives
 NaN, as the numpy code does, instead of raising ZeroDivisionError.
 
-Two drivers share one inlined per-particle body: a parallel one (prange over
-particles, for the 10,000-particle estimator) and a serial one (for the
-100-particle tracker, where starting threads costs more than the work).
+Two drivers share one inlined per-particle body: a serial one (the default: on the
+shared 2-core machine it was as fast in the median as the parallel one at 10,000
+particles, and without its slow outliers; see :data:`PARALLEL_MIN`) and a parallel
+one (prange over particles) for very large batches or a quiet many-core machine.
 """
 
 from __future__ import annotations
@@ -29,8 +30,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
-# below this many particles the serial driver is faster (thread start-up ~ 10-30 us)
-PARALLEL_MIN = 2000
+# The parallel driver only from this many particles on. Measured on the 2-core machine
+# shared with other jobs (benchmarks/bench_filter.py, components): at 10,000 particles the
+# serial loop takes about 1 ms (frames) / 0.5 ms (likelihood) and the parallel one about the
+# same median with 3-10x slower outliers (a launch waits for a descheduled worker, and the
+# Gamma kernel's own parallel launches run just before), so serial is the default here.
+PARALLEL_MIN = 200_000
 
 
 @njit(cache=True, inline="always", error_model="numpy")
