@@ -78,7 +78,7 @@ def main() -> None:
     ap.add_argument("--objects", default=",".join(PAPER))
     ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--max-steps", type=int, default=30)
-    ap.add_argument("--amplitude", type=float, default=0.15)
+    ap.add_argument("--amplitude", type=float, default=0.3)
     ap.add_argument("--json", action="store_true", help="one JSON object per run, then a "
                     "summary object per (object, config)")
     args = ap.parse_args()

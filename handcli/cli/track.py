@@ -50,7 +50,7 @@ def track(
     object_name: str = typer.Option(None, "--object", help="--sim: object preset."),
     steps: int = typer.Option(30, "--steps", help="--sim: twiddles to track after "
                               "convergence."),
-    amplitude: float = typer.Option(0.15, "--amplitude", help="--sim: twiddle amplitude, rad."),
+    amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, rad."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-step lines."),
 ) -> None:

@@ -125,7 +125,7 @@ def _observation(frames: list[Any], camera_in_hand: Array, settings: FilterSetti
 
 
 def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generator,
-                    writer: Any, *, max_steps: int = 30, amplitude: float = 0.15,
+                    writer: Any, *, max_steps: int = 30, amplitude: float = 0.3,
                     window: float | None = None, u_range: Array | None = None,
                     strategy: str = "random", frames: str = "all",
                     refine_estimate: bool = True,
