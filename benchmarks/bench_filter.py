@@ -19,8 +19,11 @@ or compile every numba kernel):
   and likelihood patched in (what the compiled kernels buy at step level);
 - ``track_step``: one step of ``ParticleFilter.downsample(100)`` of the filter after
   ``--converge`` iterations (Sec. 4: 100 particles for tracking);
-- the components of one stage (Gamma, grasp frames, likelihood, ESS bisection,
-  kernel move, resampling) on the state of ``filter_step``, compiled beside numpy.
+- the components of one stage (Gamma, grasp frames, likelihood, ESS check, kernel
+  move, resampling) on the state of ``filter_step``, compiled beside numpy, and the
+  serial kernels beside their parallel drivers;
+- the ESS bisection of the first stage from the prior: the filter's numpy
+  ``_next_beta`` beside ``resampling.next_tempering_exponent``.
 
 The naive implementation, measured in the same run: per particle, ``gamma_reference``
 (scipy SLSQP, the model's oracle), the contacts and grasp frame (eq. 5) and the
@@ -330,18 +333,46 @@ def bench_components(pf: ParticleFilter, du: np.ndarray, obs: Observation, repea
         "systematic_ms": med(lambda: resampling.systematic(w, rng, len(w))),
         "shrink_ms": med(lambda: helper._shrink(c, w, idx)),
     }
-    fast_beta = getattr(resampling, "next_tempering_exponent", None)
-    if fast_beta is not None:
-        target = s.ess_target * len(log_w)
-        out["next_beta_compiled_ms"] = med(lambda: fast_beta(log_w, ll, 1.0, target))
-        out["next_beta_compiled_12_ms"] = med(lambda: fast_beta(log_w, ll, 1.0, target,
-                                                                iterations=12))
-        out["next_beta_value"] = helper._next_beta(log_w, ll, 1.0, False)
-        out["next_beta_compiled_value"] = fast_beta(log_w, ll, 1.0, target)
-    fast_sys = getattr(resampling, "systematic_compiled", None)
-    if fast_sys is not None:
-        out["systematic_compiled_ms"] = med(lambda: fast_sys(w, rng, len(w)))
+    from handcli.estimation import _lik_kernels
+    from handcli.model import _frame_kernels
+
+    fk_args = (np.ascontiguousarray(new), hand.contact_finger.astype(np.int64),
+               hand.contact_lateral, hand.base, hand.up, hand.inward, hand.axis,
+               hand.contact_st, float(hand.link_proximal))
+    out["grasp_frames_parallel_ms"] = med(lambda: _frame_kernels.grasp_frames_parallel(
+        *fk_args))
+    out["loglik_parallel_ms"] = med(lambda: _lik_kernels.predict_ll_parallel(
+        pf.anchor_G, G, pf.anchor.pose, obs.pose, sp, sr))
+    out["systematic_compiled_ms"] = med(lambda: resampling.systematic_compiled(w, rng, len(w)))
     return out
+
+
+def bench_bisection(pf: ParticleFilter, du: np.ndarray, obs: Observation, repeats: int
+                    ) -> dict:
+    """The ESS bisection of a first stage from the prior (where it does run): the
+    filter's numpy ``_next_beta`` beside the compiled helper in resampling.py."""
+    s = pf.settings
+    sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, pf.anchor.frames)
+    new, failed = gamma(pf.hand, pf.particles, du)
+    G = grasp_frames_of(pf.hand, new)
+    ll = np.where(failed, -np.inf, predict_log_likelihood(pf.anchor_G, G, pf.anchor.pose,
+                                                          obs.pose, sp, sr))
+    log_w = np.where(failed, -np.inf, pf.log_w)
+    helper = copy_filter(pf, 0)
+    target = s.ess_target * len(log_w)
+    fast = resampling.next_tempering_exponent
+
+    def med(fn):
+        return float(np.median(time_ms(fn, repeats)[0]))
+
+    return {"bench": "ess_bisection", "particles": len(log_w),
+            "numpy_ms": med(lambda: helper._next_beta(log_w, ll, 1.0, False)),
+            "compiled_ms": med(lambda: fast(log_w, ll, 1.0, target)),
+            "compiled_12_iterations_ms": med(lambda: fast(log_w, ll, 1.0, target,
+                                                          iterations=12)),
+            "beta_numpy": helper._next_beta(log_w, ll, 1.0, False),
+            "beta_compiled": fast(log_w, ll, 1.0, target),
+            "beta_compiled_12_iterations": fast(log_w, ll, 1.0, target, iterations=12)}
 
 
 # --------------------------------------------------------------------------- main
@@ -385,6 +416,7 @@ def run(args: argparse.Namespace) -> list[dict]:
     rows.append(with_naive(tr, bench_naive(tracker, moves[k_tr], obs[k_tr],
                                            min(args.naive, args.track), args.seed)))
     rows.append(bench_components(pf, moves[k_at], obs[k_at], max(5, args.repeats)))
+    rows.append(bench_bisection(pf0, moves[0], obs[0], max(5, args.repeats)))
 
     import numba
 
@@ -410,7 +442,7 @@ def print_table(rows: list[dict]) -> None:
     print(f"{'bench':<18} {'M':>6} {'it':>3} {'stages':>6} {'median ms':>10} {'p10-p90 ms':>15} "
           f"{'cpu ms':>8} {'target':>7} {'naive ms':>11} {'speedup':>8} {'failed':>6}")
     for r in rows:
-        if r["bench"] == "components":
+        if "stages" not in r:
             continue
         tgt = f"{r['target_ms']:.1f}" if "target_ms" in r else "-"
         print(f"{r['bench']:<18} {r['particles']:>6} {r['iteration']:>3} {r['stages']:>6} "
@@ -429,14 +461,17 @@ def print_table(rows: list[dict]) -> None:
     print(f"one stage's pieces at M = {comp['particles']} (median ms; numpy reference in "
           f"brackets):")
     print(f"  gamma {comp['gamma_ms']:.2f} | grasp frames {comp['grasp_frames_ms']:.2f} "
-          f"({comp['grasp_frames_numpy_ms']:.2f}) | likelihood {comp['loglik_ms']:.2f} "
-          f"({comp['loglik_numpy_ms']:.2f}) | ESS bisection {comp['next_beta_ms']:.2f}"
-          + (f" (compiled {comp['next_beta_compiled_ms']:.2f}, 12 iterations "
-             f"{comp['next_beta_compiled_12_ms']:.2f})" if "next_beta_compiled_ms" in comp
-             else "")
-          + f" | kernel move {comp['shrink_ms']:.2f} | systematic {comp['systematic_ms']:.2f}"
-          + (f" (compiled {comp['systematic_compiled_ms']:.2f})"
-             if "systematic_compiled_ms" in comp else ""))
+          f"({comp['grasp_frames_numpy_ms']:.2f}; parallel driver "
+          f"{comp['grasp_frames_parallel_ms']:.2f}) | likelihood {comp['loglik_ms']:.2f} "
+          f"({comp['loglik_numpy_ms']:.2f}; parallel {comp['loglik_parallel_ms']:.2f}) | "
+          f"ESS check {comp['next_beta_ms']:.2f} | kernel move {comp['shrink_ms']:.2f} | "
+          f"systematic {comp['systematic_ms']:.2f} (compiled "
+          f"{comp['systematic_compiled_ms']:.2f})")
+    bis = next(x for x in rows if x["bench"] == "ess_bisection")
+    print(f"ESS bisection of the first stage from the prior: numpy {bis['numpy_ms']:.2f} ms, "
+          f"compiled {bis['compiled_ms']:.2f} ms (12 iterations "
+          f"{bis['compiled_12_iterations_ms']:.2f} ms); beta {bis['beta_numpy']:.6g} / "
+          f"{bis['beta_compiled']:.6g} / {bis['beta_compiled_12_iterations']:.6g}")
 
 
 def main() -> None:
