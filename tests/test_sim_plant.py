@@ -82,7 +82,8 @@ def test_dynamixel_hand_moves_the_simulated_hand(world):
         target[1:] += np.array([0.08, -0.05, 0.06])
         dh.command(target)
         assert wait_until(lambda: np.allclose(dh.read()[0], target, atol=2 * RAD_PER_TICK))
-        # the simulated hand is where the servos say, and its truth follows eq. 16
-        np.testing.assert_allclose(world.u, target[1:], atol=2 * RAD_PER_TICK)
+        # the simulated hand comes to rest where the servos say (it follows them at most
+        # 10 ms behind while they move), and its truth follows eq. 16
+        assert wait_until(lambda: np.allclose(world.u, target[1:], atol=RAD_PER_TICK))
         np.testing.assert_allclose(world.true_hand.tendon_motor(world.c), world.u, atol=1e-9)
         np.testing.assert_allclose(dh.read()[0], world.u_all, atol=RAD_PER_TICK)

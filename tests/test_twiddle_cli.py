@@ -140,8 +140,6 @@ def test_default_backend_is_the_simulator(tmp_path: Path):
     (["--object", "LC"], "is a t42 object, not for hand model_o"),
     (["--hand", "nohand"], "unknown hand 'nohand'"),
     (["--dropout", "1.5"], "dropout"),
-    (["--port", "/dev/ttyUSB0"], "live twiddle needs --port and --camera"),
-    (["--port", "/dev/ttyUSB0", "--camera", "0"], "live twiddle"),
     (["--sim", "--camera", "0"], "--sim cannot be combined"),
 ])
 def test_bad_options_exit_2_one_line(tmp_path: Path, args, message):

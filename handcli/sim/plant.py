@@ -11,9 +11,10 @@ with time constant ``tau_s``, speed-limited). Finger motors move the world: ever
 :meth:`SimPlant.advance` hands the new finger positions to
 :meth:`SimWorld.set_motors`, which moves the true configuration by Gamma (eq. 7); a
 move Gamma cannot follow (the grasp would break) is not made and the motor stalls
-where it is until its goal changes. To keep the emulator's bus thread fast, the world
-is moved only when a finger motor is ``dead_band`` (1e-4 rad, 1/15 of a tick) away
-from it, or has come to rest at its goal. Present current is the world's tendon load
+where the hand is until its goal changes. To keep the emulator's bus thread fast, the
+world is moved at most every ``sync_s`` (10 ms) of simulated time while a finger motor
+is more than ``dead_band`` (1e-4 rad, 1/15 of a tick) away from it, and once when the
+motors come to rest at their goals. Present current is the world's tendon load
 (:meth:`SimWorld.motor_current`, closing positive) times the motor's direction, plus a
 viscous term. The abduction motor is a plain servo (the hand model holds abduction
 fixed at the description's angle).
@@ -79,6 +80,8 @@ class SimPlant:
         self.damping = float(damping_A_per_rad_s)
         self.stalls = 0
         self.dead_band = 1e-4
+        self.sync_s = 0.01
+        self._since_sync = 0.0
         self._blocked: np.ndarray | None = None
         self._index = {i: k for k, i in enumerate(self.ids)}
 
@@ -108,17 +111,21 @@ class SimPlant:
             x_new[f], v[f] = self.x[f], 0.0
         else:
             self._blocked = None
+            self._since_sync += dt_s
             u_fingers = self.u_of_raw(x_new)[f]
-            lag = np.abs(u_fingers - self.world.u)
-            settled = np.all(over[f])
-            # Gamma only when the fingers moved by a dead band (or came to rest), so that a
-            # servo creeping toward its goal costs nothing
-            if (lag.max() >= self.dead_band or (settled and lag.max() > 0)) and \
-                    not self.world.set_motors(u_fingers):
-                # the grasp would break: the finger motors stall where they are
-                x_new[f], v[f] = self.x[f], 0.0
-                self._blocked = self.goal[f].copy()
-                self.stalls += 1
+            lag = float(np.max(np.abs(u_fingers - self.world.u)))
+            settled = bool(np.all(over[f]))
+            # Gamma at most every sync_s while the fingers move by more than the dead band,
+            # and once when they come to rest, so that the bus thread stays fast
+            if (lag >= self.dead_band and self._since_sync >= self.sync_s) or \
+                    (settled and lag > 0):
+                self._since_sync = 0.0
+                if not self.world.set_motors(u_fingers):
+                    # the grasp would break: the finger motors stall where the hand is
+                    x_new[f] = self.zero[f] + self.direction[f] * self.world.u
+                    v[f] = 0.0
+                    self._blocked = self.goal[f].copy()
+                    self.stalls += 1
         self.x = x_new
         self.v = v
         self.world.t_ns += round(dt_s * 1e9)

@@ -222,8 +222,15 @@ def _gamma(hand: HandModel, c_prev: Array, du: Array) -> tuple[Array, NDArray[np
 
     The compiled kernel runs particles in parallel; for one configuration its thread
     pool costs about 20 ms a call on a busy 2-core machine against 0.06 ms on one
-    thread, so the simulator asks for one thread (and restores the setting).
+    thread, so the simulator asks for one thread (and restores the setting). Outside
+    the main thread it uses the numpy reference path.
     """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        # e.g. SimPlant in the servo emulator's bus thread: numba's workqueue threading
+        # layer must not launch parallel kernels from two threads at once
+        return gamma(hand, c_prev, du, compiled=False)
     try:
         import numba
     except ImportError:  # pragma: no cover - numba is a declared dependency
