@@ -10,6 +10,7 @@ the paper's (real hardware). Configurations compared side by side, same seeds:
 
 - ``active``: informative moves, every frame (the default of ``handcli estimate --sim``);
 - ``random``: the paper's random moves, every frame;
+- ``random-small``: random moves of half the amplitude (0.15 rad), every frame;
 - ``random-1frame``: random moves, one frame per step (the paper's data).
 
 Usage: python benchmarks/table1.py [--seeds 5] [--objects C,SC,...] [--configs ...]
@@ -36,8 +37,12 @@ PAPER = {  # Table 1: iterations mean, std; max joint error (rad) mean, std
 }
 HAND = {"C": "model_o", "SC": "model_o", "TTP": "model_o", "TP": "model_o", "DC": "model_o",
         "TC": "t42", "MC": "t42", "LC": "t42"}
-CONFIGS = {"active": ("active", "all"), "random": ("random", "all"),
-           "random-1frame": ("random", "first")}
+CONFIGS = {  # strategy, frames, amplitude (None: --amplitude)
+    "active": ("active", "all", None),
+    "random": ("random", "all", None),
+    "random-small": ("random", "all", 0.15),
+    "random-1frame": ("random", "first", None),
+}
 
 
 def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) -> dict:
@@ -47,7 +52,8 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
     from handcli.model.hand import load_hand
     from handcli.sim.world import SimWorld
 
-    strategy, frames = CONFIGS[config]
+    strategy, frames, amp = CONFIGS[config]
+    amplitude = amplitude if amp is None else amp
     hand = load_hand(HAND[obj])
     n = 10_000 if hand.n_fingers == 3 else 1_000
     world = SimWorld(hand, obj, seed=seed)

@@ -141,6 +141,9 @@ def estimate(
                                    "release: the motors' state on Ctrl-C or a fault."),
     output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
                                 "and write) to this .npz file."),
+    plot: Path = typer.Option(None, "--plot", help="Draw the joint estimates with their "
+                              "spread against the truth over iterations (like the paper's "
+                              "Fig. 8) to this PNG."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing output files."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-iteration table."),
@@ -150,7 +153,7 @@ def estimate(
 
     from handcli.errors import EXIT_NOT_CONVERGED, InputError
 
-    for p, name in ((output, "-o"), (log_out, "--log")):
+    for p, name in ((output, "-o"), (log_out, "--log"), (plot, "--plot")):
         if p is not None and p.exists() and not overwrite:
             raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
     live_setup = None
@@ -190,6 +193,10 @@ def estimate(
         from handcli.estimation.session import save_estimate
 
         save_estimate(output, result)
+    if plot is not None:
+        from handcli.estimation.plot import plot_estimation
+
+        plot_estimation(result, plot)
     _print_result(result, json_out)
     if not result.converged:
         src = ("the simulated run reached --max-steps" if sim else "the log ran out"

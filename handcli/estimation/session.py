@@ -132,6 +132,9 @@ class IterationRecord:
     observed: bool
     rejected: bool
     note: str = ""
+    mean: Array | None = None      # (2F,) estimate after this iteration, rad
+    std: Array | None = None       # (2F,) its std, rad
+    truth: Array | None = None     # (2F,) ground truth, rad
 
 
 @dataclass
@@ -256,7 +259,9 @@ class Estimation:
         if note:
             self.notes.append(f"iteration {k}: {note}")
         rec = IterationRecord(k, rep.ess, float(np.max(self.std)), self.error, rep.max_std,
-                              rep.stages, rep.failed, rep.observed, rep.rejected, note)
+                              rep.stages, rep.failed, rep.observed, rep.rejected, note,
+                              self.mean.copy(), self.std.copy(),
+                              None if st.truth is None else np.asarray(st.truth).copy())
         self.records.append(rec)
         return rec
 
