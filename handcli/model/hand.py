@@ -230,6 +230,10 @@ def parse_hand(text: str, source: str = "<string>") -> HandModel:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise HandDescriptionError(f"{source}: YAML syntax error{where}: {problem}") from None
+    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
+        raise HandDescriptionError(f"{source}: cannot parse the YAML "
+                                   f"({type(exc).__name__}: {str(exc).splitlines()[0]})") \
+            from None
     return _Validator(source).hand(data)
 
 
@@ -261,7 +265,12 @@ class _Validator:
 
     def number(self, v: Any, key: str, positive: bool = False,
                lo: float | None = None, hi: float | None = None) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        try:  # a YAML integer too large for a float is not a finite number either
+            finite = not isinstance(v, bool) and isinstance(v, int | float) \
+                and bool(np.isfinite(float(v)))
+        except OverflowError:
+            finite = False
+        if not finite:
             raise self.fail(key, "a finite number", v)
         if positive and v <= 0:
             raise self.fail(key, "a positive number", v)
