@@ -165,7 +165,7 @@ def parse_pose_arg(text: str, option: str = "--palm-tag-in-hand"):  # -> (4, 4) 
 
         try:
             data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError:
+        except (yaml.YAMLError, ValueError, RecursionError):  # incl. UnicodeDecodeError
             raise InputError(f"{option} {path}: not valid YAML") from None
         key = "palm_tag" if isinstance(data, dict) and "palm_tag" in data else "(top level)"
         node = data["palm_tag"] if key == "palm_tag" else data
@@ -190,7 +190,7 @@ def palm_tag_defaults(text: str) -> tuple[int | None, float | None]:
 
     try:
         data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError:
+    except (yaml.YAMLError, ValueError, RecursionError):
         return None, None
     node = data.get("palm_tag", data) if isinstance(data, dict) else {}
     if not isinstance(node, dict):

@@ -118,6 +118,9 @@ def parse_calibration(text: str, source: str = "<string>") -> HandCalibration:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise CalibrationError(f"{source}: YAML syntax error{where}: "
                                f"{getattr(exc, 'problem', None) or 'invalid YAML'}") from None
+    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
+        raise CalibrationError(f"{source}: cannot parse the YAML "
+                               f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
 
     def fail(key: str, expected: str, found: Any) -> CalibrationError:
         f = repr(found)

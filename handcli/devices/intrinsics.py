@@ -154,7 +154,7 @@ def load_intrinsics(path: str | Path, group: str | None = None) -> Intrinsics:
         raise IntrinsicsError(f"intrinsics file {file}: not found (expected a YAML file)")
     try:
         data = yaml.safe_load(file.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+    except (yaml.YAMLError, ValueError, RecursionError) as exc:  # incl. UnicodeDecodeError
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise IntrinsicsError(f"intrinsics file {file}: not valid YAML ({first})") from None
     if not isinstance(data, dict):
@@ -191,7 +191,7 @@ def _numbers(file: Path, key: str, value: Any, expected: str) -> Array:
         value = value["data"]
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float
         raise IntrinsicsError(f"intrinsics file {file}: key {key}: expected {expected}, "
                               f"found {value!r}") from None
     if arr.dtype == object or not np.all(np.isfinite(arr)):
@@ -230,7 +230,8 @@ def _parse(file: Path, data: dict[str, Any], prefix: str) -> Intrinsics:
             raise IntrinsicsError(f"intrinsics file {file}: key {prefix}{key}: expected the "
                                   f"image size in px, found nothing")
         if isinstance(val, bool) or not isinstance(val, int | float) or val <= 0 \
-                or int(val) != val:
+                or (isinstance(val, float) and not np.isfinite(val)) or int(val) != val \
+                or val > 1_000_000:
             raise IntrinsicsError(f"intrinsics file {file}: key {prefix}{key}: expected a "
                                   f"positive integer (px), found {val!r}")
         size.append(int(val))
@@ -310,7 +311,7 @@ def load_camera_in_hand(path: str | Path) -> Array:
         raise InputError(f"extrinsics file {file}: not found (expected a YAML file)")
     try:
         data = yaml.safe_load(file.read_text())
-    except yaml.YAMLError:
+    except (yaml.YAMLError, ValueError, RecursionError):  # incl. UnicodeDecodeError
         raise InputError(f"extrinsics file {file}: not valid YAML") from None
     if not isinstance(data, dict) or "camera_in_hand" not in data:
         raise InputError(f"extrinsics file {file}: key camera_in_hand: expected a pose, "
