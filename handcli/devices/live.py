@@ -57,6 +57,8 @@ MOVING_SPEED_RAD_S = 0.05
 """A motor turning faster than this is "moving"."""
 VIRTUAL_TIMEOUT_MARGIN_MS = 250.0
 """Extra status-packet timeout on the virtual bus (see :func:`_lenient_timeouts`)."""
+VIRTUAL_FALLBACK = "simulator (exact: the palm tag was hidden behind the object)"
+"""camera_source of a virtual run whose palm tag the POM tag hides from the camera."""
 DEFAULT_VIRTUAL_INTRINSICS = (640, 480, 60.0)
 """Virtual camera without an intrinsics file: 640 x 480, 60 degrees horizontal field."""
 
@@ -128,10 +130,14 @@ class LiveBackend:
             instantly; a real camera blocks in read()).
         clock: ns clock (default :func:`epoch_clock`).
         camera_name: for messages.
+        fallback_camera_in_hand: (pose (4, 4), description) used when there is no
+            extrinsics file and the palm tag is not seen (the virtual world's exact
+            transform); None: that is an error.
 
     Attributes (TwiddleBackend): hand, u0 (F,), u_command (F,), camera_in_hand (4, 4),
     has_truth; plus u_range (F, 2) the calibrated safe range of the finger motors, rad,
-    u_all0 (n_motors,) every motor at start, camera_source ("extrinsics" | "palm tag").
+    u_all0 (n_motors,) every motor at start, camera_source ("extrinsics" | "palm tag" |
+    the fallback's description).
     """
 
     def __init__(self, hand: Any, dyn: Any, source: Any, intrinsics: Any, pom_tag: TagSpec,
@@ -139,7 +145,8 @@ class LiveBackend:
                  camera_in_hand: Array | None = None, timing: LiveTiming | None = None,
                  detector: Any = None, truth: Callable[[], Array] | None = None,
                  pace: bool = False, clock: Callable[[], int] | None = None,
-                 camera_name: str = "camera") -> None:
+                 camera_name: str = "camera",
+                 fallback_camera_in_hand: tuple[Array, str] | None = None) -> None:
         from handcli.devices.tags import default_detector
 
         self.hand = hand
@@ -199,26 +206,29 @@ class LiveBackend:
             pom_seen += f.tag_in_camera is not None
             if f.palm_in_camera is not None:
                 palms.append(f.palm_in_camera)
-        if camera_in_hand is not None:
-            self.camera_in_hand = np.asarray(camera_in_hand, dtype=float).reshape(4, 4)
-        else:
+        if camera_in_hand is None:
             if palm_tag is None or palm_in_hand is None:
                 raise InputError("camera_in_hand: expected an extrinsics file (`handcli "
                                  "calibrate extrinsics`) or a palm tag in the hand "
                                  f"description, found neither for hand {hand.name}")
-            if not palms:
+            if not palms and fallback_camera_in_hand is not None:
+                camera_in_hand, self.camera_source = fallback_camera_in_hand
+            elif not palms:
                 raise InputError(f"palm tag id {palm_tag.id}: expected it in view of "
                                  f"{camera_name} to register the camera (no extrinsics "
                                  f"file), found it in none of {self.timing.register_frames} "
                                  f"frames (tags seen: {sorted(seen) or 'none'})")
             from handcli.model.se3 import geodesic_angle
 
-            views = np.array(palms)
-            self.camera_in_hand = camera_in_hand_from_palm(palm_in_hand, views)
-            mean = np.asarray(palm_in_hand) @ np.linalg.inv(self.camera_in_hand)
-            self.registration_spread_rad = float(np.max(geodesic_angle(
-                views[:, :3, :3], np.broadcast_to(mean[:3, :3], views[:, :3, :3].shape))))
-            self.camera_source = "palm tag"
+            if palms:
+                views = np.array(palms)
+                self.camera_in_hand = camera_in_hand_from_palm(palm_in_hand, views)
+                mean = np.asarray(palm_in_hand) @ np.linalg.inv(self.camera_in_hand)
+                self.registration_spread_rad = float(np.max(geodesic_angle(
+                    views[:, :3, :3], np.broadcast_to(mean[:3, :3], views[:, :3, :3].shape))))
+                self.camera_source = "palm tag"
+        if self.camera_source != "palm tag":
+            self.camera_in_hand = np.asarray(camera_in_hand, dtype=float).reshape(4, 4)
         self.registration_views = len(palms)
         if pom_seen == 0:
             raise InputError(f"POM tag id {pom_tag.id}: expected it in view of {camera_name}, "
@@ -386,7 +396,7 @@ class VirtualScene:
     """The virtual camera's view of a SimWorld (snapshots taken under the bus lock).
 
     poses(t_ns) -> {pom id: tag_in_camera, palm id: tag_in_camera}; the true joint
-    angles of the same instant are kept in ``c`` (2F,).
+    angles of the same instant are kept in ``c`` (2F,) and the poses in ``last``.
     """
 
     world: Any
@@ -394,6 +404,7 @@ class VirtualScene:
     pom_id: int
     palm_id: int | None
     c: Array | None = None
+    last: dict[int, Array] | None = None
 
     def poses(self, t_ns: int) -> dict[int, Array]:
         from handcli.model.se3 import inv
@@ -405,7 +416,10 @@ class VirtualScene:
             if self.palm_id is not None and w.palm_tag_in_hand is not None:
                 out[self.palm_id] = hand_in_camera @ w.palm_tag_in_hand
             self.c = np.asarray(w.c, dtype=float).copy()
-        return out
+        self.last = out
+        # painter's order: the renderer draws later planes on top, so the nearer tag
+        # (the POM on the object) hides the palm tag behind it, as the object would
+        return dict(sorted(out.items(), key=lambda kv: -float(kv[1][2, 3])))
 
     def truth(self) -> Array:
         if self.c is None:
@@ -423,6 +437,8 @@ class LiveRun:
     sim_model: dict[str, Any] | None
     motors: str
     world: Any = None
+    scene: VirtualScene | None = None
+    port_path: str = ""
 
     @property
     def backend_name(self) -> str:
@@ -595,9 +611,11 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
         motors = prepare_motors(dyn)
         backend = LiveBackend(hand, dyn, source, intr, pom, palm, palm_in_hand, cam_in_hand,
                               timing, truth=None if scene is None else scene.truth,
-                              pace=vcam, camera_name=camera_name)
+                              pace=vcam, camera_name=camera_name,
+                              fallback_camera_in_hand=None if world is None else (
+                                  world.camera_in_hand, VIRTUAL_FALLBACK))
         yield LiveRun(backend, setup, cal_yaml if setup.calibration else
-                      _cal_text(cal), sim_model, motors, world)
+                      _cal_text(cal), sim_model, motors, world, scene, port_path)
 
 
 def _lenient_timeouts(dyn: Any, margin_ms: float) -> None:

@@ -146,7 +146,7 @@ def _tag(where: str, key: str, value: Any) -> TagSpec:
         raise _fail(where, f"{key}.{extra[0]}", "only the keys id and size", extra[0])
     for sub in ("id", "size"):
         if sub not in value:
-            raise _fail(where, f"{key}.{sub}", "a value", "nothing (the key is missing)")
+            raise _fail(where, f"{key}.{sub}", "a value", "nothing (the key is missing)", raw=True)
     return TagSpec(check_tag_id(where, f"{key}.id", value["id"]),
                    check_tag_size(where, f"{key}.size", value["size"]))
 
@@ -224,10 +224,10 @@ def _camera(where: str, key: str, value: Any, base: Path | None) -> str:
     return str(p)
 
 
-def _check_tags_differ(setup: Setup, where: str) -> None:
+def _check_tags_differ(setup: Setup, where: str, key: str = "palm_tag.id") -> None:
     if setup.pom_tag is not None and setup.palm_tag is not None and \
             setup.pom_tag.id == setup.palm_tag.id:
-        raise _fail(where, "palm_tag.id", f"an id other than the POM tag's ({setup.pom_tag.id})",
+        raise _fail(where, key, f"an id other than the POM tag's ({setup.pom_tag.id})",
                     setup.palm_tag.id)
 
 
@@ -324,8 +324,10 @@ def apply_overrides(setup: Setup | None, *, hand: str | None = None, port: str |
                              f"{key}): expected both")
         put(key, TagSpec(new_id, new_size))
     out = replace(s, **kw, origin=origin)
-    _check_tags_differ(out, "command line" if ("pom_tag" in kw or "palm_tag" in kw)
-                       else (s.source or "setup"))
+    if "palm_tag" in kw:
+        _check_tags_differ(out, "--palm-tag-id", "")
+    elif "pom_tag" in kw:
+        _check_tags_differ(out, "--pom-tag-id", "")
     return out
 
 
