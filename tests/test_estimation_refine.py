@@ -1,0 +1,156 @@
+"""Least-squares refinement over the whole history (handcli.estimation.refine).
+
+Synthetic runs from the exact model: truth c_0 from sample_grasps, moves by Gamma,
+perceived POM z_t = G(c_t) psi (psi: the POM fixed in the grasp frame, eq. 6).
+Oracles: the noise-free truth (refinement must land on it), and the Cramer-Rao bound
+of handcli.estimation.crlb for the same moves (an ML / MAP estimator's spread over
+seeded noise realisations must sit near it, and its Laplace covariance at the truth
+must equal it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handcli.estimation.crlb import crlb, feasible_twiddles
+from handcli.estimation.likelihood import Observation
+from handcli.estimation.refine import History, refine, replay_backward
+from handcli.model.grasp_frame import grasp_frames_of
+from handcli.model.grasps import sample_grasps
+from handcli.model.hand import load_hand
+from handcli.model.motion import gamma
+from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+SP, SR = 5e-4, 0.01
+
+
+def _run(hand, seed: int, T: int, amplitude: float = 0.15):
+    """Truth c_0..c_T (T+1, 2F), moves (T, F), psi (4, 4) and noise-free z (T+1, 4, 4)."""
+    rng = np.random.default_rng(seed)
+    c0 = sample_grasps(hand, rng, 1)[0]
+    du = feasible_twiddles(hand, c0, T, amplitude, rng, mode="around")
+    psi = make_pose(matrix_from_rotvec(rng.normal(0.0, 0.5, 3)),
+                    np.array([0.003, -0.002, 0.02]) + rng.normal(0.0, 0.002, 3))
+    cs = [c0]
+    for d in du:
+        c, failed = gamma(hand, cs[-1][None], d)
+        assert not failed[0]
+        cs.append(c[0])
+    cs = np.array(cs)
+    return cs, du, psi, grasp_frames_of(hand, cs) @ psi
+
+
+def _noisy(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    out = z.copy()
+    out[..., :3, 3] += rng.normal(0.0, SP, (*z.shape[:-2], 3))
+    w = rng.normal(0.0, SR, (*z.shape[:-2], 3))
+    out[..., :3, :3] = z[..., :3, :3] @ matrix_from_rotvec(w.reshape(-1, 3)).reshape(
+        (*z.shape[:-2], 3, 3))
+    return out
+
+
+def _history(z: np.ndarray, du: np.ndarray, skip: tuple[int, ...] = ()) -> History:
+    obs = [None if t + 1 in skip else Observation(z[t + 1]) for t in range(len(du))]
+    return History(Observation(z[0]), list(du), obs)
+
+
+@pytest.fixture(scope="module")
+def model_o():
+    return load_hand("model_o")
+
+
+@pytest.fixture(scope="module")
+def run8(model_o):
+    return _run(model_o, seed=0, T=8)
+
+
+def test_replay_backward_undoes_the_moves(model_o, run8):
+    cs, du, _, _ = run8
+    c0, ok = replay_backward(model_o, cs[-1], list(du))
+    assert ok
+    np.testing.assert_allclose(c0, cs[0], atol=1e-8)
+    _, ok = replay_backward(model_o, cs[-1], [np.full(3, 5.0)])   # absurd move
+    assert not ok
+
+
+@pytest.mark.parametrize("hand_name,perturb", [("model_o", 0.02), ("model_o", 0.05),
+                                               ("t42", 0.02)])
+def test_noise_free_refine_recovers_the_truth(hand_name, perturb):
+    hand = load_hand(hand_name)
+    cs, du, _, z = _run(hand, seed=3, T=8)
+    rng = np.random.default_rng(1)
+    guess = cs[-1] + rng.normal(0.0, perturb, hand.d_c)
+    r = refine(hand, _history(z, du), guess, SP, SR)
+    assert r.ok
+    assert np.max(np.abs(r.c - cs[-1])) < 1e-5, r.c - cs[-1]
+    assert np.max(np.abs(r.c0 - cs[0])) < 1e-5
+    assert r.cost < 1e-8
+    assert np.max(np.abs(guess - cs[-1])) > 100 * np.max(np.abs(r.c - cs[-1]))
+
+
+def test_noise_free_refine_with_predict_only_steps(model_o, run8):
+    cs, du, _, z = run8
+    guess = cs[-1] + np.random.default_rng(2).normal(0.0, 0.02, 6)
+    r = refine(model_o, _history(z, du, skip=(2, 5)), guess, SP, SR)
+    assert r.ok and np.max(np.abs(r.c - cs[-1])) < 1e-5
+
+
+def test_refine_with_a_failing_replay_reports_not_ok(model_o, run8):
+    cs, du, _, z = run8
+    hist = _history(z, du)
+    hist.du[0] = np.full(3, 5.0)   # cannot be undone from the guess
+    r = refine(model_o, hist, cs[-1], SP, SR)
+    assert not r.ok
+    assert np.all(np.isinf(r.std))
+    np.testing.assert_array_equal(r.c, cs[-1])
+
+
+def test_laplace_covariance_at_the_truth_is_the_crlb(model_o, run8):
+    cs, du, _, z = run8
+    r = refine(model_o, _history(z, du), cs[-1], SP, SR)
+    bound = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none")
+    np.testing.assert_allclose(r.std, bound.std[-1], rtol=2e-3)
+
+
+def test_noisy_refine_spread_near_the_crlb(model_o, run8):
+    """ML over (c_0, psi): empirical std over 30 noise realisations within x[0.6, 1.6]
+    of the bound on every joint (measured 0.93-1.21)."""
+    cs, du, _, z = run8
+    rng = np.random.default_rng(10)
+    est = []
+    for _ in range(30):
+        r = refine(model_o, _history(_noisy(z, rng), du), cs[-1], SP, SR)
+        assert r.ok
+        est.append(r.c)
+    est = np.array(est)
+    bound = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none").std[-1]
+    ratio = est.std(axis=0, ddof=1) / bound
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+    # unbiased to within its spread
+    assert np.all(np.abs(est.mean(axis=0) - cs[-1]) < 4 * bound / np.sqrt(len(est)))
+
+
+def test_noisy_refine_with_tendon_prior_near_the_crlb(model_o):
+    """MAP with the tendon prior: the motor positions it is given are drawn so that the
+    eq. 16 residual is N(0, slack) (the prior the bound assumes); spread over 50
+    realisations within x[0.6, 1.6] of the bound with the same (tendon only, no box)
+    prior (measured 0.9-1.1 over 120)."""
+    cs, du, _, z = _run(model_o, seed=4, T=5)
+    slack = 0.05
+    rng = np.random.default_rng(11)
+    u_true = model_o.tendon_motor(cs[0])
+    est = []
+    for _ in range(50):
+        u_seen = u_true + rng.normal(0.0, 1.0, 3) * slack * model_o.r_d / model_o.r_m
+        r = refine(model_o, _history(_noisy(z, rng), du), cs[-1], SP, SR, prior_u=u_seen,
+                   slack=slack)
+        assert r.ok
+        est.append(r.c)
+    est = np.array(est)
+    bound = crlb(model_o, cs[0], z[0], du, SP, SR, prior="tendon",
+                 prior_params={"width": None, "slack": slack}).std[-1]
+    no_prior = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none").std[-1]
+    assert np.max(bound) < np.max(no_prior)          # the prior does add information
+    ratio = est.std(axis=0, ddof=1) / bound
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
