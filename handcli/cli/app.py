@@ -59,6 +59,9 @@ app.command(name="estimate")(_estimate_cmd)
 from handcli.cli.track import track as _track_cmd  # noqa: E402
 
 app.command(name="track")(_track_cmd)
+from handcli.cli.write import write as _write_cmd  # noqa: E402
+
+app.command(name="write")(_write_cmd)
 
 
 def main() -> None:

@@ -1,0 +1,376 @@
+"""``handcli write``: move the POM through letter or text waypoints (Algorithm 3, Sec. 6.2).
+
+``handcli write R --sim --hand model_o`` estimates the grasp first (Algorithm 2,
+active twiddles), downsamples to a 100-particle tracker, lays the waypoints in a
+plane through the current POM (normal to the hand's z axis) and runs the Jacobian
+controller to each in turn, never commanding a finger motor outside the safe window.
+Live: ``--port PORT --camera CAM`` (each may be ``virtual``) with the rest from the
+setup file, as ``handcli twiddle``.
+
+Error per waypoint = distance from the waypoint to the TRUE POM position at the end of
+the waypoint's iterations when the backend knows the truth (``--sim``, the virtual
+bus), else to the PERCEIVED POM (hardware); the output says which (``error_source``).
+
+Exit codes: 0 done (unreachable waypoints are reported, not an error), 2 bad input,
+4 device fault, 130 interrupted (motion stopped, the log closed).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from handcli.cli.common import cli_errors, err_console, print_json
+
+_CONTROLLERS = ("dls", "transpose")
+
+
+def _waypoints_2d(text: str, height: float, spacing: float, font: str):  # -> Path2D
+    """Fig. 10 letters for a single I, J or R; any other text through the Hershey font."""
+    from handcli.control.letters import LETTERS, letter_waypoints, text_waypoints
+    from handcli.errors import InputError
+
+    if text in LETTERS:
+        return letter_waypoints(text, height=height, spacing=spacing)
+    path = text_waypoints(text, height=height, spacing=spacing, font=font)
+    if not path.strokes:
+        raise InputError(f"TEXT: expected characters that font {font!r} draws, found "
+                         f"{text!r} (no strokes)")
+    return path
+
+
+def _progress(quiet: bool, n: int):  # -> Callable[[WaypointOutcome], None]
+    console = err_console()
+
+    def show(o) -> None:
+        if quiet:
+            return
+        r = o.result
+        state = "reached" if r.reached else ("UNREACHABLE" if not r.reachable else "not reached")
+        line = (f"waypoint {o.index + 1:>3}/{n}  {o.error_m * 1e3:6.3f} mm  "
+                f"{r.iterations:>2} it  {state}")
+        if o.pen_up:
+            line += "  (pen up)"
+        if r.reason and not r.reached:
+            line += f"  {r.reason}"
+        console.print(line)
+
+    return show
+
+
+def _print_table(result, summary: dict) -> None:
+    src = summary["error_source"]
+    print(f"{'#':>3} {'stroke':>6} {'pen':>4} {'error mm':>9} {'iter':>4}  result   ({src} POM)")
+    for o in result.outcomes:
+        r = o.result
+        state = "reached" if r.reached else ("unreachable" if not r.reachable else "not reached")
+        tail = f"  {r.reason}" if r.reason and not r.reached else ""
+        print(f"{o.index + 1:>3} {o.stroke:>6} {'up' if o.pen_up else '':>4} "
+              f"{o.error_m * 1e3:>9.3f} {r.iterations:>4}  {state}{tail}")
+    mean = summary["mean_error_mm"]
+    print(f"{summary['text']!r}: {summary['reached']}/{summary['waypoints']} waypoints "
+          f"reached, {summary['unreachable']} unreachable; error mean "
+          f"{mean:.3f} mm, max {summary['max_error_mm']:.3f} mm ({src}); "
+          f"{summary['mean_iterations']:.2f} iterations per waypoint")
+    if summary["compute_ms_per_iteration_median"] is not None:
+        print(f"compute per iteration (Jacobian + step + tracking), median "
+              f"{summary['compute_ms_per_iteration_median']:.2f} ms")
+
+
+@cli_errors
+def write(
+    text: str = typer.Argument(..., help="What to write: I, J or R (the paper's Fig. 10 "
+                               "letters) or any text (Hershey single-stroke font)."),
+    hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or "
+                                  "a YAML path (default model_o, or the setup's)."),
+    sim: bool = typer.Option(False, "--sim", help="Run on the built-in simulator (the "
+                             "default when no --port/--camera is given)."),
+    port: str = typer.Option(None, "--port", help="Live: servo bus port, or virtual."),
+    camera: str = typer.Option(None, "--camera", help="Live: camera, or virtual."),
+    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
+                               "./handcli.yaml when present)."),
+    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration "
+                                     "YAML (its safe range bounds the window)."),
+    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics."),
+    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand file."),
+    estimate_path: Path = typer.Option(None, "--estimate", help="Live: an estimate of THIS "
+                                       "grasp (handcli estimate -o); default: estimate "
+                                       "first. Not with --sim (each run is a new world)."),
+    controller: str = typer.Option("dls", "--controller", help="dls (damped least squares, "
+                                   "default) or transpose (the paper's J^T step)."),
+    max_iter: int = typer.Option(10, "--max-iter", help="Moves per waypoint at most (the "
+                                 "paper: 10)."),
+    spacing: float = typer.Option(0.006, "--spacing", help="Distance between waypoints, m "
+                                  "(the paper: 6 mm; 12 mm on the long edge of the J)."),
+    height: float = typer.Option(0.012, "--height", help="Letter (cap) height, m. The Model "
+                                 "O's in-plane workspace is small: 12 mm fits most grasps "
+                                 "with --window 1; the paper's 18 mm often does not."),
+    window: float = typer.Option(1.0, "--window", help="Safe motor window: half-width "
+                                 "around each finger motor's position at the start of "
+                                 "writing, rad (live: also cut to the calibrated range)."),
+    tol: float = typer.Option(0.0004, "--tol", help="A waypoint is reached when the "
+                              "perceived POM is this close, m (0.4 mm: a 0.2 mm tolerance "
+                              "only chases the simulated camera's ~0.3 mm noise)."),
+    font: str = typer.Option("futural", "--font", help="Hershey font for text."),
+    object_name: str = typer.Option(None, "--object", help="Object preset (default C / "
+                                    "MC: the tag 50 / 40 mm above the grasp)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulated world and filter."),
+    particles: int = typer.Option(None, "--particles", hidden=True,
+                                  help="Estimation particles (default 10000 / 1000)."),
+    output: Path = typer.Option(None, "-o", "--output", help="Write the MCAP log here "
+                                "(estimation and writing; none without -o)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
+    plot: Path = typer.Option(None, "--plot", help="Draw waypoints vs the POM's path "
+                              "(true in simulation, perceived live) and the error per "
+                              "waypoint to this PNG."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout: "
+                                  "text, waypoints, reached, mean_error_mm, max_error_mm, "
+                                  "mean_iterations, ..."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress lines on stderr."),
+) -> None:
+    """Write TEXT with the POM: Jacobian control through letter waypoints (Algorithm 3)."""
+    import math
+
+    from handcli.errors import InputError
+
+    if not text.strip():
+        raise InputError("TEXT: expected something to write, found an empty string")
+    if controller not in _CONTROLLERS:
+        raise InputError(f"--controller: expected one of {', '.join(_CONTROLLERS)}, found "
+                         f"{controller!r}")
+    if max_iter < 1:
+        raise InputError(f"--max-iter: expected an integer >= 1, found {max_iter}")
+    for name, v in (("--spacing", spacing), ("--height", height), ("--window", window),
+                    ("--tol", tol)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{name}: expected a positive number, found {v}")
+    if spacing > height * 2:
+        raise InputError(f"--spacing: expected at most twice --height ({height}), found "
+                         f"{spacing}")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, found {seed}")
+    if particles is not None and particles < 2:
+        raise InputError(f"--particles: expected an integer >= 2, found {particles}")
+    for p, name in ((output, "-o"), (plot, "--plot")):
+        if p is not None and p.is_dir():
+            raise InputError(f"{name} {p}: is a directory, expected a file name")
+        if p is not None and p.exists() and not overwrite:
+            raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
+    live = port is not None or camera is not None
+    if live and sim:
+        raise InputError("--sim cannot be combined with --port/--camera (live hardware)")
+    live_setup = None
+    if not sim:
+        from handcli.devices.setup import resolve_setup
+
+        live_setup = resolve_setup(setup, hand=hand_name, port=port, camera=camera,
+                                   intrinsics=intrinsics, calibration=calibration,
+                                   extrinsics=extrinsics)
+        live = live_setup.port is not None or live_setup.camera is not None
+    if not live and estimate_path is not None:
+        raise InputError("--estimate: a saved estimate describes the grasp it was made on, "
+                         "and --sim builds a new simulated grasp each run; drop --estimate "
+                         "(write estimates first) or use it with --port/--camera")
+    path2d = _waypoints_2d(text, height, spacing, font)
+    opts = dict(text=text, controller=controller, max_iter=max_iter, tol=tol,
+                window=window, seed=seed, particles=particles, output=output,
+                overwrite=overwrite, quiet=quiet, path2d=path2d, object_name=object_name)
+    if live:
+        summary, result = _run_live(live_setup, estimate_path, **opts)
+    else:
+        if not sim:
+            print("handcli: no --port/--camera given: running on the simulator (--sim)",
+                  file=sys.stderr, flush=True)
+        summary, result = _run_sim(hand_name or "model_o", **opts)
+    if plot is not None:
+        _plot(plot, result, summary)
+        summary["plot"] = str(plot)
+    if json_out:
+        print_json(summary)
+    else:
+        _print_table(result, summary)
+        if output is not None:
+            print(f"log: {output}")
+        if plot is not None:
+            print(f"plot: {plot}")
+
+
+def _settings(n: int | None, hand):  # -> FilterSettings
+    from handcli.cli.estimate import _settings as estimate_settings
+
+    return estimate_settings(n, hand.name, "tendon", "systematic", 0.0005, 0.01)
+
+
+def _control(controller: str, max_iter: int, tol: float):  # -> ControlSettings
+    from handcli.control.writing import ControlSettings
+
+    return ControlSettings(controller=controller, max_iter=max_iter, tol=tol)
+
+
+def _estimate(backend, settings, rng, writer, u_range, quiet: bool):  # -> EstimateResult
+    from handcli.estimation.online import estimate_online
+
+    console = err_console()
+
+    def show(rec) -> None:
+        if not quiet:
+            console.print(f"estimate: iteration {rec.iteration:>2}, largest std "
+                          f"{rec.max_std:.4f} rad")
+
+    res = estimate_online(backend, settings, rng, writer, strategy="active",
+                          u_range=u_range, on_iteration=show)
+    if not res.converged:
+        console.print(f"handcli: warning: the estimate did not converge in "
+                      f"{res.iterations} iterations (largest std "
+                      f"{max(res.std):.4f} rad); writing from it anyway")
+    return res
+
+
+def _log_path(output: Path | None) -> tuple[Path, Path | None]:
+    """The log to write: -o, or a temporary file (returned second, to delete)."""
+    import os
+    import tempfile
+
+    if output is not None:
+        return output, None
+    fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-write-")
+    os.close(fd)
+    os.unlink(tmp)
+    return Path(tmp), Path(tmp)
+
+
+class _removed:
+    """Context manager deleting a temporary file on exit (None: nothing)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        if self.path is not None:
+            self.path.unlink(missing_ok=True)
+
+
+def _lay(path2d, session):  # -> (n, 3)
+    from handcli.control.letters import lay_in_plane
+
+    return lay_in_plane(path2d.points, session.obs.pose)
+
+
+def _finish(result, est_info: dict, extra: dict) -> dict:
+    s = result.summary()
+    s["estimate"] = est_info
+    s.update(extra)
+    return s
+
+
+def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, particles,
+             output, overwrite, quiet, path2d, object_name):
+    import numpy as np
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.control.writing import start_session
+    from handcli.logs.writer import LogWriter
+    from handcli.model.hand import load_hand
+    from handcli.sim.world import SimWorld
+
+    hand = load_hand(hand_name)
+    settings = _settings(particles, hand)
+    world = SimWorld(hand, object_name, seed=seed, window=window)
+    rng = np.random.default_rng(seed)
+    if output is not None and output.exists() and overwrite:
+        output.unlink()
+    log_path, tmp = _log_path(output)
+    with sigint_as_keyboard_interrupt(), _removed(tmp):
+        writer = LogWriter(
+            log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
+            sim_model=world.sim_model(),
+            metadata={"command": "write", "text": text, "controller": controller,
+                      "window_rad": repr(window), "seed": str(seed)})
+        try:
+            res = _estimate(world, settings, rng, writer, None, quiet)
+            session = start_session(world, res.particles, settings, rng, window, writer,
+                                    settings=_control(controller, max_iter, tol),
+                                    true_pom=lambda: world.pom_in_hand,
+                                    step_index=res.iterations)
+            W = _lay(path2d, session)
+            result = session.write(text, W, path2d.pen_up, path2d.stroke_index,
+                                   _progress(quiet, len(W)))
+        finally:
+            writer.close()
+    est = {"converged": res.converged, "iterations": res.iterations,
+           "max_abs_error_rad": res.max_abs_error_rad, "particles": settings.n_particles}
+    return _finish(result, est, {"backend": "sim", "controller": controller,
+                                 "log": None if output is None else str(output)}), result
+
+
+def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, seed,
+              particles, output, overwrite, quiet, path2d, object_name):
+    import contextlib
+
+    import numpy as np
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.control.writing import start_session
+    from handcli.devices.live import live_log_writer, open_live
+    from handcli.estimation.session import load_estimate
+    from handcli.model.hand import load_hand
+
+    hand = load_hand(setup.hand or "model_o")
+    settings = _settings(particles, hand)
+    saved = load_estimate(estimate_path, hand) if estimate_path is not None else None
+    rng = np.random.default_rng(seed)
+    print(f"handcli: live write on port {setup.port}, camera {setup.camera}",
+          file=sys.stderr, flush=True)
+    with sigint_as_keyboard_interrupt(), contextlib.ExitStack() as stack:
+        run = stack.enter_context(open_live(setup, hand, seed=seed, object_name=object_name,
+                                            window=window))
+        backend = run.backend
+        world = run.world
+        log_path, tmp = _log_path(output)
+        stack.enter_context(_removed(tmp))
+        writer = stack.enter_context(live_log_writer(
+            run, log_path, hand, {"command": "write", "text": text, "controller": controller,
+                                  "window_rad": repr(window)}, overwrite))
+        try:
+            if saved is None:
+                res = _estimate(backend, settings, rng, writer, backend.u_range, quiet)
+                parts, est = res.particles, {"converged": res.converged,
+                                             "iterations": res.iterations,
+                                             "max_abs_error_rad": res.max_abs_error_rad,
+                                             "particles": settings.n_particles}
+                steps = res.iterations
+            else:
+                parts, est, steps = saved.particles, {"file": str(estimate_path)}, 0
+            true_pom = None if world is None else (lambda: world.pom_in_hand)
+            session = start_session(backend, parts, settings, rng, window, writer,
+                                    u_range=backend.u_range,
+                                    settings=_control(controller, max_iter, tol),
+                                    true_pom=true_pom, step_index=steps)
+            W = _lay(path2d, session)
+            result = session.write(text, W, path2d.pen_up, path2d.stroke_index,
+                                   _progress(quiet, len(W)))
+        finally:
+            run.safe_stop(writer)
+    return _finish(result, est, {"backend": run.backend_name, "controller": controller,
+                                 "log": None if output is None else str(output)}), result
+
+
+def _plot(png: Path, result, summary: dict) -> None:
+    import numpy as np
+
+    from handcli.control.plot import plot_writing
+
+    path = result.true_path if result.true_path is not None else result.perceived_path
+    errs = np.array([o.error_m for o in result.outcomes])
+    its = np.array([o.result.iterations for o in result.outcomes])
+    reached = np.array([o.result.reached for o in result.outcomes], dtype=bool)
+    n = len(result.outcomes)
+    src = "true" if result.true_path is not None else "perceived"
+    plot_writing(png, result.waypoints_in_hand[:n], path, errs, result.pen_up[:n], its,
+                 reached, title=f"{summary['text']!r} ({summary['controller']}): "
+                 f"commanded waypoints vs the {src} POM path")

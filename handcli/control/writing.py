@@ -1,0 +1,457 @@
+"""The write session: waypoints strung through Algorithm 3 on a backend with the tracker.
+
+One :class:`WriteSession` joins the pieces of Sec. 4 and 6.2 on any twiddle backend
+(:class:`~handcli.sim.world.SimWorld`, :class:`~handcli.devices.live.LiveBackend`):
+
+* perceive: the POM in the hand frame, the robust SE(3) mean of the usable (settled)
+  frames of the latest step (``camera_in_hand @ tag_in_camera``);
+* execute: ``backend.step_frames(du)``; every frame of the step is logged (motor
+  command, motor states, tags, truth), and the 100-particle
+  :class:`~handcli.estimation.tracking.Tracker` steps with the MEASURED motor delta
+  (last motor reading of this step minus that of the previous one) and the
+  observation; the joint estimate is logged;
+* track: the tracker's weighted mean.
+
+Before each waypoint the model predicts reachability from the tracked configuration
+(:func:`~handcli.control.controller.predict_reach`, timed separately); a waypoint it
+cannot reach inside the safe motor window is reported with the reason and skipped,
+never forced. The window is absolute: every commanded finger-motor position of the
+session lies in ``[lo, hi]``.
+
+Errors: ``true_error_m`` is the distance from the waypoint to the TRUE POM at the end
+of the waypoint's iterations (when the backend knows the truth: the simulator, the
+virtual bus); ``perceived_error_m`` is the loop's own (the last perceived POM).
+:attr:`WriteResult.error_source` says which one ``error_m`` is.
+
+Log records written by the session (docs/log-format.md): per waypoint
+``/handcli/waypoint`` (the goal position with the POM's orientation at the start of
+writing, hand frame), ``pen_up`` before the transit into the first waypoint of each
+stroke and ``pen_down`` once it is reached (or skipped), a final ``pen_up``; per move
+``step`` event, ``motor_command``, every frame, ``joint_estimate``; an ``unreachable``
+or refusal is a ``note`` event. No printing here: callers get
+:class:`WaypointOutcome` records (``on_waypoint`` callback).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handcli.control.controller import (
+    DEFAULT_DAMPING,
+    DEFAULT_MAX_STEP,
+    ROT_WEIGHT,
+    ReachResult,
+    _errors,
+    predict_reach,
+    reach,
+)
+from handcli.model.se3 import geodesic_angle, make_pose
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class ControlSettings:
+    """Algorithm 3 settings for a session.
+
+    controller: "dls" or "transpose".  max_iter: moves per waypoint at most (paper: 10).
+    tol: position tolerance, m (0.4 mm: the simulated camera's POM, 9 frames of 0.5 mm
+        noise averaged, is ~0.3 mm off; a tighter tolerance only chases that noise).
+    tol_rot: angle tolerance (SE(3) goals), rad.
+    check_reachable: predict reachability with the model before moving.
+    """
+
+    controller: str = "dls"
+    max_iter: int = 10
+    tol: float = 4e-4
+    tol_rot: float = 0.01
+    rot_weight: float = ROT_WEIGHT
+    damping: float = DEFAULT_DAMPING
+    gain: float | None = None
+    max_step: float = DEFAULT_MAX_STEP
+    eps: float = 1e-4
+    unreachable_factor: float = 5.0
+
+
+@dataclass
+class WaypointOutcome:
+    """One waypoint's result.
+
+    index: waypoint number.  goal_in_hand: (4, 4) goal (translation goals: the start
+    orientation).  pen_up: the move into it was a pen-up transit.  stroke: stroke index.
+    result: the loop's :class:`ReachResult`.  perceived_error_m: the loop's final error
+    (m).  true_error_m / true_error_rad: against the true POM (None without truth).
+    controller_ms: controller compute per move (Jacobian + step + Gamma check), ms.
+    track_ms: tracking update per move, ms.  predict_ms: reachability prediction, ms.
+    """
+
+    index: int
+    goal_in_hand: Array
+    pen_up: bool
+    stroke: int
+    result: ReachResult
+    perceived_error_m: float
+    true_error_m: float | None
+    true_error_rad: float | None
+    controller_ms: list[float] = field(default_factory=list)
+    track_ms: list[float] = field(default_factory=list)
+    predict_ms: float = 0.0
+
+    @property
+    def error_m(self) -> float:
+        """The reported error: true when known, else perceived."""
+        return self.perceived_error_m if self.true_error_m is None else self.true_error_m
+
+    def to_dict(self) -> dict[str, Any]:
+        r = self.result
+        return {"index": self.index, "waypoint_mm": (self.goal_in_hand[:3, 3] * 1e3).tolist(),
+                "pen_up": self.pen_up, "stroke": self.stroke, "reached": r.reached,
+                "reachable": r.reachable, "iterations": r.iterations,
+                "error_mm": self.error_m * 1e3,
+                "perceived_error_mm": self.perceived_error_m * 1e3,
+                "true_error_mm": None if self.true_error_m is None else self.true_error_m * 1e3,
+                "reason": r.reason}
+
+
+@dataclass
+class WriteResult:
+    """A whole writing run.
+
+    waypoints_in_hand: (n, 3) m.  pen_up: (n,).  outcomes: n :class:`WaypointOutcome`.
+    true_path: (m, 3) true POM positions after every move (None without truth).
+    perceived_path: (m, 3) perceived POM positions.  error_source: "true" | "perceived".
+    window: (lo (F,), hi (F,)) the absolute safe window used, rad.
+    """
+
+    text: str
+    waypoints_in_hand: Array
+    pen_up: NDArray[np.bool_]
+    outcomes: list[WaypointOutcome]
+    true_path: Array | None
+    perceived_path: Array
+    error_source: str
+    window: tuple[Array, Array]
+    refused: int = 0
+    interrupted: bool = False
+
+    def summary(self) -> dict[str, Any]:
+        """The ``--json`` object (mm, iterations per waypoint)."""
+        errs = np.array([o.error_m for o in self.outcomes]) if self.outcomes else np.zeros(0)
+        its = np.array([o.result.iterations for o in self.outcomes]) if self.outcomes else \
+            np.zeros(0)
+        ok = [o.error_m for o in self.outcomes if o.result.reachable]
+        ctl = [v for o in self.outcomes for v in o.controller_ms]
+        trk = [v for o in self.outcomes for v in o.track_ms]
+        per_iter = [a + b for o in self.outcomes
+                    for a, b in zip(o.controller_ms, o.track_ms, strict=True)]
+
+        def med(v: list[float]) -> float | None:
+            return float(np.median(v)) if v else None
+
+        return {
+            "text": self.text,
+            "waypoints": len(self.outcomes),
+            "reached": int(sum(o.result.reached for o in self.outcomes)),
+            "unreachable": int(sum(not o.result.reachable for o in self.outcomes)),
+            "mean_error_mm": float(np.mean(errs)) * 1e3 if errs.size else None,
+            "max_error_mm": float(np.max(errs)) * 1e3 if errs.size else None,
+            "mean_error_mm_reachable": float(np.mean(ok)) * 1e3 if ok else None,
+            "mean_iterations": float(np.mean(its)) if its.size else None,
+            "error_source": self.error_source,
+            "refused_moves": self.refused,
+            "interrupted": self.interrupted,
+            "window_rad": {"lo": self.window[0].tolist(), "hi": self.window[1].tolist()},
+            "compute_ms_per_iteration_median": med(per_iter),
+            "controller_ms_median": med(ctl),
+            "tracking_ms_median": med(trk),
+            "per_waypoint": [o.to_dict() for o in self.outcomes],
+        }
+
+
+class WriteSession:
+    """Algorithm 3 on a backend, with the tracker, logging every move.
+
+    Args:
+        backend: twiddle backend (hand, camera_in_hand, u_command, step_frames, ...).
+        tracker: a :class:`~handcli.estimation.tracking.Tracker` whose anchor is ``anchor``.
+        anchor: the latest observation (Observation, hand frame) the tracker was given.
+        u_measured: (F,) last finger-motor reading (rad), the base of the measured deltas.
+        window: (lo (F,), hi (F,)) absolute safe window, rad; u_command must be inside.
+        obs_settings: FilterSettings whose sigmas the frame averaging uses.
+        writer: an open LogWriter, or None (no log).
+        settings: :class:`ControlSettings`.
+        true_pom: () -> (4, 4) true POM in the hand frame, or None when unknown.
+        frames: "all" (SE(3) mean of every usable frame) or "first".
+        step_index: index of the next "step" event (continues the estimation's).
+        t_ns: time of the last record written (events before the first move use it).
+    """
+
+    def __init__(self, backend: Any, tracker: Any, anchor: Any, u_measured: Array,
+                 window: tuple[Array, Array], obs_settings: Any, writer: Any = None,
+                 settings: ControlSettings | None = None,
+                 true_pom: Callable[[], Array | None] | None = None, frames: str = "all",
+                 step_index: int = 0, t_ns: int = 0) -> None:
+        self.backend = backend
+        self.hand = backend.hand
+        self.tracker = tracker
+        self.obs = anchor
+        self.u_meas = np.asarray(u_measured, dtype=float).copy()
+        self.lo, self.hi = (np.asarray(a, dtype=float).copy() for a in window)
+        self.obs_settings = obs_settings
+        self.writer = writer
+        self.settings = settings if settings is not None else ControlSettings()
+        self.true_pom = true_pom
+        self.frames = frames
+        self.step_index = int(step_index)
+        self.t_ns = int(t_ns)
+        self.cam = np.asarray(backend.camera_in_hand, dtype=float)
+        self.fi = [self.hand.motor_names.index(m) for m in self.hand.finger_motor]
+        self.refused = 0
+        self.perceived_path: list[Array] = [self.obs.pose[:3, 3].copy()]
+        t = self._true()
+        self.true_path: list[Array] | None = None if t is None else [t[:3, 3].copy()]
+        self._exec_s = 0.0
+        self._track_ms: list[float] = []
+
+    # ------------------------------------------------------------------ callables
+
+    def _true(self) -> Array | None:
+        return None if self.true_pom is None else self.true_pom()
+
+    def perceive(self) -> Array | None:
+        """The latest perceived POM (4, 4) in the hand frame, None when the tag was not
+        seen in the last step's usable frames."""
+        return None if self.obs is None else self.obs.pose.copy()
+
+    def execute(self, du: Array) -> bool:
+        """One move on the backend, logged; the tracker steps with the measured delta."""
+        from handcli.estimation.online import _observation
+        from handcli.estimation.session import StepData
+
+        t0 = time.perf_counter()
+        du = np.asarray(du, dtype=float)
+        cmd = self.backend.u_command + du
+        out = np.flatnonzero((cmd < self.lo - 1e-12) | (cmd > self.hi + 1e-12))
+        if out.size:  # reach() clips to the window; this guard is the last line
+            from handcli.errors import SafetyError
+
+            k = int(out[0])
+            raise SafetyError(f"motor {self.hand.finger_motor[k]}: command {cmd[k]:.4f} rad "
+                              f"is outside the safe window [{self.lo[k]:.4f}, "
+                              f"{self.hi[k]:.4f}] rad; not sent")
+        tl = self.backend.step_frames(du)
+        if not tl.ok:
+            self.refused += 1
+            self._note(tl.t_command_ns, f"move refused: {tl.reason}")
+            self._exec_s += time.perf_counter() - t0
+            return False
+        w = self.writer
+        if w is not None:
+            from handcli.sim.twiddle import TwiddleSummary, _write_frames
+
+            w.event(tl.t_command_ns, "step", index=self.step_index, phase="write")
+            w.motor_command(tl.t_command_ns, self.hand.motor_names, tl.u_command)
+            _write_frames(w, self.hand, tl, TwiddleSummary(1), tl.t_settled_ns)
+        self.step_index += 1
+        self.t_ns = int(tl.t_end_ns)
+        last = tl.frames[-1] if tl.frames else None
+        u_new = (np.asarray(last.motor_position, dtype=float)[self.fi] if last is not None
+                 else self.u_meas + du)
+        obs = _observation(tl.usable(), self.cam, self.obs_settings, self.frames)
+        t1 = time.perf_counter()
+        self.tracker.step(StepData(u_new - self.u_meas, obs,
+                                   None if last is None else last.c_true, u_new))
+        self._track_ms.append((time.perf_counter() - t1) * 1e3)
+        self.u_meas = u_new
+        self.obs = obs
+        if obs is not None:
+            self.perceived_path.append(obs.pose[:3, 3].copy())
+        t = self._true()
+        if t is not None and self.true_path is not None:
+            self.true_path.append(t[:3, 3].copy())
+        if w is not None:
+            pf = self.tracker.pf
+            w.joint_estimate(self.t_ns, self.hand.joint_names, pf.mean(), pf.std())
+            w.flush()
+        self._exec_s += time.perf_counter() - t0 - self._track_ms[-1] / 1e3
+        return True
+
+    def track(self, du: Array, pom_before: Array, pom_after: Array | None) -> Array:
+        """The tracker's mean (it already stepped in :meth:`execute`)."""
+        return self.tracker.mean()
+
+    def _note(self, t_ns: int, message: str, **fields: Any) -> None:
+        if self.writer is not None:
+            self.writer.event(int(t_ns), "note", text=message, **fields)
+
+    def _event(self, kind: str, **fields: Any) -> None:
+        if self.writer is not None:
+            self.writer.event(self.t_ns, kind, **fields)
+
+    # ------------------------------------------------------------------ one goal
+
+    def reach_goal(self, goal_in_hand: Array, rows: str = "translation",
+                   check_reachable: bool = True, index: int = 0, pen_up: bool = False,
+                   stroke: int = 0) -> WaypointOutcome:
+        """Algorithm 3 for one goal ((4, 4) pose; rows "translation" uses its position).
+
+        The reachability prediction is made here (timed apart from the loop); a goal
+        predicted unreachable moves nothing and is returned with the reason.
+        """
+        s = self.settings
+        goal = np.asarray(goal_in_hand, dtype=float)
+        target = goal[:3, 3] if rows == "translation" else goal
+        c = self.tracker.mean()
+        u = np.asarray(self.backend.u_command, dtype=float).copy()
+        if self.writer is not None:
+            self.writer.waypoint(self.t_ns, goal)
+        pom = self.perceive()
+        predicted = None
+        predict_ms = 0.0
+        pre_moves = len(self._track_ms)
+        t_exec0 = self._exec_s
+        t0 = time.perf_counter()
+        if pom is not None and check_reachable:
+            e_m, e_r = _errors(target, pom, rows)
+            if not (e_m < s.tol and (e_r is None or e_r < s.tol_rot)) and np.all(
+                    (u >= self.lo) & (u <= self.hi)):
+                predicted = predict_reach(self.hand, c, pom, target, u, (self.lo, self.hi),
+                                          rows, s.tol, s.tol_rot, s.rot_weight, s.damping,
+                                          s.max_step, s.eps,
+                                          unreachable_factor=s.unreachable_factor)
+        predict_ms = (time.perf_counter() - t0) * 1e3
+        if predicted is not None and not predicted.reachable:
+            e_m, e_r = _errors(target, pom, rows)
+            r = ReachResult(False, 0, e_m, e_r, np.zeros((0, len(u))), False,
+                            predicted.reason, pom[None], c, u, predicted)
+        else:
+            t1 = time.perf_counter()
+            r = reach(target, self.perceive, self.track, self.execute, self.hand, c, u,
+                      (self.lo, self.hi), max_iter=s.max_iter, tol=s.tol, tol_rot=s.tol_rot,
+                      controller=s.controller, rows=rows, rot_weight=s.rot_weight,
+                      damping=s.damping, gain=s.gain, max_step=s.max_step, eps=s.eps,
+                      check_reachable=False, pom_in_hand=pom)
+            loop_s = time.perf_counter() - t1
+            r.predicted = predicted
+        moves = len(self._track_ms) - pre_moves
+        track_ms = self._track_ms[pre_moves:]
+        ctl_ms: list[float] = []
+        if predicted is None or predicted.reachable:
+            exec_s = self._exec_s - t_exec0
+            # everything the loop spent outside the backend and the tracker
+            other = (loop_s - exec_s - sum(track_ms) / 1e3) * 1e3
+            ctl_ms = [other / max(moves, 1)] * moves
+        if not r.reachable:
+            self._note(self.t_ns, "waypoint not reached: " + r.reason, waypoint=index)
+        t = self._true()
+        true_m = true_r = None
+        if t is not None:
+            true_m = float(np.linalg.norm(goal[:3, 3] - t[:3, 3]))
+            if rows == "se3":
+                true_r = float(geodesic_angle(goal[:3, :3], t[:3, :3]))
+        return WaypointOutcome(index, goal, pen_up, stroke, r, float(r.error_m), true_m,
+                               true_r, ctl_ms, track_ms, predict_ms)
+
+    # ------------------------------------------------------------------ writing
+
+    def write(self, text: str, waypoints_in_hand: Array, pen_up: NDArray[np.bool_],
+              stroke_index: NDArray[np.int64] | None = None,
+              on_waypoint: Callable[[WaypointOutcome], None] | None = None) -> WriteResult:
+        """Visit the waypoints (n, 3) in order; pen events around each stroke's start.
+
+        The goal orientation logged with each waypoint is the POM's at the start.
+        A KeyboardInterrupt stops between moves: the partial result is kept on
+        ``self.partial`` and the interrupt is re-raised after a final note.
+        """
+        W = np.asarray(waypoints_in_hand, dtype=float).reshape(-1, 3)
+        pen = np.asarray(pen_up, dtype=bool).reshape(-1)
+        strokes = (np.zeros(len(W), np.int64) if stroke_index is None
+                   else np.asarray(stroke_index, np.int64))
+        R0 = self.obs.pose[:3, :3].copy() if self.obs is not None else np.eye(3)
+        outcomes: list[WaypointOutcome] = []
+        self._note(self.t_ns, "write: start", written=text, waypoints=len(W),
+                   window_lo=self.lo.tolist(), window_hi=self.hi.tolist())
+        self.partial = self._result(text, W, pen, outcomes, False)
+        try:
+            for i, w in enumerate(W):
+                if pen[i]:
+                    self._event("pen_up", waypoint=i, stroke=int(strokes[i]))
+                out = self.reach_goal(make_pose(R0, w), "translation", True, i, bool(pen[i]),
+                                      int(strokes[i]))
+                outcomes.append(out)
+                if pen[i]:
+                    self._event("pen_down", waypoint=i, stroke=int(strokes[i]))
+                if on_waypoint is not None:
+                    on_waypoint(out)
+        except KeyboardInterrupt:
+            self.partial = self._result(text, W, pen, outcomes, True)
+            self._event("pen_up", waypoint=len(outcomes), stroke=-1)
+            self._note(self.t_ns, "write: interrupted", waypoints_done=len(outcomes))
+            raise
+        self._event("pen_up", waypoint=len(W), stroke=-1)
+        self._note(self.t_ns, "write: end", waypoints=len(W))
+        return self._result(text, W, pen, outcomes, False)
+
+    def _result(self, text: str, W: Array, pen: NDArray[np.bool_],
+                outcomes: list[WaypointOutcome], interrupted: bool) -> WriteResult:
+        has_true = self.true_path is not None
+        return WriteResult(text, W, pen, outcomes,
+                           np.array(self.true_path) if has_true else None,
+                           np.array(self.perceived_path).reshape(-1, 3),
+                           "true" if has_true else "perceived", (self.lo, self.hi),
+                           self.refused, interrupted)
+
+
+def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.random.Generator,
+                  window_half: float, writer: Any = None, *, u_range: Array | None = None,
+                  settings: ControlSettings | None = None,
+                  true_pom: Callable[[], Array | None] | None = None, frames: str = "all",
+                  n_track: int = 100, step_index: int = 0, initial_frames: int | None = None
+                  ) -> WriteSession:
+    """Look at the hand (a few frames, logged), build the 100-particle tracker from an
+    estimate's particles and the safe window around the motors' commanded start.
+
+    Args:
+        particles: (N, 2F) particles of a converged estimate.
+        window_half: half-width of the window around ``backend.u_command``, rad.
+        u_range: (F, 2) calibrated safe range; the window is cut to it.
+    Raises:
+        InputError: the POM tag is not seen, or the start is outside the safe range.
+    """
+    from handcli.errors import InputError
+    from handcli.estimation.online import _observation
+    from handcli.estimation.tracking import Tracker
+    from handcli.sim.twiddle import TwiddleSummary, _write_frames
+
+    hand = backend.hand
+    cam = np.asarray(backend.camera_in_hand, dtype=float)
+    tl = backend.initial_frames(initial_frames)
+    if writer is not None:
+        _write_frames(writer, hand, tl, TwiddleSummary(1), None)
+        writer.flush()
+    anchor = _observation(tl.frames, cam, obs_settings, frames)
+    if anchor is None:
+        raise InputError("the camera does not see the POM tag at the start of writing")
+    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+    u_meas = np.asarray(tl.frames[-1].motor_position, dtype=float)[fi]
+    u_cmd = np.asarray(backend.u_command, dtype=float)
+    lo, hi = u_cmd - window_half, u_cmd + window_half
+    if u_range is not None:
+        rng_ = np.asarray(u_range, dtype=float)
+        lo, hi = np.maximum(lo, rng_[:, 0]), np.minimum(hi, rng_[:, 1])
+        bad = np.flatnonzero((u_cmd < lo) | (u_cmd > hi))
+        if bad.size:
+            k = int(bad[0])
+            raise InputError(f"motor {hand.finger_motor[k]}: expected its start "
+                             f"{u_cmd[k]:.4f} rad inside the calibrated safe range "
+                             f"[{rng_[k, 0]:.4f}, {rng_[k, 1]:.4f}] rad")
+    tracker = Tracker(hand, particles, anchor, obs_settings, rng, n_track)
+    t_ns = int(tl.frames[-1].t_ns) if tl.frames else int(tl.t_end_ns)
+    return WriteSession(backend, tracker, anchor, u_meas, (lo, hi), obs_settings, writer,
+                        settings, true_pom, frames, step_index, t_ns)
