@@ -246,27 +246,17 @@ class ParticleFilter:
     def _finish(self, report: StepReport) -> None:
         self._resample_if_needed()
         self._jitter_motion()
-        report.ess, report.max_std = self.ess(), float(np.max(self.std()))
+        w = self.weights
+        mu = w @ self.particles
+        report.ess = resampling.ess(w)
+        report.max_std = float(np.sqrt(np.max(w @ (self.particles - mu) ** 2)))
 
     # ------------------------------------------------------------------ helpers
     def _next_beta(self, log_w: Array, ll: Array, beta_left: float, last: bool) -> float:
-        """Largest exponent <= beta_left keeping ESS >= ess_target * M (bisection)."""
-        target = self.settings.ess_target * len(log_w)
-
-        def ess_at(b: float) -> float:
-            w, _ = resampling.normalise_log_weights(log_w + b * ll)
-            return resampling.ess(w)
-
-        if last or ess_at(beta_left) >= target:
-            return beta_left
-        lo, hi = 0.0, beta_left
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            if ess_at(mid) >= target:
-                lo = mid
-            else:
-                hi = mid
-        return max(lo, beta_left * 1e-3)
+        """Largest exponent <= beta_left keeping ESS >= ess_target * M (compiled bisection)."""
+        return resampling.next_tempering_exponent(
+            log_w, ll, beta_left, self.settings.ess_target * len(log_w), iterations=20,
+            last=last)
 
     def _rejuvenate(self, parts: tuple, log_w: Array, du: Array, obs: Observation
                     ) -> tuple[tuple, Array]:

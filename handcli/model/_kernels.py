@@ -74,8 +74,7 @@ def _dist(pf: tuple, pg: tuple) -> float:
     return math.sqrt((pf[0] - pg[0]) ** 2 + (pf[1] - pg[1]) ** 2 + (pf[2] - pg[2]) ** 2)
 
 
-@njit(cache=True, parallel=True)
-def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
+def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
            inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
            r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
            limits: np.ndarray, limit_slack: float, max_joint_step: float,
@@ -198,3 +197,17 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
                 out[m, j] = c_prev[m, j]
         failed[m] = not good
     return out, failed, curv
+
+
+gamma3_parallel = njit(cache=True, parallel=True)(_gamma3)
+"""The kernel with particles spread over all cores (``prange``)."""
+gamma3_serial = njit(cache=True)(_gamma3)
+"""The same kernel on one thread: for small batches (the tracker's 100 particles, the
+controller's Jacobian, the refinement), where starting the thread pool costs more than
+the work (measured 0.2-20 ms per call on a loaded machine against 0.06 ms)."""
+PARALLEL_MIN = 2000
+
+
+def gamma3(*args):
+    """:func:`_gamma3`, parallel for batches of at least PARALLEL_MIN particles."""
+    return (gamma3_parallel if len(args[0]) >= PARALLEL_MIN else gamma3_serial)(*args)
