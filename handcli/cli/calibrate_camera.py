@@ -74,6 +74,9 @@ def camera(
 
     if (images is None) == (camera_index is None):
         raise InputError("calibrate camera: give exactly one of --images DIR or --camera N")
+    for name, v in (("--min-views", min_views), ("--views", views)):
+        if v < 1:
+            raise InputError(f"{name}: expected a number of views >= 1, found {v}")
     spec = BoardSpec(board, parse_squares(squares), square_size, marker_size, dictionary)
     detector = BoardDetector(spec)
     found: list = []
