@@ -45,13 +45,16 @@ def test_json_keys_and_accuracy(letter_i):
               "mean_iterations"):
         assert k in s
     assert s["text"] == "I" and s["error_source"] == "true"
-    # 12 mm "I" at 6 mm spacing: 3 waypoints; measured (seed 2): 3/3 reached, true error
-    # 0.19-0.30 mm in 2.3-3 iterations per waypoint
-    assert s["waypoints"] == 3
+    # 12 mm "I" at 6 mm spacing: 3 waypoints. Measured (seed 2, 2000 particles): the
+    # first two reached at 0.27 and 0.32 mm TRUE error in 2 and 4 iterations; the third
+    # move was refused by the simulated hand (its grasp would break), reported as such
+    assert s["waypoints"] == 3 and len(s["per_waypoint"]) == 3
     assert s["reached"] >= 2
-    assert s["mean_error_mm"] < 0.8
-    assert s["mean_iterations"] <= 10
-    assert len(s["per_waypoint"]) == 3
+    reached = [w for w in s["per_waypoint"] if w["reached"]]
+    assert max(w["true_error_mm"] for w in reached) < 0.8
+    assert np.mean([w["iterations"] for w in reached]) <= 6
+    assert all(w["reason"] for w in s["per_waypoint"] if not w["reached"])
+    assert s["mean_error_mm"] <= s["max_error_mm"] and s["mean_iterations"] <= 10
     assert s["estimate"]["converged"]
 
 

@@ -174,6 +174,25 @@ class WriteResult:
         }
 
 
+class _one_thread:
+    """numba.set_num_threads(1) inside the block (restored after)."""
+
+    def __enter__(self) -> None:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a declared dependency
+            self._old = None
+            return
+        self._old = numba.get_num_threads()
+        numba.set_num_threads(1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            import numba
+
+            numba.set_num_threads(self._old)
+
+
 class WriteSession:
     """Algorithm 3 on a backend, with the tracker, logging every move.
 
@@ -302,8 +321,18 @@ class WriteSession:
         """Algorithm 3 for one goal ((4, 4) pose; rows "translation" uses its position).
 
         The reachability prediction is made here (timed apart from the loop); a goal
-        predicted unreachable moves nothing and is returned with the reason.
+        predicted unreachable moves nothing and is returned with the reason. The
+        compiled kernels run on one thread meanwhile: for the Jacobian's 2F
+        configurations and the tracker's 100 particles numba's thread pool costs more
+        than it gains, by far on a busy machine (docs/simulator.md measured 300x for
+        one configuration).
         """
+        with _one_thread():
+            return self._reach_goal(goal_in_hand, rows, check_reachable, index, pen_up,
+                                    stroke)
+
+    def _reach_goal(self, goal_in_hand: Array, rows: str, check_reachable: bool,
+                    index: int, pen_up: bool, stroke: int) -> WaypointOutcome:
         s = self.settings
         goal = np.asarray(goal_in_hand, dtype=float)
         target = goal[:3, 3] if rows == "translation" else goal
