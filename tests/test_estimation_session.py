@@ -1,0 +1,322 @@
+"""Running the estimator over a run (session.py), online (online.py) and tracking
+(tracking.py).
+
+Oracles: the simulator's ground truth (the true hand of a log's sim_model, its POM
+pose in the grasp frame, the true joint angles), round trips through the estimate
+file, and the written log read back.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handcli.errors import InputError, LogFormatError
+from handcli.estimation.filter import FilterSettings, ParticleFilter
+from handcli.estimation.online import (
+    candidate_moves,
+    choose_move,
+    estimate_online,
+    expected_max_variance,
+)
+from handcli.estimation.session import (
+    Estimation,
+    estimate,
+    load_estimate,
+    run_data_from_log,
+    save_estimate,
+)
+from handcli.estimation.tracking import Tracker
+from handcli.logs.reader import read_log
+from handcli.logs.writer import LogWriter
+from handcli.model.grasp_frame import grasp_frames_of
+from handcli.model.hand import load_hand
+from handcli.sim.twiddle import twiddle_bounds
+from handcli.sim.world import Mismatch, SimWorld
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL_O_LOG = REPO / "sample_logs" / "model_o_C.mcap"
+T42_LOG = REPO / "sample_logs" / "t42_MC.mcap"
+SP, SR = 5e-4, 0.01
+
+
+@pytest.fixture(scope="module")
+def model_o():
+    return load_hand("model_o")
+
+
+@pytest.fixture(scope="module")
+def log():
+    return read_log(MODEL_O_LOG)
+
+
+@pytest.fixture(scope="module")
+def data(log, model_o):
+    return run_data_from_log(log, model_o, SP, SR)
+
+
+# --------------------------------------------------------------------------- run data
+
+
+def test_run_data_moves_and_truth(log, model_o, data):
+    assert len(data.steps) == len(log.steps()) == 30
+    # the moves telescope to the last motor reading
+    u = data.u0 + np.cumsum([s.du for s in data.steps], axis=0)
+    np.testing.assert_allclose(u[-1], data.steps[-1].u, atol=1e-12)
+    # u0 is the motor reading of the true grasp (4096 ticks/turn quantisation)
+    true = log.sim_model["true"]
+    np.testing.assert_allclose(data.u0, true["u0"], atol=2 * np.pi / 4096)
+    np.testing.assert_allclose(data.truth0, true["c0"])
+    assert all(s.truth is not None and s.truth.shape == (6,) for s in data.steps)
+    np.testing.assert_allclose(data.camera_in_hand, true["camera_in_hand"], atol=1e-12)
+
+
+def test_run_data_observations_are_the_true_pom_in_the_hand_frame(log, model_o, data):
+    """Each step's averaged observation is the true POM (true hand's grasp frame at the
+    true configuration times the true POM-in-grasp) within the tag noise."""
+    t = log.sim_model["true"]
+    true_hand = model_o.replace(r_m=t["r_m"], r_p=t["r_p"], r_d=t["r_d"], k_p=t["k_p"],
+                                k_d=t["k_d"], contact_st=np.array(t["contact_st"]))
+    pom_in_grasp = np.array(t["pom_in_grasp"])
+    cs = np.array([data.truth0] + [s.truth for s in data.steps])
+    obs = [data.initial] + [s.obs for s in data.steps]
+    truth = grasp_frames_of(true_hand, cs) @ pom_in_grasp
+    dp = np.array([np.linalg.norm(o.pose[:3, 3] - T[:3, 3]) for o, T in zip(obs, truth,
+                                                                          strict=True)])
+    dr = np.array([np.arccos(np.clip((np.trace(T[:3, :3].T @ o.pose[:3, :3]) - 1) / 2, -1, 1))
+                   for o, T in zip(obs, truth, strict=True)])
+    assert all(o.frames == 9 for o in obs)
+    # 9 averaged frames: ~ 1.6 sigma / 3 typical; allow 4x that
+    assert np.max(dp) < 4 * 1.6 * SP / 3 and np.median(dp) < 1.6 * SP / 3 * 1.5
+    assert np.max(dr) < 4 * 1.6 * SR / 3 and np.median(dr) < 1.6 * SR / 3 * 1.5
+
+
+def test_run_data_first_frame_mode_and_bad_inputs(log, model_o, data):
+    first = run_data_from_log(log, model_o, SP, SR, frames="first")
+    assert first.initial.frames == 1 and all(s.obs.frames == 1 for s in first.steps)
+    # one frame is noisier than the average of nine
+    d_all = np.linalg.norm(data.steps[3].obs.pose[:3, 3] - first.steps[3].obs.pose[:3, 3])
+    assert 0 < d_all < 0.005
+    with pytest.raises(InputError, match="--frames"):
+        run_data_from_log(log, model_o, SP, SR, frames="bogus")
+    with pytest.raises(LogFormatError, match="wrong --hand"):
+        run_data_from_log(log, load_hand("t42"), SP, SR)
+
+
+# --------------------------------------------------------------------------- estimate()
+
+
+@pytest.fixture(scope="module")
+def offline_result(model_o, data):
+    settings = FilterSettings(n_particles=2000)
+    seen = []
+    res = estimate(model_o, data, settings, np.random.default_rng(0),
+                   on_iteration=seen.append)
+    return res, seen
+
+
+def test_estimate_on_the_sample_log_converges(offline_result, data):
+    res, seen = offline_result
+    assert res.converged
+    assert res.iterations == len(res.per_iteration) == len(seen) < len(data.steps)
+    assert [r.iteration for r in res.per_iteration] == list(range(1, res.iterations + 1))
+    assert float(np.max(res.std)) < 0.01
+    truth = data.steps[res.iterations - 1].truth
+    assert res.max_abs_error_rad == pytest.approx(float(np.max(np.abs(res.mean - truth))))
+    # the sample log has the default mismatch; the estimate is still within 0.06 rad
+    assert res.max_abs_error_rad < 0.06
+    assert res.per_iteration[-1].max_abs_error_rad < res.per_iteration[0].max_abs_error_rad
+    # the bound for the moves made sits below the estimate's own std (more information:
+    # it also has the box prior), and is finite
+    assert res.crlb_std is not None and np.all(np.isfinite(res.crlb_std))
+    assert np.all(res.crlb_std <= 1.2 * res.std), (res.crlb_std, res.std)
+    js = res.to_json()
+    assert set(js["joints"]) == set(js["std"]) == set(js["crlb_std"])
+    assert js["particles"] == 2000 and js["converged"] is True
+
+
+def test_estimate_runs_out_of_data(model_o, data):
+    short = type(data)(data.initial, data.u0, data.steps[:2], data.truth0,
+                       data.camera_in_hand)
+    res = estimate(model_o, short, FilterSettings(n_particles=2000),
+                   np.random.default_rng(0))
+    assert not res.converged and res.iterations == 2
+    assert np.all(np.isfinite(res.mean)) and np.all(np.isfinite(res.std))
+
+
+def test_estimate_is_reproducible(model_o, data):
+    short = type(data)(data.initial, data.u0, data.steps[:3], data.truth0,
+                       data.camera_in_hand)
+    a = estimate(model_o, short, FilterSettings(n_particles=500), np.random.default_rng(5))
+    b = estimate(model_o, short, FilterSettings(n_particles=500), np.random.default_rng(5))
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.particles, b.particles)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def test_save_and_load_estimate_round_trip(offline_result, model_o, tmp_path):
+    res, _ = offline_result
+    path = tmp_path / "est.npz"
+    save_estimate(path, res)
+    est = load_estimate(path, model_o)
+    assert est.hand_name == "model_o" and est.joint_names == model_o.joint_names
+    np.testing.assert_array_equal(est.mean, res.mean)
+    np.testing.assert_array_equal(est.std, res.std)
+    assert est.particles.shape == (1000, 6)
+    # particles drawn by weight from the result's own
+    rows = {tuple(r) for r in res.particles}
+    assert all(tuple(r) in rows for r in est.particles)
+    assert est.meta["converged"] is True and est.meta["iterations"] == res.iterations
+    assert est.meta["settings"]["n_particles"] == 2000
+
+
+def test_load_estimate_rejects_bad_files(offline_result, tmp_path):
+    res, _ = offline_result
+    path = tmp_path / "est.npz"
+    save_estimate(path, res)
+    with pytest.raises(InputError, match=r"'model_o'.*not 't42'"):
+        load_estimate(path, load_hand("t42"))
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not a handcli estimate file"):
+        load_estimate(junk)
+    with pytest.raises(InputError, match="no such estimate file"):
+        load_estimate(tmp_path / "missing.npz")
+    with pytest.raises(InputError, match="directory"):
+        load_estimate(tmp_path)
+    other = tmp_path / "other.npz"
+    np.savez(other, mean=np.zeros(6), std=np.zeros(6), particles=np.zeros((3, 6)),
+             meta=np.array('{"format": "something-else", "hand": "x", "joint_names": []}'))
+    with pytest.raises(InputError, match="expected format"):
+        load_estimate(other)
+
+
+# --------------------------------------------------------------------------- online
+
+
+def _online(tmp_path, model_o, strategy: str, seed: int = 0, steps: int = 10):
+    world = SimWorld(model_o, "C", seed=seed, mismatch=Mismatch.none())
+    path = tmp_path / f"online_{strategy}.mcap"
+    with LogWriter(path, hand_yaml=Path(model_o.source).read_text(encoding="utf-8")) as w:
+        res = estimate_online(world, FilterSettings(n_particles=2000),
+                              np.random.default_rng(seed), w, max_steps=steps,
+                              strategy=strategy, stop_at_convergence=False)
+    return world, res, path
+
+
+@pytest.mark.parametrize("strategy", ["random", "active"])
+def test_online_loop_on_the_exact_model(tmp_path, model_o, strategy):
+    world, res, path = _online(tmp_path, model_o, strategy)
+    errs = [r.max_abs_error_rad for r in res.per_iteration]
+    assert res.iterations == 10 and len(errs) == 10
+    assert errs[-1] < 0.06 and errs[-1] < errs[0], errs
+    np.testing.assert_allclose(res.truth, world.truth())
+    assert res.max_abs_error_rad == pytest.approx(
+        float(np.max(np.abs(res.mean - world.truth()))))
+    # every step went to the log, flushed and readable, with the truth the estimator saw
+    log = read_log(path)
+    assert not log.recovered
+    steps = log.steps()
+    assert len(steps) == 10
+    np.testing.assert_allclose(steps[-1].truth, world.truth())
+    # the log replays offline to the same moves
+    data = run_data_from_log(log, model_o, SP, SR)
+    assert len(data.steps) == 10 and all(s.obs is not None for s in data.steps)
+
+
+def test_candidate_moves_stay_in_bounds(model_o):
+    rng = np.random.default_rng(0)
+    u0 = np.array([2.0, 2.2, 1.5])
+    u_now = u0 + np.array([0.25, -0.1, 0.0])
+    moves = candidate_moves(rng, u0, u_now, 0.15, 0.3, None, 32)
+    lo, hi = twiddle_bounds(u0, 0.3, None)
+    assert moves.shape == (32, 3)
+    assert np.all(u_now + moves >= lo - 1e-12) and np.all(u_now + moves <= hi + 1e-12)
+    assert np.all(np.max(np.abs(moves), axis=1) <= 0.15 + 1e-12)
+    # pushed to full amplitude unless the window clips them
+    assert np.mean(np.isclose(np.max(np.abs(moves), axis=1), 0.15)) > 0.5
+
+
+def test_expected_variance_of_no_move_is_the_prior_variance(model_o):
+    """A zero move predicts no POM motion: nothing to learn, the predicted posterior
+    variance is the particles' own; real moves predict less."""
+    world = SimWorld(model_o, "C", seed=4, mismatch=Mismatch.none())
+    rng = np.random.default_rng(4)
+    pf = ParticleFilter(model_o, FilterSettings(n_particles=2000), rng, motor_u=world.u0)
+    moves = np.concatenate([np.zeros((1, 3)), candidate_moves(rng, world.u0, world.u0, 0.15,
+                                                              0.3, None, 8)])
+    var, fail = expected_max_variance(pf, moves, frames=9)
+    assert var.shape == fail.shape == (9,)
+    assert fail[0] == 0.0
+    sub_var = float(np.max(pf.std() ** 2))
+    assert var[0] == pytest.approx(sub_var, rel=0.25)
+    ok = np.isfinite(var[1:])
+    assert ok.any() and np.all(var[1:][ok] < 0.8 * var[0])
+    # choose_move picks the smallest finite score among its candidates
+    du = choose_move("active", pf, np.random.default_rng(9), world.u0, world.u0, 0.15, 0.3,
+                     None, 9, n_candidates=8)
+    cands = candidate_moves(np.random.default_rng(9), world.u0, world.u0, 0.15, 0.3, None, 8)
+    assert any(np.allclose(du, c) for c in cands)
+    with pytest.raises(InputError, match="--twiddle"):
+        choose_move("bogus", pf, rng, world.u0, world.u0, 0.15, 0.3, None, 9)
+
+
+# --------------------------------------------------------------------------- tracking
+
+
+def test_tracker_follows_the_hand(model_o):
+    """Track 8 random moves from particles around the truth (exact model): the error
+    stays small, each step reports a latency, the summary has the keys the CLI prints."""
+    from handcli.estimation.likelihood import average_frames
+    from handcli.estimation.session import StepData
+    from handcli.sim.twiddle import random_twiddle
+
+    world = SimWorld(model_o, "C", seed=5, mismatch=Mismatch.none())
+    rng = np.random.default_rng(5)
+    cam = world.camera_in_hand
+    start = world.initial_frames()
+    parts = world.truth()[None] + rng.normal(0.0, 0.005, (1000, 6))
+
+    def obs_of(frames):
+        return average_frames(cam[None] @ np.array([f.tag_in_camera for f in frames]), SP, SR)
+
+    settings = FilterSettings(n_particles=100)
+    tracker = Tracker(model_o, parts, obs_of(start.frames), settings, rng, n=100)
+    assert tracker.pf.particles.shape == (100, 6)
+    fi = [model_o.motor_names.index(m) for m in model_o.finger_motor]
+    u_prev = np.asarray(start.frames[-1].motor_position)[fi]
+    done = 0
+    while done < 8:
+        tl = world.step_frames(random_twiddle(rng, world.u0, world.u_command, 0.1))
+        if not tl.ok:
+            continue
+        u = np.asarray(tl.frames[-1].motor_position)[fi]
+        rec = tracker.step(StepData(u - u_prev, obs_of(tl.usable()), world.truth(), u))
+        u_prev = u
+        done += 1
+        assert rec.latency_ms > 0 and rec.observed
+        assert rec.max_abs_error_rad < 0.03, rec
+    s = tracker.summary()
+    assert s["steps"] == 8 and s["particles"] == 100
+    for key in ("latency_ms_median", "latency_ms_p95", "latency_ms_max",
+                "max_abs_error_rad_median", "max_abs_error_rad_max", "joints", "per_step"):
+        assert key in s
+    assert s["latency_ms_median"] <= s["latency_ms_p95"] <= s["latency_ms_max"]
+    assert s["max_abs_error_rad_max"] < 0.03 and len(s["per_step"]) == 8
+
+
+def test_estimation_step_object_records(model_o, data):
+    """Estimation.step is the unit the CLI and the online loop drive."""
+    est = Estimation(model_o, FilterSettings(n_particles=500, prior="box"),
+                     np.random.default_rng(1), data.initial, data.u0, truth0=data.truth0,
+                     bound=None)
+    assert not est.converged
+    for st in data.steps[:3]:
+        rec = est.step(st)
+        assert rec.observed and rec.max_abs_error_rad is not None
+    assert len(est.records) == 3 and est.result().crlb_std is None
+    assert est.result().settings.prior == "box"
