@@ -238,12 +238,6 @@ def test_tempering_splits_a_sharp_likelihood(hand):
     assert run.error() < 0.06
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: the gate (best particle's chi2 > gate_chi2 = 60) rejects HONEST observations "
-    "whose likelihood is merely sharper than the particle spacing (1000 particles from "
-    "the prior, sigmas / 3), so tempering never sees them; `handcli estimate "
-    "sample_logs/model_o_C.mcap --particles 2000 --sigma-pos 0.0002 --sigma-rot 0.004` "
-    "rejects iterations 1 and 3 as 'wrong detections'"))
 def test_gate_keeps_an_honest_sharp_observation(hand):
     run = Run(hand, seed=1, n=1000)
     run.pf.settings = _sharpened(run.pf, 3.0)

@@ -54,11 +54,6 @@ def test_zero_weight_particles_are_never_drawn(name):
         assert np.all(w[idx] > 0), (name, idx[w[idx] == 0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: a uniform point at the top of [0, 1) lands at or past the cumsum of the "
-    "non-zero weights (rounding: (u + n - 1) / n -> 1.0, or sum(w) = 1 - 1e-16), and "
-    "searchsorted(side='right') clipped to M - 1 returns the LAST index even when its "
-    "weight is 0 (a particle whose Gamma step failed)"))
 @pytest.mark.parametrize("name", ["systematic", "stratified", "multinomial"])
 def test_zero_weight_tail_is_never_drawn_at_top_of_unit_interval(name):
     # ten equal weights sum to 1 - 1.1e-16 in float64, then a zero weight

@@ -201,8 +201,9 @@ class ParticleFilter:
             ll = predict_log_likelihood(self.anchor_G, G_new, self.anchor.pose,  # eq. 9, 11
                                         obs.pose, sp, sr)
             ll = np.where(failed, -np.inf, ll)
-            if -2.0 * np.max(ll) > s.gate_chi2:
-                report.rejected = True       # no particle explains it: a wrong detection
+            if -2.0 * np.max(ll) > s.gate_chi2 and self._outside_prediction(
+                    new, failed, obs, sp, sr):
+                report.rejected = True       # nothing explains it: a wrong detection
                 ll = None
         else:
             ll = None
@@ -252,6 +253,33 @@ class ParticleFilter:
         report.max_std = float(np.sqrt(np.max(w @ (self.particles - mu) ** 2)))
 
     # ------------------------------------------------------------------ helpers
+    def _outside_prediction(self, new: Array, failed: NDArray[np.bool_], obs: Observation,
+                            sp: float, sr: float, n_sub: int = 256) -> bool:
+        """The gate's second test: is the observation outside the cloud of predictions?
+
+        When the best particle does not explain the observation, that may be a wrong
+        detection, or just particles sparser than a sharp likelihood (early, from the
+        prior). Reject only when the observation is also far (squared Mahalanobis
+        distance > gate_chi2, 6 dof) from the particles' predictive distribution: the
+        spread of their predicted poses plus the observation noise.
+        """
+        from handcli.model.pom import propagate_pom
+        from handcli.model.se3 import rotvec_from_matrix
+
+        ok = np.flatnonzero(~failed)
+        if len(ok) < 8:
+            return False
+        w = self.weights[ok]
+        w = w / w.sum() if w.sum() > 0 else np.full(len(ok), 1.0 / len(ok))
+        pick = ok[resampling.systematic(w, self.rng, min(n_sub, len(ok)))]
+        pred = propagate_pom(self.anchor_G[pick], grasp_frames_of(self.hand, new[pick]),
+                             self.anchor.pose)
+        r = np.concatenate([(pred[:, :3, 3] - obs.pose[:3, 3]) / sp, rotvec_from_matrix(
+            np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3]) / sr], axis=1)
+        m = r.mean(axis=0)
+        C = np.cov(r.T) + np.eye(6)
+        return bool(m @ np.linalg.solve(C, m) > self.settings.gate_chi2)
+
     def _next_beta(self, log_w: Array, ll: Array, beta_left: float, last: bool) -> float:
         """Largest exponent <= beta_left keeping ESS >= ess_target * M (compiled bisection)."""
         return resampling.next_tempering_exponent(

@@ -14,10 +14,18 @@ from numpy.typing import NDArray
 Indices = NDArray[np.int64]
 
 
+def _last_positive(weights: NDArray[np.float64]) -> int:
+    pos = np.flatnonzero(weights > 0)
+    return int(pos[-1]) if len(pos) else len(weights) - 1
+
+
 def _searchsorted(weights: NDArray[np.float64], points: NDArray[np.float64]) -> Indices:
+    """Inverse-CDF lookup that never returns a zero-weight index: a point at the top of
+    [0, 1) can land past the round-off-short cumulative sum; it goes to the last index
+    of positive weight, not to a trailing zero-weight one (a failed particle)."""
     cdf = np.cumsum(weights)
-    cdf[-1] = 1.0  # guard against round-off
-    return np.minimum(np.searchsorted(cdf, points, side="right"), len(weights) - 1)
+    idx = np.searchsorted(cdf, points * cdf[-1], side="right")
+    return np.minimum(idx, _last_positive(weights))
 
 
 def systematic(weights: NDArray[np.float64], rng: np.random.Generator, n: int) -> Indices:
@@ -87,7 +95,7 @@ def systematic_compiled(weights: NDArray[np.float64], rng: np.random.Generator, 
 
     u = rng.random()
     w = np.ascontiguousarray(weights, dtype=np.float64)
-    return _lik_kernels.systematic_indices(w, u, int(n))
+    return np.minimum(_lik_kernels.systematic_indices(w, u, int(n)), _last_positive(w))
 
 
 def tempered_ess(log_w: NDArray[np.float64], ll: NDArray[np.float64], beta: float) -> float:
