@@ -33,9 +33,9 @@ class Run:
     """A simulated exact-model run driven step by step, with the filter beside it."""
 
     def __init__(self, hand, seed: int, n: int = N, prior: str = "tendon",
-                 noise: NoiseModel | None = None, particles=None) -> None:
+                 noise: NoiseModel | None = None, particles=None, obj: str = "C") -> None:
         self.hand = hand
-        self.world = SimWorld(hand, "C", seed=seed, mismatch=Mismatch.none(), noise=noise)
+        self.world = SimWorld(hand, obj, seed=seed, mismatch=Mismatch.none(), noise=noise)
         self.cam = self.world.camera_in_hand
         self.settings = FilterSettings(n_particles=n, prior=prior)
         self.rng = np.random.default_rng(seed)
@@ -92,6 +92,21 @@ def test_converges_on_the_exact_model(converging_runs, seed):
     assert np.all(np.isfinite(run.pf.particles)) and np.isfinite(run.pf.weights).all()
     assert run.pf.weights.sum() == pytest.approx(1.0)
     assert run.pf.iteration == 10
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_t42_converges_on_the_exact_model(seed):
+    """The T42 (1000 particles, its default): below 0.06 rad after 10 iterations, the
+    truth inside the particle spread (its first iteration can already be good: the
+    tendon prior leaves one spring-settled freedom per finger)."""
+    t42 = load_hand("t42")
+    run = Run(t42, seed, n=1000, obj="MC")
+    for _ in range(10):
+        rep = run.pf.step(*run.move())
+        assert not rep.rejected
+    assert run.error() < 0.06
+    assert run.error() < 3 * float(np.max(run.pf.std())) + 0.01
+    assert run.pf.particles.shape == (1000, 4)
 
 
 def test_box_prior_also_converges(hand):
