@@ -132,3 +132,22 @@ def test_ctrl_c_holds_the_motors_and_closes_the_log(tmp_path: Path, cam320: Path
     notes = [e for _t, e in h.events if e.get("kind") == "note"]
     assert notes and notes[-1]["motors"] == dict.fromkeys(
         ["abduction", "right", "left", "thumb"], "holding")
+
+
+def test_virtual_track_estimates_then_tracks_into_one_log(tmp_path: Path, cam320: Path
+                                                         ) -> None:
+    log = tmp_path / "track.mcap"
+    r = runner.invoke(app, ["track", "--port", "virtual", "--camera", "virtual",
+                            "--intrinsics", str(cam320), "--palm-tag-id", "1",
+                            "--palm-tag-size", "0.06", "--steps", "3", "--seed", "3",
+                            "--log", str(log), "--json", "-q"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["backend"] == "virtual" and out["steps"] == 3 and out["particles"] == 100
+    assert out["max_abs_error_rad_max"] is not None and out["max_abs_error_rad_max"] < 0.3
+    h = read_log(log)
+    assert not h.recovered
+    # estimation steps plus the 3 tracked ones, each with its joint estimate
+    assert len(h.steps()) >= 4 and len(h.estimate_t) == len(h.steps())
+    notes = [e for _t, e in h.events if e.get("kind") == "note"]
+    assert set(notes[-1]["motors"].values()) == {"holding"}

@@ -51,6 +51,24 @@ def track(
     steps: int = typer.Option(30, "--steps", help="--sim: twiddles to track after "
                               "convergence."),
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, rad."),
+    port: str = typer.Option(None, "--port", help="Live: servo bus port, or virtual (the "
+                             "servo emulator on the simulated hand)."),
+    camera: str = typer.Option(None, "--camera", help="Live: camera index, video, image "
+                               "folder, or virtual."),
+    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
+                               "./handcli.yaml when present; see docs/setup.md)."),
+    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration."),
+    baud: int = typer.Option(None, "--baud", help="Live: bus baud rate."),
+    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics."),
+    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand file."),
+    pom_tag_id: int = typer.Option(None, "--pom-tag-id", help="Live: POM tag id."),
+    pom_tag_size: float = typer.Option(None, "--pom-tag-size", help="Live: POM tag size, m."),
+    palm_tag_id: int = typer.Option(None, "--palm-tag-id", help="Live: palm tag id."),
+    palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Live: palm tag size."),
+    safe_state: str = typer.Option(None, "--safe-state", help="Live: hold or release."),
+    log_out: Path = typer.Option(None, "--log", help="Live: record the run (estimation and "
+                                 "tracking) to this MCAP log (default: not kept)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --log."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-step lines."),
 ) -> None:
@@ -61,8 +79,24 @@ def track(
 
     if particles < 2:
         raise InputError(f"--particles: expected an integer >= 2, found {particles}")
-    if sim == (log_path is not None):
-        raise InputError("expected either a LOG (with --estimate) or --sim")
+    live_setup = None
+    if not sim and log_path is None:
+        from handcli.devices.setup import resolve_setup
+
+        live_setup = resolve_setup(
+            setup, hand=hand_name, port=port, baud=baud, camera=camera,
+            intrinsics=intrinsics, calibration=calibration, extrinsics=extrinsics,
+            pom_tag_id=pom_tag_id, pom_tag_size=pom_tag_size, palm_tag_id=palm_tag_id,
+            palm_tag_size=palm_tag_size, safe_state=safe_state)
+        if live_setup.port is None and live_setup.camera is None:
+            live_setup = None
+    elif port is not None or camera is not None:
+        raise InputError("--port/--camera (live) cannot be combined with a LOG or --sim")
+    if log_out is not None and log_out.exists() and not overwrite:
+        raise InputError(f"--log {log_out}: file exists; pass --overwrite to replace it")
+    if live_setup is None and sim == (log_path is not None):
+        raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
+                         "(or a setup file) for live hardware")
     rng = np.random.default_rng(seed)
     console = err_console()
 
@@ -72,7 +106,10 @@ def track(
             console.print(f"step {rec.step:>4}  {rec.latency_ms:7.2f} ms  std "
                           f"{rec.max_std:.4f}{err}")
 
-    if sim:
+    if live_setup is not None:
+        summary = _track_live(live_setup, object_name, particles, seed, steps, amplitude,
+                              frames, log_out, overwrite, rng, show)
+    elif sim:
         summary = _track_sim(hand_name or "model_o", object_name, particles, seed, steps,
                              amplitude, frames, rng, show)
     else:
@@ -172,3 +209,87 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
         show(tracker.step(StepData(u_new - u_prev, obs, tl.frames[-1].c_true, u_new)))
         u_prev = u_new
     return tracker.summary()
+
+
+def _track_live(setup, object_name: str | None, particles: int, seed: int, steps: int,
+                amplitude: float, frames: str, log_out: Path | None, overwrite: bool, rng,
+                show) -> dict:
+    """Estimate online on live hardware (or virtual), then track ``steps`` twiddles;
+    everything recorded to one log; the motors end in the safe state."""
+    import os
+    import tempfile
+
+    import numpy as np
+
+    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.devices.live import live_log_writer, open_live
+    from handcli.errors import InputError
+    from handcli.estimation.filter import FilterSettings
+    from handcli.estimation.online import _observation, estimate_online
+    from handcli.estimation.session import StepData
+    from handcli.estimation.tracking import Tracker
+    from handcli.model.hand import load_hand
+    from handcli.sim.twiddle import TwiddleSummary, _write_frames, random_twiddle
+
+    if steps <= 0:
+        raise InputError(f"--steps: expected a number > 0, found {steps}")
+    hand = load_hand(setup.hand or "model_o")
+    settings = FilterSettings(n_particles=10_000 if hand.n_fingers == 3 else 1_000)
+    tmp = None
+    if log_out is None:
+        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-track-")
+        os.close(fd)
+        os.unlink(tmp)
+    path = Path(tmp) if tmp is not None else log_out
+    win = 2.0 * amplitude
+    try:
+        with sigint_as_keyboard_interrupt(), open_live(
+                setup, hand, seed=seed, object_name=object_name, window=win) as run:
+            b = run.backend
+            with live_log_writer(run, path, hand, {"command": "track", "seed": str(seed)},
+                                 overwrite) as writer:
+                try:
+                    res = estimate_online(b, settings, rng, writer, amplitude=amplitude,
+                                          u_range=b.u_range, strategy="active",
+                                          frames=frames)
+                    if not res.converged:
+                        err_console().print(f"handcli: the estimate did not converge in "
+                                            f"{res.iterations} iterations; tracking from it "
+                                            "anyway")
+                    cam = b.camera_in_hand
+                    summary = TwiddleSummary(steps)
+                    now = b.initial_frames(3)
+                    _write_frames(writer, hand, now, summary, None)
+                    anchor = _observation(now.frames, cam, settings, frames)
+                    if anchor is None:
+                        raise InputError("the POM tag was not seen after estimation")
+                    tracker = Tracker(hand, res.particles, anchor, settings, rng, particles)
+                    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+                    u_prev = np.asarray(now.frames[-1].motor_position, dtype=float)[fi]
+                    k0 = res.iterations
+                    for k in range(steps):
+                        du = random_twiddle(rng, b.u0, b.u_command, amplitude, win, b.u_range)
+                        tl = b.step_frames(du)
+                        if not tl.ok:
+                            continue
+                        writer.event(tl.t_command_ns, "step", index=k0 + k)
+                        writer.motor_command(tl.t_command_ns, hand.motor_names, tl.u_command)
+                        _write_frames(writer, hand, tl, summary, tl.t_settled_ns)
+                        obs = _observation(tl.usable(), cam, settings, frames)
+                        u_new = np.asarray(tl.frames[-1].motor_position)[fi]
+                        rec = tracker.step(StepData(u_new - u_prev, obs,
+                                                    tl.frames[-1].c_true, u_new))
+                        writer.joint_estimate(tl.t_end_ns, hand.joint_names,
+                                              tracker.mean(), tracker.pf.std())
+                        writer.flush()
+                        show(rec)
+                        u_prev = u_new
+                finally:
+                    run.safe_stop(writer)
+    finally:
+        if tmp is not None and Path(tmp).exists():
+            Path(tmp).unlink()
+    out = tracker.summary()
+    out["backend"] = run.backend_name
+    out["log"] = None if log_out is None else str(log_out)
+    return out
