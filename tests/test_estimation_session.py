@@ -213,6 +213,8 @@ def test_online_loop_on_the_exact_model(tmp_path, model_o, strategy):
     world, res, path = _online(tmp_path, model_o, strategy)
     errs = [r.max_abs_error_rad for r in res.per_iteration]
     assert res.iterations == 10 and len(errs) == 10
+    # honest observations of the exact model: the gate never fires
+    assert not any(r.rejected for r in res.per_iteration), res.notes
     assert errs[-1] < 0.06 and errs[-1] < errs[0], errs
     np.testing.assert_allclose(res.truth, world.truth())
     assert res.max_abs_error_rad == pytest.approx(
@@ -226,6 +228,33 @@ def test_online_loop_on_the_exact_model(tmp_path, model_o, strategy):
     # the log replays offline to the same moves
     data = run_data_from_log(log, model_o, SP, SR)
     assert len(data.steps) == 10 and all(s.obs is not None for s in data.steps)
+
+
+def test_dropped_frames_online_and_offline(tmp_path, model_o):
+    """80 % of the frames lose the tag: some steps see none (predict-only), the rest
+    average fewer frames; online and offline both still get below 0.06 rad."""
+    from handcli.sim.world import NoiseModel
+
+    world = SimWorld(model_o, "C", seed=0, mismatch=Mismatch.none(),
+                     noise=NoiseModel(dropout=0.8))
+    path = tmp_path / "dropout.mcap"
+    with LogWriter(path, hand_yaml=Path(model_o.source).read_text(encoding="utf-8")) as w:
+        res = estimate_online(world, FilterSettings(n_particles=2000),
+                              np.random.default_rng(0), w, max_steps=12,
+                              stop_at_convergence=False)
+    blind = [r.iteration for r in res.per_iteration if not r.observed]
+    assert blind, "expected at least one step without a tag (seeded)"
+    assert res.max_abs_error_rad < 0.06
+    data = run_data_from_log(read_log(path), model_o, SP, SR)
+    frames = [0 if s.obs is None else s.obs.frames for s in data.steps]
+    assert [k + 1 for k, f in enumerate(frames) if f == 0] == blind
+    assert max(frames) < 9
+    off = estimate(model_o, data, FilterSettings(n_particles=2000), np.random.default_rng(1),
+                   stop_at_convergence=False)
+    assert off.iterations == 12
+    assert [r.observed for r in off.per_iteration] == [f > 0 for f in frames]
+    assert off.max_abs_error_rad < 0.06
+    assert np.all(np.isfinite(off.mean)) and np.all(np.isfinite(off.std))
 
 
 def test_candidate_moves_stay_in_bounds(model_o):
