@@ -177,6 +177,8 @@ def test_estimate_online_sim(workdir):
     (["--resampling", "bogus"], "--resampling"),
     (["--max-steps", "0"], "--max-steps"),
     (["--hand", "no_such_hand"], "no_such_hand"),
+    (["--sigma-pos", "0"], "sigma_p"),
+    (["--sigma-rot", "-1"], "sigma_r"),
 ])
 def test_estimate_bad_options_exit_2(args, word):
     line = one_error_line(run("estimate", MODEL_O_LOG, *args))
@@ -200,6 +202,58 @@ def test_estimate_missing_log_exit_2(tmp_path):
     assert "nope.mcap" in line
 
 
+def test_estimate_not_an_mcap_file(tmp_path):
+    bad = tmp_path / "log.mcap"
+    bad.write_text("hello, not a log")
+    assert "not an MCAP file" in one_error_line(run("estimate", bad))
+
+
+@pytest.mark.parametrize("args,word", [
+    (["--object", "bogus"], "bogus"),
+    (["--twiddle", "bogus"], "--twiddle"),
+    (["--amplitude", "0"], "--amplitude"),
+    (["--hand", "t42", "--object", "C"], "t42"),
+])
+def test_estimate_sim_bad_options_exit_2(args, word):
+    assert word in one_error_line(run("estimate", "--sim", "--particles", 300, *args))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: a negative --seed reaches numpy.random.default_rng and ends as 'internal "
+    "error: ValueError: expected non-negative integer', exit 1 (estimate and track)"))
+@pytest.mark.parametrize("command", ["estimate", "track"])
+def test_negative_seed_exit_2(command, tmp_path):
+    extra = ["--estimate", tmp_path / "e.npz"] if command == "track" else []
+    line = one_error_line(run(command, MODEL_O_LOG, "--seed", -1, "--particles", 2000,
+                              *extra))
+    assert "--seed" in line
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: -o into a missing folder (FileNotFoundError) or onto a directory "
+    "(IsADirectoryError) is an 'internal error', exit 1, and only after the whole "
+    "estimation has run; expected exit 2 naming -o, checked up front"))
+@pytest.mark.parametrize("where", ["missing_dir", "directory"])
+def test_estimate_output_path_unwritable_exit_2(where, tmp_path):
+    out = tmp_path / "no" / "such" / "est.npz" if where == "missing_dir" else tmp_path
+    line = one_error_line(run("estimate", MODEL_O_LOG, "--particles", 2000, "-q",
+                              "--overwrite", "-o", out))
+    assert "-o" in line
+
+
+def test_estimate_on_a_crash_truncated_log(tmp_path):
+    """A log cut off by a crash: the complete chunks are recovered (said on stderr) and
+    estimated from."""
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(MODEL_O_LOG.read_bytes()[:90_000])
+    res = run("estimate", cut, "--particles", 2000, "--json")
+    assert res.exit_code in (0, 3), res.stderr
+    assert "recovered" in res.stderr
+    js = json.loads(res.stdout)
+    n_steps = len(read_log(cut).steps())
+    assert 0 < n_steps < 30 and 1 <= js["iterations"] <= n_steps
+
+
 def test_estimate_log_and_sim_conflicts():
     assert "--sim" in one_error_line(run("estimate"))
     assert "not both" in one_error_line(run("estimate", MODEL_O_LOG, "--sim"))
@@ -221,16 +275,21 @@ def test_track_with_the_wrong_hands_estimate_exit_2(t42_estimate):
     ([], "--estimate"),
     (["--estimate", "/nonexistent/est.npz"], "no such estimate file"),
     (["--particles", "1", "--estimate", "x.npz"], "--particles"),
+    (["--sim"], "either a LOG"),
 ])
 def test_track_bad_inputs_exit_2(extra, word):
     line = one_error_line(run("track", MODEL_O_LOG, *extra))
     assert word in line
 
 
-def test_track_start_out_of_range(converged):
+@pytest.mark.parametrize("extra,word", [
+    (["--start", "30"], "0..29"), (["--start", "-1"], "0..29"),
+    (["--frames", "bogus"], "--frames"), (["--hand", "t42"], "'t42'"),
+])
+def test_track_bad_options_with_an_estimate(converged, extra, word):
     _, out = converged
-    line = one_error_line(run("track", MODEL_O_LOG, "--estimate", out, "--start", 30))
-    assert "--start" in line and "0..29" in line
+    line = one_error_line(run("track", MODEL_O_LOG, "--estimate", out, *extra))
+    assert word in line
 
 
 def test_track_garbage_estimate_file(tmp_path):
