@@ -68,12 +68,28 @@ def cli_errors(func: F) -> F:
         except BrokenPipeError:
             raise typer.Exit(0) from None
         except Exception as exc:
+            if _interrupted(exc):  # Ctrl-C inside compiled code (numba) -> SystemError
+                raise fail("interrupted; motion stopped and the log was closed",
+                           EXIT_INTERRUPTED) from None
             if os.environ.get("HANDCLI_DEBUG"):
                 raise
             raise fail(f"internal error: {type(exc).__name__}: {exc} "
                        "(set HANDCLI_DEBUG=1 for a traceback)", EXIT_INTERNAL) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether exc is a KeyboardInterrupt wrapped by native code: numba's dispatcher turns
+    an interrupt raised inside a compiled function into SystemError("... returned a
+    result with an exception set") with the KeyboardInterrupt as its cause."""
+    seen = 0
+    e: BaseException | None = exc
+    while e is not None and seen < 10:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
 
 
 def print_json(obj: Any) -> None:
