@@ -218,6 +218,10 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
     log = read_log(log_path)
     if log.recovered and not quiet:
         print(f"handcli: {log_path}: {log.recovery_note}", file=sys.stderr)
+    if len(log.motor_command_t) == 0:  # e.g. a run killed before its first move
+        raise InputError(f"{log_path}: no motor commands recorded"
+                         + (" before the file was cut off" if log.recovered else "")
+                         + "; nothing to estimate from")
     if hand_name is not None:
         hand = load_hand(hand_name)
     elif log.hand_yaml:
