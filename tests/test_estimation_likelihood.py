@@ -207,3 +207,25 @@ def test_average_frames_keeps_everything_when_no_majority_agrees():
     obs = average_frames(frames, SP, SR)
     assert obs.frames == 6 and obs.outliers == 0
     np.testing.assert_allclose(obs.pose[:3, 3], frames[:, :3, 3].mean(axis=0), atol=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: average_frames picks its reference frame by position only (the frame nearest "
+    "the median position); a frame whose ROTATION jumped (an AprilTag pose flip) but "
+    "whose position is nearest the median becomes the reference, every other frame then "
+    "fails the gate against it, no majority is kept, and nothing is rejected: the flip "
+    "is averaged in (0.5 rad / 9 = 0.056 rad of bias), 1 time in 9"))
+def test_average_frames_rejects_a_rotation_flip_wherever_it_is():
+    rng = np.random.default_rng(2)
+    truth = _random_poses(rng, 1)[0]
+    flip = Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix()
+    missed = []
+    for trial in range(5):
+        frames = _noisy(truth, rng, SP, SR, 9)
+        for i in range(9):
+            bad = frames.copy()
+            bad[i, :3, :3] = bad[i, :3, :3] @ flip
+            obs = average_frames(bad, SP, SR)
+            if obs.outliers != 1 or _err(obs.pose, truth)[1] > 3 * SR:
+                missed.append((trial, i))
+    assert not missed, missed
