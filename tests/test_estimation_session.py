@@ -349,3 +349,49 @@ def test_estimation_step_object_records(model_o, data):
         assert rec.observed and rec.max_abs_error_rad is not None
     assert len(est.records) == 3 and est.result().crlb_std is None
     assert est.result().settings.prior == "box"
+
+
+def _estimation_run(model_o, outlier_at: int | None, steps: int = 10):
+    """An exact-model run through Estimation (filter + refinement); at step
+    ``outlier_at`` the observation is replaced by the POM 5 cm away (a wrong detection)."""
+    from handcli.estimation.likelihood import Observation, average_frames
+    from handcli.estimation.session import StepData
+    from handcli.sim.twiddle import random_twiddle
+
+    world = SimWorld(model_o, "C", seed=2, mismatch=Mismatch.none())
+    cam = world.camera_in_hand
+    rng = np.random.default_rng(2)
+    settings = FilterSettings(n_particles=2000)
+
+    def obs_of(frames):
+        return average_frames(cam[None] @ np.array([f.tag_in_camera for f in frames]), SP, SR)
+
+    first = world.initial_frames()
+    fi = [model_o.motor_names.index(m) for m in model_o.finger_motor]
+    u = np.asarray(first.frames[-1].motor_position)[fi]
+    est = Estimation(model_o, settings, rng, obs_of(first.frames), world.u0, bound=None)
+    recs = []
+    while len(recs) < steps:
+        tl = world.step_frames(random_twiddle(rng, world.u0, world.u_command, 0.15))
+        if not tl.ok:
+            continue
+        u_new = np.asarray(tl.frames[-1].motor_position)[fi]
+        obs = obs_of(tl.usable())
+        if len(recs) + 1 == outlier_at:
+            pose = obs.pose.copy()
+            pose[:3, 3] += np.array([0.05, 0.0, 0.0])
+            obs = Observation(pose, obs.frames)
+        recs.append(est.step(StepData(u_new - u, obs, world.truth(), u_new)))
+        u = u_new
+    return recs
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: Estimation.step appends every observation to the refinement's History, also "
+    "one the filter's gate rejected; the least-squares refinement (the reported "
+    "estimate) then fits the wrong detection: 0.21-0.25 rad error with a claimed std "
+    "of 0.013 rad after a 5 cm outlier at step 7 (0.009-0.017 without it)"))
+def test_a_rejected_observation_stays_out_of_the_refinement(model_o):
+    recs = _estimation_run(model_o, outlier_at=7)
+    assert recs[6].rejected and not any(r.rejected for r in recs[:6] + recs[7:])
+    assert recs[-1].max_abs_error_rad < 0.06, [r.max_abs_error_rad for r in recs]
