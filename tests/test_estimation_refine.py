@@ -154,3 +154,15 @@ def test_noisy_refine_with_tendon_prior_near_the_crlb(model_o):
     assert np.max(bound) < np.max(no_prior)          # the prior does add information
     ratio = est.std(axis=0, ddof=1) / bound
     assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+
+
+def test_averaged_frames_weigh_in_as_the_bound_says(model_o, run8):
+    """Observations that average K = 9 frames: the Laplace std at the truth equals the
+    bound with frames_per_step = 9 (1/3 of the single-frame one without a prior)."""
+    cs, du, _, z = run8
+    hist = History(Observation(z[0], 9), list(du), [Observation(p, 9) for p in z[1:]])
+    r = refine(model_o, hist, cs[-1], SP, SR)
+    bound9 = crlb(model_o, cs[0], z[0], du, SP, SR, frames_per_step=9, prior="none")
+    np.testing.assert_allclose(r.std, bound9.std[-1], rtol=2e-3)
+    bound1 = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none")
+    np.testing.assert_allclose(r.std, bound1.std[-1] / 3, rtol=2e-3)
