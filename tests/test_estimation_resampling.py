@@ -118,8 +118,11 @@ def test_systematic_variance_below_multinomial():
         c = np.array([np.bincount(fn(w, rng, n), minlength=20) for _ in range(R)])
         return c.var(axis=0).sum()
 
-    assert var(resampling.systematic) < 0.5 * var(resampling.multinomial)
-    assert var(resampling.stratified) < var(resampling.multinomial)
+    v_sys, v_str, v_mul = (var(f) for f in (resampling.systematic, resampling.stratified,
+                                             resampling.multinomial))
+    assert v_sys < 0.5 * v_mul
+    # stratified: independent draws per stratum, between the two
+    assert v_sys < 0.8 * v_str and v_str < 0.8 * v_mul, (v_sys, v_str, v_mul)
 
 
 def test_uniform_weights_systematic_keeps_every_particle_once():
