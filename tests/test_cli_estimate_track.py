@@ -218,9 +218,6 @@ def test_estimate_sim_bad_options_exit_2(args, word):
     assert word in one_error_line(run("estimate", "--sim", "--particles", 300, *args))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: a negative --seed reaches numpy.random.default_rng and ends as 'internal "
-    "error: ValueError: expected non-negative integer', exit 1 (estimate and track)"))
 @pytest.mark.parametrize("command", ["estimate", "track"])
 def test_negative_seed_exit_2(command, tmp_path):
     extra = ["--estimate", tmp_path / "e.npz"] if command == "track" else []
@@ -229,10 +226,6 @@ def test_negative_seed_exit_2(command, tmp_path):
     assert "--seed" in line
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: -o into a missing folder (FileNotFoundError) or onto a directory "
-    "(IsADirectoryError) is an 'internal error', exit 1, and only after the whole "
-    "estimation has run; expected exit 2 naming -o, checked up front"))
 @pytest.mark.parametrize("where", ["missing_dir", "directory"])
 def test_estimate_output_path_unwritable_exit_2(where, tmp_path):
     out = tmp_path / "no" / "such" / "est.npz" if where == "missing_dir" else tmp_path

@@ -209,12 +209,6 @@ def test_average_frames_keeps_everything_when_no_majority_agrees():
     np.testing.assert_allclose(obs.pose[:3, 3], frames[:, :3, 3].mean(axis=0), atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: average_frames picks its reference frame by position only (the frame nearest "
-    "the median position); a frame whose ROTATION jumped (an AprilTag pose flip) but "
-    "whose position is nearest the median becomes the reference, every other frame then "
-    "fails the gate against it, no majority is kept, and nothing is rejected: the flip "
-    "is averaged in (0.5 rad / 9 = 0.056 rad of bias), 1 time in 9"))
 def test_average_frames_rejects_a_rotation_flip_wherever_it_is():
     rng = np.random.default_rng(2)
     truth = _random_poses(rng, 1)[0]

@@ -386,11 +386,6 @@ def _estimation_run(model_o, outlier_at: int | None, steps: int = 10):
     return recs
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: Estimation.step appends every observation to the refinement's History, also "
-    "one the filter's gate rejected; the least-squares refinement (the reported "
-    "estimate) then fits the wrong detection: 0.21-0.25 rad error with a claimed std "
-    "of 0.013 rad after a 5 cm outlier at step 7 (0.009-0.017 without it)"))
 def test_a_rejected_observation_stays_out_of_the_refinement(model_o):
     recs = _estimation_run(model_o, outlier_at=7)
     assert recs[6].rejected and not any(r.rejected for r in recs[:6] + recs[7:])

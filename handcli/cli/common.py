@@ -130,3 +130,21 @@ class sigint_as_keyboard_interrupt:
 
     def __exit__(self, *exc: object) -> None:
         signal.signal(signal.SIGINT, self._old)
+
+
+def check_output_path(path: Any, option: str, overwrite: bool) -> None:
+    """Fail before any work if an output file cannot be written: parent folder missing,
+    a directory in its place, or an existing file without --overwrite."""
+    from pathlib import Path
+
+    from handcli.errors import InputError
+
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{option} {p}: is a directory, expected a file name")
+    if not p.parent.is_dir():
+        raise InputError(f"{option} {p}: the folder {p.parent} does not exist")
+    if p.exists() and not overwrite:
+        raise InputError(f"{option} {p}: file exists; pass --overwrite to replace it")

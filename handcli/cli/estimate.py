@@ -100,6 +100,9 @@ def estimate(
                                   "assumed by the likelihood, rad."),
     no_refine: bool = typer.Option(False, "--no-refine", help="Report the particle mean and "
                                    "std instead of the least-squares refinement."),
+    refine_model: bool = typer.Option(False, "--refine-model", help="Also estimate the pulley "
+                                      "ratios and contact points in the refinement (less "
+                                      "bias from a mis-described hand, wider std; slower)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the filter (and, with --sim, of the "
                              "simulated world)."),
     all_steps: bool = typer.Option(False, "--all-steps", help="Keep going after convergence "
@@ -151,11 +154,13 @@ def estimate(
     """Estimate the hand's joint angles with the particle filter (Algorithm 2)."""
     import numpy as np
 
+    from handcli.cli.common import check_output_path
     from handcli.errors import EXIT_NOT_CONVERGED, InputError
 
     for p, name in ((output, "-o"), (log_out, "--log"), (plot, "--plot")):
-        if p is not None and p.exists() and not overwrite:
-            raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
+        check_output_path(p, name, overwrite)
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     live_setup = None
     if (port is not None or camera is not None) and (sim or log_path is not None):
         raise InputError("--port/--camera (live) cannot be combined with a LOG or --sim")
@@ -183,12 +188,14 @@ def estimate(
                               max_steps or 30, no_mismatch, log_out, overwrite, quiet, rng)
     elif sim:
         result = _online(hand_name or "model_o", object_name, particles, prior, frames,
-                         resampling, sigma_p, sigma_r, not no_refine, seed, twiddle,
+                         resampling, sigma_p, sigma_r, not no_refine, refine_model, seed,
+                         twiddle,
                          amplitude, max_steps or 30, no_mismatch, log_out, overwrite, json_out,
                          quiet, rng)
     else:
         result = _offline(log_path, hand_name, particles, prior, frames, resampling, sigma_p,
-                          sigma_r, not no_refine, all_steps, max_steps, json_out, quiet, rng)
+                          sigma_r, not no_refine, refine_model, all_steps, max_steps, json_out,
+                          quiet, rng)
     if output is not None:
         from handcli.estimation.session import save_estimate
 
@@ -209,7 +216,8 @@ def estimate(
 
 def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior: str,
              frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
-             all_steps: bool, max_steps: int | None, json_out: bool, quiet: bool, rng):
+             refine_model: bool, all_steps: bool, max_steps: int | None, json_out: bool,
+             quiet: bool, rng):
     from handcli.errors import InputError
     from handcli.estimation.session import estimate, run_data_from_log
     from handcli.logs.reader import read_log
@@ -237,7 +245,7 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
         data.steps = data.steps[:max_steps]
     has_truth = any(s.truth is not None for s in data.steps)
     result = estimate(hand, data, settings, rng, refine_estimate=refine,
-                      stop_at_convergence=not all_steps,
+                      refine_model=refine_model, stop_at_convergence=not all_steps,
                       on_iteration=_table_printer(has_truth, quiet))
     result.source = str(log_path)
     return result
@@ -245,7 +253,8 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
 
 def _online(hand_name: str, object_name: str | None, particles: int | None, prior: str,
             frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
-            seed: int, twiddle: str, amplitude: float, max_steps: int, no_mismatch: bool,
+            refine_model: bool, seed: int, twiddle: str, amplitude: float, max_steps: int,
+            no_mismatch: bool,
             log_out: Path | None, overwrite: bool, json_out: bool, quiet: bool,
             rng):
     import os
@@ -282,7 +291,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
                           "seed": str(seed)}) as writer:
             result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
                                      amplitude=amplitude, strategy=twiddle, frames=frames,
-                                     refine_estimate=refine,
+                                     refine_estimate=refine, refine_model=refine_model,
                                      on_iteration=_table_printer(True, quiet))
     finally:
         if tmp is not None and Path(tmp).exists():

@@ -79,6 +79,8 @@ def track(
 
     if particles < 2:
         raise InputError(f"--particles: expected an integer >= 2, found {particles}")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     live_setup = None
     if not sim and log_path is None:
         from handcli.devices.setup import resolve_setup
@@ -142,9 +144,14 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
                               sigma_p=float(s.get("sigma_p", 0.0005)),
                               sigma_r=float(s.get("sigma_r", 0.01)))
     data = run_data_from_log(log, hand, settings.sigma_p, settings.sigma_r, frames)
+    defaulted = start is None
     if start is None:
         same = Path(est.meta.get("source", "")).resolve() == Path(log_path).resolve()
         start = int(est.meta.get("steps_used", 0)) if same else 0
+    if defaulted and start == len(data.steps) and start > 0:
+        raise InputError(f"{estimate_path}: the estimate used all {start} steps of "
+                         f"{log_path}, so none are left to track (estimate with "
+                         "--max-steps N, or track another log)")
     if not 0 <= start < len(data.steps):
         raise InputError(f"--start: expected a step in 0..{len(data.steps) - 1} of "
                          f"{log_path}, found {start}")

@@ -81,7 +81,10 @@ class FilterSettings:
     box: PriorBox = field(default_factory=PriorBox)
 
     def validate(self) -> None:
-        if not isinstance(self.n_particles, int) or self.n_particles < 2:
+        import numbers
+
+        if not isinstance(self.n_particles, numbers.Integral) or isinstance(
+                self.n_particles, bool) or self.n_particles < 2:
             raise InputError(f"--particles: expected an integer >= 2, found "
                              f"{self.n_particles}")
         if self.prior not in ("tendon", "box"):

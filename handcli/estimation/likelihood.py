@@ -43,8 +43,11 @@ def average_frames(poses: Array, sigma_p: float, sigma_r: float, gate: float = 5
     if len(poses) == 0:
         return None
     if len(poses) > 2:
-        med = np.median(poses[:, :3, 3], axis=0)
-        ref = poses[np.argmin(np.linalg.norm(poses[:, :3, 3] - med, axis=1))]
+        # reference: the medoid frame, the one nearest all others in position AND
+        # orientation (normalised by the sigmas), so a rotation flip cannot be it
+        dp_all, dr_all = pose_error(poses[:, None], poses[None, :])
+        cost = np.sum(dp_all / sigma_p + dr_all / sigma_r, axis=1)
+        ref = poses[int(np.argmin(cost))]
         dp, dr = pose_error(poses, ref[None])
         keep = (dp < gate * sigma_p * np.sqrt(2)) & (dr < gate * sigma_r * np.sqrt(2) + 1e-12)
         if keep.sum() >= max(2, len(poses) // 2):

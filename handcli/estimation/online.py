@@ -130,7 +130,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     strategy: str = "random", frames: str = "all",
                     refine_estimate: bool = True,
                     on_iteration: Callable[[IterationRecord], None] | None = None,
-                    max_tries: int = 20, stop_at_convergence: bool = True) -> EstimateResult:
+                    max_tries: int = 20, stop_at_convergence: bool = True,
+                    refine_model: bool = False) -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -162,7 +163,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     u_meas = np.asarray(first.frames[-1].motor_position, dtype=float)[fi]
     truth0 = first.frames[-1].c_true
     est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),
-                     truth0=truth0, refine_estimate=refine_estimate, bound=True)
+                     truth0=truth0, refine_estimate=refine_estimate, bound=True,
+                     refine_model=refine_model)
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
     for k in range(max_steps):
         timeline = None

@@ -111,14 +111,48 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
     return np.concatenate(res, axis=1), c, failed
 
 
+def model_parameters(hand: HandModel) -> tuple[list[str], Array]:
+    """The uncertain hand parameters that :func:`refine` can estimate with the grasp:
+    names and prior standard deviations (P,).
+
+    log r_m and log r_p (r_d fixes the scale: eq. 18 only depends on the ratios),
+    prior 3 %; every finger's contact point in its distal frame [along, inward],
+    prior 1 mm; and, with two fingers (the springs settle a free direction), log k_d,
+    prior 20 %.
+    """
+    names = ["log_r_m", "log_r_p"]
+    std = [0.03, 0.03]
+    for f in hand.finger_names:
+        names += [f"{f}_contact_along", f"{f}_contact_inward"]
+        std += [0.001, 0.001]
+    if hand.n_fingers == 2:
+        names.append("log_k_d")
+        std.append(0.2)
+    return names, np.array(std)
+
+
+def hand_with(hand: HandModel, theta: Array) -> HandModel:
+    """The hand with parameters theta (see :func:`model_parameters`) applied."""
+    F = hand.n_fingers
+    out = hand.replace(r_m=hand.r_m * float(np.exp(theta[0])),
+                       r_p=hand.r_p * float(np.exp(theta[1])),
+                       contact_st=hand.contact_st + np.asarray(theta[2 : 2 + 2 * F]).reshape(F, 2))
+    if F == 2:
+        out = out.replace(k_d=hand.k_d * float(np.exp(theta[2 + 2 * F])))
+    return out
+
+
 def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sigma_r: float,
            prior_u: Array | None = None, slack: float = 0.05, max_iter: int = 15,
-           eps: float = 1e-6) -> Refined:
+           eps: float = 1e-6, with_model: bool = False) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
         c_T_guess: (2F,) current estimate (e.g. the particle mean), rad.
         prior_u: (F,) absolute motor positions at step 0 for the tendon prior, or None.
+        with_model: also estimate the uncertain hand parameters of
+            :func:`model_parameters` (pulley ratios, contact points) under their priors;
+            the reported covariance then includes their uncertainty.
     """
     d = hand.d_c
     c0, ok = replay_backward(hand, c_T_guess, hist.du)
@@ -129,17 +163,37 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     psi0 = inv(grasp_frames_of(hand, c0[None])[0]) @ hist.initial.pose
     n = d + 6
     E = np.eye(n) * eps
+    prior_std = model_parameters(hand)[1] if with_model else np.zeros(0)
+    P = len(prior_std)
 
     def evaluate(x: Array) -> tuple[Array, Array, Array, Array, bool]:
-        batch = np.concatenate([x[None], x + E, x - E])
-        r, cT, failed = _residuals(hand, hist, batch, psi0, sigma_p, sigma_r, prior_u, slack)
+        theta = x[n:]
+        h = hand_with(hand, theta) if P else hand
+        base = x[:n]
+        batch = np.concatenate([base[None], base + E, base - E])
+        r, cT, failed = _residuals(h, hist, batch, psi0, sigma_p, sigma_r, prior_u, slack)
+        cols = [((r[1 : n + 1] - r[n + 1 :]) / (2 * eps)).T]            # (R, n)
+        for j in range(P):
+            e = np.zeros(P)
+            e[j] = eps
+            rp, _, fp = _residuals(hand_with(hand, theta + e), hist, base[None], psi0,
+                                   sigma_p, sigma_r, prior_u, slack)
+            rm, _, fm = _residuals(hand_with(hand, theta - e), hist, base[None], psi0,
+                                   sigma_p, sigma_r, prior_u, slack)
+            failed = failed | fp[0] | fm[0]
+            cols.append(((rp[0] - rm[0]) / (2 * eps))[:, None])
         if failed.any():
-            return r[0], np.zeros((r.shape[1], n)), cT[0], np.zeros((d, d)), False
-        J = ((r[1 : n + 1] - r[n + 1 :]) / (2 * eps)).T               # (R, n)
+            return np.zeros(1), np.zeros((1, n + P)), cT[0], np.zeros((d, d)), False
+        J = np.concatenate(cols, axis=1)
+        r0 = r[0]
+        if P:  # the parameters' Gaussian prior
+            r0 = np.concatenate([r0, theta / prior_std])
+            J = np.concatenate([J, np.concatenate([np.zeros((P, n)), np.diag(1 / prior_std)],
+                                                  axis=1)])
         A = ((cT[1 : d + 1] - cT[n + 1 : n + 1 + d]) / (2 * eps)).T   # dc_T / dc_0
-        return r[0], J, cT[0], A, True
+        return r0, J, cT[0], A, True
 
-    x = np.concatenate([c0, np.zeros(6)])
+    x = np.concatenate([c0, np.zeros(6 + P)])
     r, J, cT, A, good = evaluate(x)
     if not good:
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf, False)

@@ -202,8 +202,9 @@ class Estimation:
     def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
                  initial: Observation, u0: Array, *, truth0: Array | None = None,
                  refine_estimate: bool = True, refine_below: float = 0.15,
-                 bound: Any = None) -> None:
+                 bound: Any = None, refine_model: bool = False) -> None:
         self.t0 = time.perf_counter()
+        self.refine_model = refine_model
         self.hand, self.settings = hand, settings
         self.pf = ParticleFilter(hand, settings, rng,
                                  motor_u=u0 if settings.prior == "tendon" else None)
@@ -235,20 +236,22 @@ class Estimation:
         """One iteration: filter step, refinement, bound, record."""
         c_before = self.mean
         rep: StepReport = self.pf.step(st.du, st.obs)
-        if self.bound is not None and st.obs is not None:
+        if self.bound is not None and st.obs is not None and not rep.rejected:
             # the bound for the moves made, linearised at the estimate (crlb.py); a step
             # without an observation is left out of it (an approximation)
             self.bound.update(c_before, st.du, self._anchor.pose, frames=st.obs.frames,
                               frames_prev=self._anchor.frames)
-        if st.obs is not None:
+        if st.obs is not None and not rep.rejected:
             self._anchor = st.obs
         self.hist.du.append(st.du)
-        self.hist.obs.append(st.obs)
+        # an observation the gate rejected (a wrong detection) stays out of the refinement
+        self.hist.obs.append(None if rep.rejected else st.obs)
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
         if self.refine_estimate and float(np.max(self.std)) < self.refine_below:
             r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
-                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack)
+                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
+                       with_model=self.refine_model)
             if r.ok and np.all(np.isfinite(r.std)):
                 self.mean, self.std, self.refined = r.c, r.std, True
         if st.truth is not None:
@@ -281,11 +284,12 @@ def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
              rng: np.random.Generator, *, refine_estimate: bool = True,
              refine_below: float = 0.15, stop_at_convergence: bool = True,
              on_iteration: Callable[[IterationRecord], None] | None = None,
-             bound: Any = True) -> EstimateResult:
+             bound: Any = True, refine_model: bool = False) -> EstimateResult:
     """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out);
     see :class:`Estimation`."""
     est = Estimation(hand, settings, rng, data.initial, data.u0, truth0=data.truth0,
-                     refine_estimate=refine_estimate, refine_below=refine_below, bound=bound)
+                     refine_estimate=refine_estimate, refine_below=refine_below, bound=bound,
+                     refine_model=refine_model)
     for st in data.steps:
         rec = est.step(st)
         if on_iteration is not None:
