@@ -65,8 +65,32 @@ app.command(name="write")(_write_cmd)
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point.
+
+    Usage errors (an unknown option, a missing value) become the same single line on
+    stderr as every other error, with exit code 2.
+    """
+    import sys
+
+    from typer._click import exceptions as click_exc
+
+    try:
+        code = app(standalone_mode=False)
+    except click_exc.NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(2)
+    except click_exc.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx is not None else "handcli"
+        print(f"handcli: error: {exc.format_message()} (see '{cmd} --help')",
+              file=sys.stderr)
+        sys.exit(2)
+    except click_exc.ClickException as exc:
+        print(f"handcli: error: {exc.format_message()}", file=sys.stderr)
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        print("handcli: error: interrupted", file=sys.stderr)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
