@@ -25,16 +25,21 @@ from numba import njit, prange
 @njit(cache=True, inline="always")
 def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
     """(cos(a + d), sin(a + d)) from c = cos a, s = sin a (Taylor in d, |d| small)."""
-    if abs(d) > 0.05:
+    ad = abs(d)
+    y = d * d
+    if ad <= 0.01:
+        # the first omitted terms, d^10/10! and d^11/11!, are below 1e-26
+        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)))
+        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0))))
+    elif ad <= 0.3:
+        # the first omitted terms, d^18/18! and d^19/19!, are below 1e-25
+        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0 * (
+            1.0 - y / 90.0 * (1.0 - y / 132.0 * (1.0 - y / 182.0 * (1.0 - y / 240.0)))))))
+        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0 * (
+            1.0 - y / 110.0 * (1.0 - y / 156.0 * (1.0 - y / 210.0 * (1.0 - y / 272.0))))))))
+    else:
         cd = math.cos(d)
         sd = math.sin(d)
-    else:
-        y = d * d
-        # |d| <= 0.05: terms beyond y^5 are below 1e-19
-        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0 * (
-            1.0 - y / 90.0))))
-        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0 * (
-            1.0 - y / 110.0)))))
     return c * cd - s * sd, s * cd + c * sd
 
 
