@@ -16,6 +16,7 @@ from pathlib import Path
 
 import typer
 
+from handcli.cli import live_options
 from handcli.cli.common import cli_errors, err_console, print_json
 
 
@@ -122,26 +123,18 @@ def estimate(
                                      "exactly the description."),
     log_out: Path = typer.Option(None, "--log", help="--sim/live: record the run to this "
                                  "MCAP log (default: a temporary file, deleted)."),
-    port: str = typer.Option(None, "--port", help="Online on live hardware: servo bus port, "
-                             "or virtual (the servo emulator on the simulated hand)."),
-    camera: str = typer.Option(None, "--camera", help="Live: camera index, video file, image "
-                               "folder, or virtual (rendered frames)."),
-    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
-                               "./handcli.yaml when present; see docs/setup.md)."),
-    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration "
-                                     "YAML (its safe range bounds every move)."),
-    baud: int = typer.Option(None, "--baud", help="Live: bus baud rate (default 57600)."),
-    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics "
-                                   "YAML (FILE or FILE#GROUP)."),
-    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand from "
-                                    "`calibrate extrinsics` (default: from the palm tag)."),
-    pom_tag_id: int = typer.Option(None, "--pom-tag-id", help="Live: POM tag id."),
-    pom_tag_size: float = typer.Option(None, "--pom-tag-size", help="Live: POM tag size, m."),
-    palm_tag_id: int = typer.Option(None, "--palm-tag-id", help="Live: palm tag id."),
-    palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Live: palm tag size, "
-                                        "m."),
-    safe_state: str = typer.Option(None, "--safe-state", help="Live: hold (default) or "
-                                   "release: the motors' state on Ctrl-C or a fault."),
+    port: str = live_options.PORT,
+    camera: str = live_options.CAMERA,
+    setup: Path = live_options.SETUP,
+    calibration: Path = live_options.CALIBRATION,
+    baud: int = live_options.BAUD,
+    intrinsics: str = live_options.INTRINSICS,
+    extrinsics: Path = live_options.EXTRINSICS,
+    pom_tag_id: int = live_options.POM_TAG_ID,
+    pom_tag_size: float = live_options.POM_TAG_SIZE,
+    palm_tag_id: int = live_options.PALM_TAG_ID,
+    palm_tag_size: float = live_options.PALM_TAG_SIZE,
+    safe_state: str = live_options.SAFE_STATE,
     output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
                                 "and write) to this .npz file."),
     plot: Path = typer.Option(None, "--plot", help="Draw the joint estimates with their "

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import typer
 
+from handcli.cli import live_options
 from handcli.cli.common import cli_errors, err_console, print_json
 
 
@@ -51,21 +52,18 @@ def track(
     steps: int = typer.Option(30, "--steps", help="--sim: twiddles to track after "
                               "convergence."),
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, rad."),
-    port: str = typer.Option(None, "--port", help="Live: servo bus port, or virtual (the "
-                             "servo emulator on the simulated hand)."),
-    camera: str = typer.Option(None, "--camera", help="Live: camera index, video, image "
-                               "folder, or virtual."),
-    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
-                               "./handcli.yaml when present; see docs/setup.md)."),
-    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration."),
-    baud: int = typer.Option(None, "--baud", help="Live: bus baud rate."),
-    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics."),
-    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand file."),
-    pom_tag_id: int = typer.Option(None, "--pom-tag-id", help="Live: POM tag id."),
-    pom_tag_size: float = typer.Option(None, "--pom-tag-size", help="Live: POM tag size, m."),
-    palm_tag_id: int = typer.Option(None, "--palm-tag-id", help="Live: palm tag id."),
-    palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Live: palm tag size."),
-    safe_state: str = typer.Option(None, "--safe-state", help="Live: hold or release."),
+    port: str = live_options.PORT,
+    camera: str = live_options.CAMERA,
+    setup: Path = live_options.SETUP,
+    calibration: Path = live_options.CALIBRATION,
+    baud: int = live_options.BAUD,
+    intrinsics: str = live_options.INTRINSICS,
+    extrinsics: Path = live_options.EXTRINSICS,
+    pom_tag_id: int = live_options.POM_TAG_ID,
+    pom_tag_size: float = live_options.POM_TAG_SIZE,
+    palm_tag_id: int = live_options.PALM_TAG_ID,
+    palm_tag_size: float = live_options.PALM_TAG_SIZE,
+    safe_state: str = live_options.SAFE_STATE,
     log_out: Path = typer.Option(None, "--log", help="Live: record the run (estimation and "
                                  "tracking) to this MCAP log (default: not kept)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --log."),

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import typer
 
+from handcli.cli import live_options
 from handcli.cli.common import cli_errors, err_console, print_json
 
 _CONTROLLERS = ("dls", "transpose")
@@ -87,14 +88,12 @@ def write(
                                   "a YAML path (default model_o, or the setup's)."),
     sim: bool = typer.Option(False, "--sim", help="Run on the built-in simulator (the "
                              "default when no --port/--camera is given)."),
-    port: str = typer.Option(None, "--port", help="Live: servo bus port, or virtual."),
-    camera: str = typer.Option(None, "--camera", help="Live: camera, or virtual."),
-    setup: Path = typer.Option(None, "--setup", help="Live: setup file (default "
-                               "./handcli.yaml when present)."),
-    calibration: Path = typer.Option(None, "--calibration", help="Live: hand calibration "
-                                     "YAML (its safe range bounds the window)."),
-    intrinsics: str = typer.Option(None, "--intrinsics", help="Live: camera intrinsics."),
-    extrinsics: Path = typer.Option(None, "--extrinsics", help="Live: camera_in_hand file."),
+    port: str = live_options.PORT,
+    camera: str = live_options.CAMERA,
+    setup: Path = live_options.SETUP,
+    calibration: Path = live_options.CALIBRATION,
+    intrinsics: str = live_options.INTRINSICS,
+    extrinsics: Path = live_options.EXTRINSICS,
     estimate_path: Path = typer.Option(None, "--estimate", help="Live: an estimate of THIS "
                                        "grasp (handcli estimate -o); default: estimate "
                                        "first. Not with --sim (each run is a new world)."),
