@@ -148,3 +148,32 @@ def check_output_path(path: Any, option: str, overwrite: bool) -> None:
         raise InputError(f"{option} {p}: the folder {p.parent} does not exist")
     if p.exists() and not overwrite:
         raise InputError(f"{option} {p}: file exists; pass --overwrite to replace it")
+
+
+class recording_path:
+    """Context manager giving the path to record a run to: ``log_out`` itself, or a
+    temporary ``.mcap`` file (``prefix``...) that is deleted on exit.
+
+    Commands that always record (estimate --sim, track --sim, write) use it so that
+    the log exists while they run whether or not the user asked to keep it.
+    """
+
+    def __init__(self, log_out: Any, prefix: str) -> None:
+        self.log_out, self.prefix, self.tmp = log_out, prefix, None
+
+    def __enter__(self):  # -> pathlib.Path
+        import os
+        import tempfile
+        from pathlib import Path
+
+        if self.log_out is not None:
+            return Path(self.log_out)
+        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix=self.prefix)
+        os.close(fd)
+        os.unlink(tmp)
+        self.tmp = Path(tmp)
+        return self.tmp
+
+    def __exit__(self, *exc: object) -> None:
+        if self.tmp is not None:
+            self.tmp.unlink(missing_ok=True)

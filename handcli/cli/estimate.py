@@ -250,10 +250,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
             no_mismatch: bool,
             log_out: Path | None, overwrite: bool, json_out: bool, quiet: bool,
             rng):
-    import os
-    import tempfile
-
-    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.errors import InputError
     from handcli.estimation.online import estimate_online
     from handcli.logs.writer import LogWriter
@@ -266,29 +263,18 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
     settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
     world = SimWorld(hand, object_name, seed=seed,
                      mismatch=Mismatch.none() if no_mismatch else Mismatch())
-    tmp = None
-    if log_out is None:
-        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-estimate-")
-        os.close(fd)
-        os.unlink(tmp)
-        path = Path(tmp)
-    else:
-        path = log_out
-        if path.exists() and overwrite:
-            path.unlink()
-    try:
-        with sigint_as_keyboard_interrupt(), LogWriter(
+    if log_out is not None and log_out.exists() and overwrite:
+        log_out.unlink()
+    with recording_path(log_out, "handcli-estimate-") as path, \
+            sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                 sim_model=world.sim_model(),
                 metadata={"twiddle": twiddle, "amplitude_rad": str(amplitude),
                           "seed": str(seed)}) as writer:
-            result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
-                                     amplitude=amplitude, strategy=twiddle, frames=frames,
-                                     refine_estimate=refine, refine_model=refine_model,
-                                     on_iteration=_table_printer(True, quiet))
-    finally:
-        if tmp is not None and Path(tmp).exists():
-            Path(tmp).unlink()
+        result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
+                                 amplitude=amplitude, strategy=twiddle, frames=frames,
+                                 refine_estimate=refine, refine_model=refine_model,
+                                 on_iteration=_table_printer(True, quiet))
     result.source = str(log_out) if log_out is not None else "simulator"
     return result
 
@@ -298,10 +284,7 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
                  seed: int, twiddle: str, amplitude: float, max_steps: int,
                  no_mismatch: bool, log_out: Path | None, overwrite: bool, quiet: bool, rng):
     """Algorithm 2 online on live hardware (or the virtual bus + camera), logged."""
-    import os
-    import tempfile
-
-    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
     from handcli.estimation.online import estimate_online
@@ -311,33 +294,22 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
         raise InputError(f"--twiddle: expected 'random' or 'active', found {twiddle!r}")
     hand = load_hand(setup.hand or "model_o")
     settings = _settings(particles, hand.name, prior, resampling, sigma_p, sigma_r)
-    tmp = None
-    if log_out is None:
-        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-estimate-")
-        os.close(fd)
-        os.unlink(tmp)
-        path = Path(tmp)
-    else:
-        path = log_out
     print(f"handcli: live estimate on port {setup.port}, camera {setup.camera}"
           + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
-    try:
-        with sigint_as_keyboard_interrupt(), open_live(
+    with recording_path(log_out, "handcli-estimate-") as path, \
+            sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, no_mismatch=no_mismatch,
                 window=2.0 * amplitude) as run:
-            meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude), "seed": str(seed)}
-            with live_log_writer(run, path, hand, meta, overwrite) as writer:
-                try:
-                    result = estimate_online(
-                        run.backend, settings, rng, writer, max_steps=max_steps,
-                        amplitude=amplitude, u_range=run.backend.u_range, strategy=twiddle,
-                        frames=frames, refine_estimate=refine,
-                        on_iteration=_table_printer(run.backend.has_truth, quiet))
-                finally:
-                    run.safe_stop(writer)
-    finally:
-        if tmp is not None and Path(tmp).exists():
-            Path(tmp).unlink()
+        meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude), "seed": str(seed)}
+        with live_log_writer(run, path, hand, meta, overwrite) as writer:
+            try:
+                result = estimate_online(
+                    run.backend, settings, rng, writer, max_steps=max_steps,
+                    amplitude=amplitude, u_range=run.backend.u_range, strategy=twiddle,
+                    frames=frames, refine_estimate=refine,
+                    on_iteration=_table_printer(run.backend.has_truth, quiet))
+            finally:
+                run.safe_stop(writer)
     if not quiet:
         print(f"handcli: motors {run.describe_stop()}", file=sys.stderr)
     result.source = str(log_out) if log_out is not None else f"live ({setup.port})"

@@ -15,7 +15,7 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json
+from handcli.cli.common import cli_errors, err_console, print_json, recording_path
 
 
 def _print_summary(summary: dict, json_out: bool) -> None:
@@ -163,8 +163,6 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
 
 def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: int,
                steps: int, amplitude: float, frames: str, rng, show) -> dict:
-    import os
-    import tempfile
 
     import numpy as np
 
@@ -184,15 +182,10 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
     n = 10_000 if hand.n_fingers == 3 else 1_000
     settings = FilterSettings(n_particles=n)
     world = SimWorld(hand, object_name, seed=seed)
-    fd, tmp = tempfile.mkstemp(suffix=".mcap")
-    os.close(fd)
-    os.unlink(tmp)
-    try:
-        with LogWriter(tmp, hand_yaml=Path(hand.source).read_text(encoding="utf-8")) as wr:
-            res = estimate_online(world, settings, rng, wr, amplitude=amplitude,
-                                  strategy="active", frames=frames)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with recording_path(None, "handcli-track-") as tmp, LogWriter(
+            tmp, hand_yaml=Path(hand.source).read_text(encoding="utf-8")) as wr:
+        res = estimate_online(world, settings, rng, wr, amplitude=amplitude,
+                              strategy="active", frames=frames)
     if not res.converged:
         err_console().print(f"handcli: the estimate did not converge in {res.iterations} "
                             "iterations; tracking from it anyway")
@@ -221,12 +214,10 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
                 show) -> dict:
     """Estimate online on live hardware (or virtual), then track ``steps`` twiddles;
     everything recorded to one log; the motors end in the safe state."""
-    import os
-    import tempfile
 
     import numpy as np
 
-    from handcli.cli.common import sigint_as_keyboard_interrupt
+    from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
@@ -240,60 +231,51 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
         raise InputError(f"--steps: expected a number > 0, found {steps}")
     hand = load_hand(setup.hand or "model_o")
     settings = FilterSettings(n_particles=10_000 if hand.n_fingers == 3 else 1_000)
-    tmp = None
-    if log_out is None:
-        fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-track-")
-        os.close(fd)
-        os.unlink(tmp)
-    path = Path(tmp) if tmp is not None else log_out
     win = 2.0 * amplitude
-    try:
-        with sigint_as_keyboard_interrupt(), open_live(
+    with recording_path(log_out, "handcli-track-") as path, \
+            sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, window=win) as run:
-            b = run.backend
-            with live_log_writer(run, path, hand, {"command": "track", "seed": str(seed)},
-                                 overwrite) as writer:
-                try:
-                    res = estimate_online(b, settings, rng, writer, amplitude=amplitude,
-                                          u_range=b.u_range, strategy="active",
-                                          frames=frames)
-                    if not res.converged:
-                        err_console().print(f"handcli: the estimate did not converge in "
-                                            f"{res.iterations} iterations; tracking from it "
-                                            "anyway")
-                    cam = b.camera_in_hand
-                    summary = TwiddleSummary(steps)
-                    now = b.initial_frames(3)
-                    _write_frames(writer, hand, now, summary, None)
-                    anchor = _observation(now.frames, cam, settings, frames)
-                    if anchor is None:
-                        raise InputError("the POM tag was not seen after estimation")
-                    tracker = Tracker(hand, res.particles, anchor, settings, rng, particles)
-                    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
-                    u_prev = np.asarray(now.frames[-1].motor_position, dtype=float)[fi]
-                    k0 = res.iterations
-                    for k in range(steps):
-                        du = random_twiddle(rng, b.u0, b.u_command, amplitude, win, b.u_range)
-                        tl = b.step_frames(du)
-                        if not tl.ok:
-                            continue
-                        writer.event(tl.t_command_ns, "step", index=k0 + k)
-                        writer.motor_command(tl.t_command_ns, hand.motor_names, tl.u_command)
-                        _write_frames(writer, hand, tl, summary, tl.t_settled_ns)
-                        obs = _observation(tl.usable(), cam, settings, frames)
-                        u_new = np.asarray(tl.frames[-1].motor_position)[fi]
-                        rec = tracker.step(StepData(u_new - u_prev, obs,
-                                                    tl.frames[-1].c_true, u_new))
-                        writer.joint_estimate(tl.t_end_ns, hand.joint_names,
-                                              tracker.mean(), tracker.pf.std())
-                        writer.flush()
-                        show(rec)
-                        u_prev = u_new
-                finally:
-                    run.safe_stop(writer)
-    finally:
-        if tmp is not None and Path(tmp).exists():
-            Path(tmp).unlink()
+        b = run.backend
+        with live_log_writer(run, path, hand, {"command": "track", "seed": str(seed)},
+                             overwrite) as writer:
+            try:
+                res = estimate_online(b, settings, rng, writer, amplitude=amplitude,
+                                      u_range=b.u_range, strategy="active",
+                                      frames=frames)
+                if not res.converged:
+                    err_console().print(f"handcli: the estimate did not converge in "
+                                        f"{res.iterations} iterations; tracking from it "
+                                        "anyway")
+                cam = b.camera_in_hand
+                summary = TwiddleSummary(steps)
+                now = b.initial_frames(3)
+                _write_frames(writer, hand, now, summary, None)
+                anchor = _observation(now.frames, cam, settings, frames)
+                if anchor is None:
+                    raise InputError("the POM tag was not seen after estimation")
+                tracker = Tracker(hand, res.particles, anchor, settings, rng, particles)
+                fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+                u_prev = np.asarray(now.frames[-1].motor_position, dtype=float)[fi]
+                k0 = res.iterations
+                for k in range(steps):
+                    du = random_twiddle(rng, b.u0, b.u_command, amplitude, win, b.u_range)
+                    tl = b.step_frames(du)
+                    if not tl.ok:
+                        continue
+                    writer.event(tl.t_command_ns, "step", index=k0 + k)
+                    writer.motor_command(tl.t_command_ns, hand.motor_names, tl.u_command)
+                    _write_frames(writer, hand, tl, summary, tl.t_settled_ns)
+                    obs = _observation(tl.usable(), cam, settings, frames)
+                    u_new = np.asarray(tl.frames[-1].motor_position)[fi]
+                    rec = tracker.step(StepData(u_new - u_prev, obs,
+                                                tl.frames[-1].c_true, u_new))
+                    writer.joint_estimate(tl.t_end_ns, hand.joint_names,
+                                          tracker.mean(), tracker.pf.std())
+                    writer.flush()
+                    show(rec)
+                    u_prev = u_new
+            finally:
+                run.safe_stop(writer)
     out = tracker.summary()
     out["backend"] = run.backend_name
     out["log"] = None if log_out is None else str(log_out)

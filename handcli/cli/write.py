@@ -23,7 +23,7 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json
+from handcli.cli.common import cli_errors, err_console, print_json, recording_path
 
 _CONTROLLERS = ("dls", "transpose")
 
@@ -227,33 +227,6 @@ def _estimate(backend, settings, rng, writer, u_range, quiet: bool):  # -> Estim
     return res
 
 
-def _log_path(output: Path | None) -> tuple[Path, Path | None]:
-    """The log to write: -o, or a temporary file (returned second, to delete)."""
-    import os
-    import tempfile
-
-    if output is not None:
-        return output, None
-    fd, tmp = tempfile.mkstemp(suffix=".mcap", prefix="handcli-write-")
-    os.close(fd)
-    os.unlink(tmp)
-    return Path(tmp), Path(tmp)
-
-
-class _removed:
-    """Context manager deleting a temporary file on exit (None: nothing)."""
-
-    def __init__(self, path: Path | None) -> None:
-        self.path = path
-
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        if self.path is not None:
-            self.path.unlink(missing_ok=True)
-
-
 def _lay(path2d, session):  # -> (n, 3)
     from handcli.control.letters import lay_in_plane
 
@@ -283,8 +256,7 @@ def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, p
     rng = np.random.default_rng(seed)
     if output is not None and output.exists() and overwrite:
         output.unlink()
-    log_path, tmp = _log_path(output)
-    with sigint_as_keyboard_interrupt(), _removed(tmp):
+    with sigint_as_keyboard_interrupt(), recording_path(output, "handcli-write-") as log_path:
         writer = LogWriter(
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
             sim_model=world.sim_model(),
@@ -330,8 +302,7 @@ def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, 
                                             window=window))
         backend = run.backend
         world = run.world
-        log_path, tmp = _log_path(output)
-        stack.enter_context(_removed(tmp))
+        log_path = stack.enter_context(recording_path(output, "handcli-write-"))
         writer = stack.enter_context(live_log_writer(
             run, log_path, hand, {"command": "write", "text": text, "controller": controller,
                                   "window_rad": repr(window)}, overwrite))
