@@ -11,8 +11,10 @@ quotes them and tests/test_reliability_report.py checks the numbers match).
 
 from __future__ import annotations
 
+import atexit
 import copy
 import math
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -50,6 +52,7 @@ PROPS = dict(derandomize=True, deadline=None, database=None,
                                     HealthCheck.filter_too_much])
 
 TMP = Path(tempfile.mkdtemp(prefix="handcli-reliability-"))
+atexit.register(shutil.rmtree, TMP, True)  # hypothesis reuses it across examples
 
 
 def _one_line(exc: HandcliError) -> None:
