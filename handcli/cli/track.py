@@ -168,7 +168,7 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
 
     from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
-    from handcli.estimation.online import _observation, estimate_online
+    from handcli.estimation.online import estimate_online, observation_of
     from handcli.estimation.session import StepData
     from handcli.estimation.tracking import Tracker
     from handcli.logs.writer import LogWriter
@@ -191,7 +191,7 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
                             "iterations; tracking from it anyway")
     cam = world.camera_in_hand
     now = world.initial_frames(3).frames
-    anchor_obs = _observation(now, cam, settings, frames)
+    anchor_obs = observation_of(now, cam, settings, frames)
     if anchor_obs is None:
         raise InputError("the simulated camera did not see the POM tag after estimation")
     tracker = Tracker(hand, res.particles, anchor_obs, settings, rng, particles)
@@ -202,7 +202,7 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
         tl = world.step_frames(du)
         if not tl.ok:
             continue
-        obs = _observation(tl.usable(), cam, settings, frames)
+        obs = observation_of(tl.usable(), cam, settings, frames)
         u_new = np.asarray(tl.frames[-1].motor_position)[fi]
         show(tracker.step(StepData(u_new - u_prev, obs, tl.frames[-1].c_true, u_new)))
         u_prev = u_new
@@ -221,11 +221,11 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
-    from handcli.estimation.online import _observation, estimate_online
+    from handcli.estimation.online import estimate_online, observation_of
     from handcli.estimation.session import StepData
     from handcli.estimation.tracking import Tracker
     from handcli.model.hand import load_hand
-    from handcli.sim.twiddle import TwiddleSummary, _write_frames, random_twiddle
+    from handcli.sim.twiddle import TwiddleSummary, random_twiddle, write_frames
 
     if steps <= 0:
         raise InputError(f"--steps: expected a number > 0, found {steps}")
@@ -249,8 +249,8 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
                 cam = b.camera_in_hand
                 summary = TwiddleSummary(steps)
                 now = b.initial_frames(3)
-                _write_frames(writer, hand, now, summary, None)
-                anchor = _observation(now.frames, cam, settings, frames)
+                write_frames(writer, hand, now, summary, None)
+                anchor = observation_of(now.frames, cam, settings, frames)
                 if anchor is None:
                     raise InputError("the POM tag was not seen after estimation")
                 tracker = Tracker(hand, res.particles, anchor, settings, rng, particles)
@@ -264,8 +264,8 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
                         continue
                     writer.event(tl.t_command_ns, "step", index=k0 + k)
                     writer.motor_command(tl.t_command_ns, hand.motor_names, tl.u_command)
-                    _write_frames(writer, hand, tl, summary, tl.t_settled_ns)
-                    obs = _observation(tl.usable(), cam, settings, frames)
+                    write_frames(writer, hand, tl, summary, tl.t_settled_ns)
+                    obs = observation_of(tl.usable(), cam, settings, frames)
                     u_new = np.asarray(tl.frames[-1].motor_position)[fi]
                     rec = tracker.step(StepData(u_new - u_prev, obs,
                                                 tl.frames[-1].c_true, u_new))

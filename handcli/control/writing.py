@@ -250,7 +250,7 @@ class WriteSession:
 
     def execute(self, du: Array) -> bool:
         """One move on the backend, logged; the tracker steps with the measured delta."""
-        from handcli.estimation.online import _observation
+        from handcli.estimation.online import observation_of
         from handcli.estimation.session import StepData
 
         t0 = time.perf_counter()
@@ -272,17 +272,17 @@ class WriteSession:
             return False
         w = self.writer
         if w is not None:
-            from handcli.sim.twiddle import TwiddleSummary, _write_frames
+            from handcli.sim.twiddle import TwiddleSummary, write_frames
 
             w.event(tl.t_command_ns, "step", index=self.step_index, phase="write")
             w.motor_command(tl.t_command_ns, self.hand.motor_names, tl.u_command)
-            _write_frames(w, self.hand, tl, TwiddleSummary(1), tl.t_settled_ns)
+            write_frames(w, self.hand, tl, TwiddleSummary(1), tl.t_settled_ns)
         self.step_index += 1
         self.t_ns = int(tl.t_end_ns)
         last = tl.frames[-1] if tl.frames else None
         u_new = (np.asarray(last.motor_position, dtype=float)[self.fi] if last is not None
                  else self.u_meas + du)
-        obs = _observation(tl.usable(), self.cam, self.obs_settings, self.frames)
+        obs = observation_of(tl.usable(), self.cam, self.obs_settings, self.frames)
         t1 = time.perf_counter()
         self.tracker.step(StepData(u_new - self.u_meas, obs,
                                    None if last is None else last.c_true, u_new))
@@ -454,17 +454,17 @@ def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.ran
         InputError: the POM tag is not seen, or the start is outside the safe range.
     """
     from handcli.errors import InputError
-    from handcli.estimation.online import _observation
+    from handcli.estimation.online import observation_of
     from handcli.estimation.tracking import Tracker
-    from handcli.sim.twiddle import TwiddleSummary, _write_frames
+    from handcli.sim.twiddle import TwiddleSummary, write_frames
 
     hand = backend.hand
     cam = np.asarray(backend.camera_in_hand, dtype=float)
     tl = backend.initial_frames(initial_frames)
     if writer is not None:
-        _write_frames(writer, hand, tl, TwiddleSummary(1), None)
+        write_frames(writer, hand, tl, TwiddleSummary(1), None)
         writer.flush()
-    anchor = _observation(tl.frames, cam, obs_settings, frames)
+    anchor = observation_of(tl.frames, cam, obs_settings, frames)
     if anchor is None:
         raise InputError("the camera does not see the POM tag at the start of writing")
     fi = [hand.motor_names.index(m) for m in hand.finger_motor]

@@ -113,7 +113,7 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
     return moves[int(np.argmin(score))]
 
 
-def _observation(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
+def observation_of(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
                  mode: str) -> Observation | None:
     tags = [f.tag_in_camera for f in frames if f.tag_in_camera is not None]
     if not tags:
@@ -142,7 +142,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         stop_at_convergence: False keeps twiddling (random moves once converged) until
             ``max_steps``, e.g. to record a log for tracking.
     """
-    from handcli.sim.twiddle import TwiddleSummary, _write_frames
+    from handcli.sim.twiddle import TwiddleSummary, write_frames
 
     hand: HandModel = world.hand
     if world.camera_in_hand is None:
@@ -154,9 +154,9 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     first = world.initial_frames()
     t0 = first.frames[0].t_ns if first.frames else first.t_command_ns
     writer.camera_in_hand(t0, cam)
-    _write_frames(writer, hand, first, summary, None)
+    write_frames(writer, hand, first, summary, None)
     writer.flush()
-    init = _observation(first.frames, cam, settings, frames)
+    init = observation_of(first.frames, cam, settings, frames)
     if init is None:
         raise InputError("no POM tag seen before the first move")
     fi = [hand.motor_names.index(m) for m in hand.finger_motor]
@@ -183,9 +183,9 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
             break
         writer.event(timeline.t_command_ns, "step", index=k)
         writer.motor_command(timeline.t_command_ns, hand.motor_names, timeline.u_command)
-        _write_frames(writer, hand, timeline, summary, timeline.t_settled_ns)
+        write_frames(writer, hand, timeline, summary, timeline.t_settled_ns)
         usable = timeline.usable()
-        obs = _observation(usable, cam, settings, frames)
+        obs = observation_of(usable, cam, settings, frames)
         last = timeline.frames[-1] if timeline.frames else None
         u_new = np.asarray(last.motor_position, dtype=float)[fi] if last is not None else \
             u_meas + du

@@ -158,7 +158,7 @@ class TwiddleSummary:
             "refusal_reasons": self.refusal_reasons[:5]}
 
 
-def _write_frames(writer: Any, hand: Any, timeline: Any, summary: TwiddleSummary,
+def write_frames(writer: Any, hand: Any, timeline: Any, summary: TwiddleSummary,
                   settled_at: int | None) -> None:
     """Write a timeline's frames; the settled event goes before the first frame after
     ``settled_at`` (or at the end when no frame comes after it)."""
@@ -221,7 +221,7 @@ def record_twiddle(world: TwiddleBackend, writer: Any, steps: int, amplitude: fl
     t0 = first.frames[0].t_ns if first.frames else first.t_command_ns
     if world.camera_in_hand is not None:
         writer.camera_in_hand(t0, world.camera_in_hand)
-    _write_frames(writer, hand, first, summary, None)
+    write_frames(writer, hand, first, summary, None)
     writer.flush()
     last_t = first.t_end_ns
     for k in range(steps):
@@ -240,7 +240,7 @@ def record_twiddle(world: TwiddleBackend, writer: Any, steps: int, amplitude: fl
             break
         writer.event(timeline.t_command_ns, "step", index=k)
         writer.motor_command(timeline.t_command_ns, hand.motor_names, timeline.u_command)
-        _write_frames(writer, hand, timeline, summary, timeline.t_settled_ns)
+        write_frames(writer, hand, timeline, summary, timeline.t_settled_ns)
         writer.flush()
         last_t = max(timeline.t_end_ns, timeline.t_settled_ns)
         summary.steps_done = k + 1
