@@ -253,7 +253,16 @@ def load_setup(path: str | Path) -> Setup:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise SetupError(f"{path}: YAML syntax error{where}: "
                          f"{getattr(exc, 'problem', None) or 'invalid YAML'}") from None
-    return parse_setup(data, str(path), base=path.resolve().parent)
+    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
+        raise SetupError(f"{path}: unreadable YAML ({exc.__class__.__name__}: "
+                         f"{str(exc)[:60]})") from None
+    try:
+        return parse_setup(data, str(path), base=path.resolve().parent)
+    except (OverflowError, ValueError, TypeError) as exc:
+        if isinstance(exc, SetupError):
+            raise
+        raise SetupError(f"{path}: a value out of range ({exc.__class__.__name__}: "
+                         f"{str(exc)[:60]})") from None
 
 
 def find_setup(explicit: str | Path | None = None, cwd: str | Path | None = None
