@@ -27,6 +27,8 @@ from handcli.model.se3 import inv
 Array = NDArray[np.float64]
 
 ESTIMATE_FORMAT = "handcli-estimate-1"
+MIN_OBSERVED = 3
+"""Convergence is declared after at least this many observed iterations."""
 
 
 @dataclass
@@ -230,7 +232,12 @@ class Estimation:
 
     @property
     def converged(self) -> bool:
-        return bool(self.records) and float(np.max(self.std)) < self.settings.converge_std
+        """Largest per-joint std below converge_std, after at least MIN_OBSERVED
+        observed iterations: one or two sharp observations can collapse the particles
+        onto a wrong mode whose refined std is small (measured with the box prior)."""
+        observed = sum(r.observed and not r.rejected for r in self.records)
+        return observed >= MIN_OBSERVED and \
+            float(np.max(self.std)) < self.settings.converge_std
 
     def step(self, st: StepData) -> IterationRecord:
         """One iteration: filter step, refinement, bound, record."""
