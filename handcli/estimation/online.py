@@ -114,7 +114,16 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
 
 
 def observation_of(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
-                 mode: str) -> Observation | None:
+                   mode: str) -> Observation | None:
+    """The step's observation of the POM in the hand frame, from a timeline's frames.
+
+    Args:
+        frames: SimFrame-like objects with ``tag_in_camera`` ((4, 4) or None).
+        camera_in_hand: (4, 4).
+        mode: "all" (robust SE(3) mean of every frame) or "first" (one frame).
+    Returns:
+        None when no frame saw the tag.
+    """
     tags = [f.tag_in_camera for f in frames if f.tag_in_camera is not None]
     if not tags:
         return None
