@@ -93,34 +93,17 @@ def save_calibration(cal: HandCalibration, path: str | Path) -> None:
 
 def load_calibration(path: str | Path) -> HandCalibration:
     """Read and validate a calibration YAML; every problem is one CalibrationError line."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except IsADirectoryError:
-        raise CalibrationError(f"{path}: expected a calibration YAML file, found a directory") \
-            from None
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot read the file ({exc.__class__.__name__})") \
-            from None
-    return parse_calibration(text, source=str(path))
+    from handcli.yaml_io import read_text
+
+    return parse_calibration(read_text(path, CalibrationError, "calibration"),
+                             source=str(path))
 
 
 def parse_calibration(text: str, source: str = "<string>") -> HandCalibration:
     """Parse and validate calibration YAML text."""
-    import yaml
+    from handcli.yaml_io import parse_yaml, shown_key
 
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise CalibrationError(f"{source}: YAML syntax error{where}: "
-                               f"{getattr(exc, 'problem', None) or 'invalid YAML'}") from None
-    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
-        raise CalibrationError(f"{source}: cannot parse the YAML "
-                               f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+    data = parse_yaml(text, source, CalibrationError)
 
     def fail(key: str, expected: str, found: Any) -> CalibrationError:
         f = repr(found)
@@ -137,7 +120,7 @@ def parse_calibration(text: str, source: str = "<string>") -> HandCalibration:
     known = {"format", "version", "hand", "motors", "method"}
     for k in data:
         if k not in known:
-            raise fail(str(k), f"only the keys {', '.join(sorted(known))}", k)
+            raise fail(shown_key(k), f"only the keys {', '.join(sorted(known))}", k)
     hand = data.get("hand")
     if not isinstance(hand, str) or not hand:
         raise fail("hand", "a hand name", hand)
@@ -164,7 +147,8 @@ def parse_calibration(text: str, source: str = "<string>") -> HandCalibration:
             raise fail(key, "a mapping with " + ", ".join(sorted(fields)), m)
         for k in m:
             if k not in fields:
-                raise fail(f"{key}.{k}", f"only the keys {', '.join(sorted(fields))}", k)
+                raise fail(f"{key}.{shown_key(k)}", f"only the keys {', '.join(sorted(fields))}",
+                           k)
         for k in ("id", "zero_raw_rad", "direction", "min_rad", "max_rad"):
             if k not in m:
                 raise fail(f"{key}.{k}", "a value (the key is missing)", None)

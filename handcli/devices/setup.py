@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from handcli.errors import InputError
+from handcli.yaml_io import shown_key
 
 SETUP_FILE_NAME = "handcli.yaml"
 KEYS = ("hand", "port", "baud", "camera", "intrinsics", "calibration", "extrinsics",
@@ -141,7 +142,7 @@ def check_tag_size(where: str, key: str, value: Any) -> float:
 def _tag(where: str, key: str, value: Any) -> TagSpec:
     if not isinstance(value, dict):
         raise _fail(where, key, "a mapping {id: N, size: METRES}", value)
-    extra = sorted(set(map(str, value)) - {"id", "size"})
+    extra = sorted(shown_key(k) for k in value if k not in ("id", "size"))
     if extra:
         raise _fail(where, f"{key}.{extra[0]}", "only the keys id and size", extra[0])
     for sub in ("id", "size"):
@@ -172,7 +173,7 @@ def parse_setup(data: Any, source: str, base: Path | None = None) -> Setup:
     if not isinstance(data, dict):
         raise SetupError(f"{source}: expected a mapping of setup keys ({', '.join(KEYS)}), "
                          f"found {type(data).__name__}")
-    unknown = [str(k) for k in data if str(k) not in KEYS]
+    unknown = [shown_key(k) for k in data if k not in KEYS]
     if unknown:
         raise _fail(source, unknown[0], f"one of the keys {', '.join(KEYS)}", unknown[0])
     kw: dict[str, Any] = {}
@@ -233,29 +234,14 @@ def _check_tags_differ(setup: Setup, where: str, key: str = "palm_tag.id") -> No
 
 def load_setup(path: str | Path) -> Setup:
     """Read and validate a setup YAML file (one SetupError line on any problem)."""
-    import yaml
+    from handcli.yaml_io import parse_yaml, read_text
 
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except IsADirectoryError:
-        raise SetupError(f"--setup {path}: expected a setup YAML file, found a directory") \
-            from None
-    except FileNotFoundError:
-        raise SetupError(f"--setup {path}: no such setup file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SetupError(f"{path}: cannot read the setup file ({exc.__class__.__name__})") \
-            from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SetupError(f"{path}: YAML syntax error{where}: "
-                         f"{getattr(exc, 'problem', None) or 'invalid YAML'}") from None
-    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
-        raise SetupError(f"{path}: unreadable YAML ({exc.__class__.__name__}: "
-                         f"{str(exc)[:60]})") from None
+    if path.is_dir():
+        raise SetupError(f"--setup {path}: expected a setup YAML file, found a directory")
+    if not path.exists():
+        raise SetupError(f"--setup {path}: no such setup file")
+    data = parse_yaml(read_text(path, SetupError, "setup"), str(path), SetupError)
     try:
         return parse_setup(data, str(path), base=path.resolve().parent)
     except (OverflowError, ValueError, TypeError) as exc:

@@ -210,31 +210,18 @@ def resolve_hand_path(name_or_path: str | Path) -> Path:
 
 def load_hand(name_or_path: str | Path) -> HandModel:
     """Load and validate a hand description by shipped name or path."""
+    from handcli.yaml_io import read_text
+
     path = resolve_hand_path(name_or_path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise HandDescriptionError(f"{path}: cannot read the file ({exc.__class__.__name__})") \
-            from None
-    return parse_hand(text, source=str(path))
+    return parse_hand(read_text(path, HandDescriptionError, "hand description"),
+                      source=str(path))
 
 
 def parse_hand(text: str, source: str = "<string>") -> HandModel:
     """Parse and validate hand-description YAML text (see ``hands/model_o.yaml``)."""
-    import yaml
+    from handcli.yaml_io import parse_yaml
 
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise HandDescriptionError(f"{source}: YAML syntax error{where}: {problem}") from None
-    except (ValueError, RecursionError) as exc:  # a >4300-digit integer, nesting too deep
-        raise HandDescriptionError(f"{source}: cannot parse the YAML "
-                                   f"({type(exc).__name__}: {str(exc).splitlines()[0]})") \
-            from None
-    return _Validator(source).hand(data)
+    return _Validator(source).hand(parse_yaml(text, source, HandDescriptionError))
 
 
 class _Validator:
@@ -254,8 +241,10 @@ class _Validator:
             raise self.fail(key or "top level", "a mapping", v)
         for k in v:
             if k not in allowed:
+                from handcli.yaml_io import shown_key
+
                 raise HandDescriptionError(
-                    f"{self.source}: {key + '.' if key else ''}{k}: unknown key "
+                    f"{self.source}: {key + '.' if key else ''}{shown_key(k)}: unknown key "
                     f"(expected one of: {', '.join(sorted(allowed))})")
         for k in sorted(required):
             if k not in v:
