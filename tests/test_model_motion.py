@@ -67,8 +67,9 @@ def test_constraints_hold(hand):
     assert np.all(tendon_residual(hand, c[ok], c_new[ok], du[ok]) < 1e-12)
 
 
-def test_compiled_equals_numpy_reference():
-    hand = load_hand("model_o")
+def test_compiled_equals_numpy_reference(hand):
+    """The numba kernels (three fingers: square Newton; two: KKT) and the numpy
+    implementation of the same iteration agree on values and failure flags."""
     c, du = _cases(hand, 10, n=500)
     a, fa = gamma(hand, c, du, compiled=True)
     b, fb = gamma(hand, c, du, compiled=False)
@@ -113,12 +114,13 @@ def test_t42_energy_is_stationary_minimum_on_the_constraint():
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_never_nan_and_flags_bad_input(compiled):
-    hand = load_hand("model_o")
+@pytest.mark.parametrize("name", ["model_o", "t42"])
+def test_never_nan_and_flags_bad_input(compiled, name):
+    hand = load_hand(name)
     c, du = _cases(hand, 12, n=50)
     c[3, 0] = np.nan
     c[4, 1] = np.inf
-    du[5, 2] = np.nan
+    du[5, -1] = np.nan
     du[6] = 5.0  # an absurd move: the grasp cannot follow it
     c_new, failed = gamma(hand, c, du, compiled=compiled)
     assert np.all(np.isfinite(c_new))

@@ -216,3 +216,169 @@ PARALLEL_MIN = 2000
 def gamma3(*args):
     """:func:`_gamma3`, parallel for batches of at least PARALLEL_MIN particles."""
     return (gamma3_parallel if len(args[0]) >= PARALLEL_MIN else gamma3_serial)(*args)
+
+
+@njit(cache=True, inline="always")
+def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
+             up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
+             ) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """Contact centre of finger f, its first and its second derivative along the tendon
+    constraint (dth_d = -rho dth_p): 9 floats."""
+    ud = st[f, 0] * cf - st[f, 1] * sf
+    nd = st[f, 0] * sf + st[f, 1] * cf
+    qu = L * cx + ud
+    qn = L * sx + nd
+    a = 1.0 - rho                       # dphi / dx
+    dqu = -L * sx - a * nd
+    dqn = L * cx + a * ud
+    d2u = -L * cx - a * a * ud
+    d2n = -L * sx - a * a * nd
+    return (base[f, 0] + qu * up[f, 0] + qn * inward[f, 0],
+            base[f, 1] + qu * up[f, 1] + qn * inward[f, 1],
+            base[f, 2] + qu * up[f, 2] + qn * inward[f, 2],
+            dqu * up[f, 0] + dqn * inward[f, 0],
+            dqu * up[f, 1] + dqn * inward[f, 1],
+            dqu * up[f, 2] + dqn * inward[f, 2],
+            d2u * up[f, 0] + d2n * inward[f, 0],
+            d2u * up[f, 1] + d2n * inward[f, 1],
+            d2u * up[f, 2] + d2n * inward[f, 2])
+
+
+def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
+            inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
+            r_d: float, k_p: float, k_d: float, max_iter: int, tol_h: float, tol_x: float,
+            min_pivot: float, limits: np.ndarray, limit_slack: float, max_joint_step: float,
+            max_newton_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gamma for two fingers (the T42): Newton on the KKT system of
+    min E(x) s.t. h(x) = 0, one particle per loop iteration.
+
+    The same iteration as the numpy path of :func:`handcli.model.motion._gamma_once`
+    (exact Lagrangian Hessian, Cramer's rule on the 3x3 KKT matrix, trust region),
+    with cos and sin advanced by :func:`_step_cs`. Arguments and returns as
+    :func:`_gamma3`, for (M, 4) configurations and (M, 2) moves.
+    """
+    M = c_prev.shape[0]
+    rho = r_p / r_d
+    kdiag = k_p + rho * rho * k_d
+    out = np.empty((M, 4))
+    failed = np.ones(M, dtype=np.bool_)
+    curv = np.zeros(M)
+    st = contact_st
+    for m in prange(M):
+        finite = True
+        for j in range(4):
+            if not math.isfinite(c_prev[m, j]):
+                finite = False
+        for j in range(2):
+            if not math.isfinite(du[m, j]):
+                finite = False
+        if not finite:
+            for j in range(4):
+                v = c_prev[m, j]
+                out[m, j] = v if math.isfinite(v) else 0.0
+            curv[m] = np.inf
+            continue
+        x0, x1 = c_prev[m, 0], c_prev[m, 2]
+        f0, f1 = x0 + c_prev[m, 1], x1 + c_prev[m, 3]
+        cx0, sx0, cx1, sx1 = math.cos(x0), math.sin(x0), math.cos(x1), math.sin(x1)
+        cf0, sf0, cf1, sf1 = math.cos(f0), math.sin(f0), math.cos(f1), math.sin(f1)
+        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
+        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+        D = math.sqrt((p0[0] - p1[0]) ** 2 + (p0[1] - p1[1]) ** 2 + (p0[2] - p1[2]) ** 2)
+        if D < 1e-9:
+            D = 1e-9
+        # eq. 18 at fixed th_p; th_d = base_d - rho x
+        bd0 = c_prev[m, 1] + (r_m * du[m, 0] + r_p * x0) / r_d
+        bd1 = c_prev[m, 3] + (r_m * du[m, 1] + r_p * x1) / r_d
+        d = r_m * du[m, 0] / r_d
+        f0 += d
+        cf0, sf0 = _step_cs(cf0, sf0, d)
+        d = r_m * du[m, 1] / r_d
+        f1 += d
+        cf1, sf1 = _step_cs(cf1, sf1, d)
+        lam = 0.0
+        converged = False
+        first = True
+        lx0, lx1 = x0, x1
+        for _ in range(max_iter):
+            p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
+            p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+            e0, e1, e2 = p0[0] - p1[0], p0[1] - p1[1], p0[2] - p1[2]
+            h = (e0 * e0 + e1 * e1 + e2 * e2 - D * D) / (2.0 * D)
+            j0 = (e0 * p0[3] + e1 * p0[4] + e2 * p0[5]) / D
+            j1 = -(e0 * p1[3] + e1 * p1[4] + e2 * p1[5]) / D
+            g0 = k_p * x0 - rho * k_d * (bd0 - rho * x0)
+            g1 = k_p * x1 - rho * k_d * (bd1 - rho * x1)
+            if first:
+                jj = j0 * j0 + j1 * j1
+                lam = -(j0 * g0 + j1 * g1) / (jj if jj > 1e-300 else 1e-300)
+            hff = (p0[3] * p0[3] + p0[4] * p0[4] + p0[5] * p0[5]
+                   + e0 * p0[6] + e1 * p0[7] + e2 * p0[8]) / D
+            hgg = (p1[3] * p1[3] + p1[4] * p1[4] + p1[5] * p1[5]
+                   - e0 * p1[6] - e1 * p1[7] - e2 * p1[8]) / D
+            hfg = -(p0[3] * p1[3] + p0[4] * p1[4] + p0[5] * p1[5]) / D
+            a00 = kdiag + lam * hff
+            a11 = kdiag + lam * hgg
+            a01 = lam * hfg
+            r0 = -(g0 + lam * j0)
+            r1 = -(g1 + lam * j1)
+            r2 = -h
+            # KKT [[a00, a01, j0], [a01, a11, j1], [j0, j1, 0]] [dx0, dx1, dl] = r
+            det = a00 * (-j1 * j1) - a01 * (-j1 * j0) + j0 * (a01 * j1 - a11 * j0)
+            scale = kdiag * kdiag * (j0 * j0 + j1 * j1)
+            if not abs(det) > min_pivot * scale:
+                break
+            inv = 1.0 / det
+            dx0 = (r0 * (-j1 * j1) - a01 * (-j1 * r2) + j0 * (r1 * j1 - a11 * r2)) * inv
+            dx1 = (a00 * (-j1 * r2 + 0.0) - r0 * (-j1 * j0) + j0 * (a01 * r2 - r1 * j0)) * inv
+            dl = (a00 * (a11 * r2 - r1 * j1) - a01 * (a01 * r2 - r1 * j0)
+                  + r0 * (a01 * j1 - a11 * j0)) * inv
+            if not (math.isfinite(dx0) and math.isfinite(dx1) and math.isfinite(dl)):
+                break
+            if first:
+                lx0, lx1 = x0 + dx0, x1 + dx1
+                first = False
+            big = max(abs(dx0), abs(dx1))
+            if big > max_newton_step:
+                dx0 *= max_newton_step / big
+                dx1 *= max_newton_step / big
+            lam += dl
+            x0 += dx0
+            x1 += dx1
+            cx0, sx0 = _step_cs(cx0, sx0, dx0)
+            cx1, sx1 = _step_cs(cx1, sx1, dx1)
+            f0 += (1.0 - rho) * dx0
+            f1 += (1.0 - rho) * dx1
+            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * dx0)
+            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * dx1)
+            if abs(h) < tol_h and max(abs(dx0), abs(dx1)) < tol_x:
+                converged = True
+                break
+        # final rigidity check on the returned configuration
+        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
+        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+        dfin = math.sqrt((p0[0] - p1[0]) ** 2 + (p0[1] - p1[1]) ** 2 + (p0[2] - p1[2]) ** 2)
+        out[m, 0], out[m, 1] = x0, f0 - x0
+        out[m, 2], out[m, 3] = x1, f1 - x1
+        curv[m] = max(abs(x0 - lx0), abs(x1 - lx1))
+        good = converged and abs(dfin - D) <= 1e-9
+        for j in range(4):
+            lo = limits[j % 2, 0] - limit_slack
+            hi = limits[j % 2, 1] + limit_slack
+            v = out[m, j]
+            if not (lo <= v <= hi) or abs(v - c_prev[m, j]) > max_joint_step:
+                good = False
+        if not good:
+            for j in range(4):
+                out[m, j] = c_prev[m, j]
+        failed[m] = not good
+    return out, failed, curv
+
+
+gamma2_parallel = njit(cache=True, parallel=True)(_gamma2)
+gamma2_serial = njit(cache=True)(_gamma2)
+
+
+def gamma2(*args):
+    """:func:`_gamma2`, parallel for batches of at least PARALLEL_MIN particles."""
+    return (gamma2_parallel if len(args[0]) >= PARALLEL_MIN else gamma2_serial)(*args)

@@ -274,8 +274,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         c_prev: (M, 2F) configurations before the move, rad.
         du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
         options: solver settings.
-        compiled: use the numba kernel for three-finger hands (False: the numpy
-            reference implementation of the same iteration).
+        compiled: use the numba kernels (False: the numpy reference implementation of
+            the same iteration).
     Returns:
         c_new: (M, 2F) configurations after the move, rad; always finite (a failed
             particle gets its previous configuration back).
@@ -322,19 +322,26 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
             options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
             options.limit_slack, options.max_joint_step, options.max_newton_step)
+    if F == 2 and compiled and _kernels is not None:
+        return _kernels.gamma2(
+            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
+            hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
+            hand.k_p, hand.k_d, options.max_iter, options.tol_h, options.tol_x,
+            options.min_pivot, hand.limits, options.limit_slack, options.max_joint_step,
+            options.max_newton_step)
     bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
+    c_safe = np.where(bad[:, None], 0.3, c_prev)      # flagged below; keeps NaN out
+    du_safe = np.where(bad[:, None], 0.0, du)
     if F == 3:
-        c_safe = np.where(bad[:, None], 0.3, c_prev)
-        du_safe = np.where(bad[:, None], 0.0, du)
         x, phi, ok, curv = _gamma_three_fingers(hand, c_safe, du_safe, options)
         c_new = np.empty_like(c_prev)
         c_new[:, 0::2] = x
         c_new[:, 1::2] = phi - x
         return (*_flag_failures(hand, c_prev, c_new, ok & ~bad, options), curv)
-    xp = c_prev[:, 0::2]
-    dp_prev = c_prev[:, 1::2]
+    xp = c_safe[:, 0::2]
+    dp_prev = c_safe[:, 1::2]
     # eq. 18 solved for the distal angle: th_d = base_d - rho * x
-    base_d = dp_prev + (hand.r_m * du + hand.r_p * xp) / hand.r_d
+    base_d = dp_prev + (hand.r_m * du_safe + hand.r_p * xp) / hand.r_d
     fi, gi = _pairs(F)
     (cen0,) = _centres_and_derivs(hand, xp, dp_prev, rho, 0)
     D = np.linalg.norm(cen0[:, fi] - cen0[:, gi], axis=-1)           # (M, P) eq. 6 distances
