@@ -101,7 +101,7 @@ def bench_hand(name: str, n: int, repeats: int, n_ref: int, amplitude: float, se
         "no_continuation_median_ms": float(np.median(t_single)),
         "no_continuation_failed_fraction": float(np.mean(failed_single)),
         "repeats": repeats,
-        "path": "numba" if hand.n_fingers == 3 else "numpy",
+        "path": "numba",
         "failed_fraction": float(np.mean(failed)),
         "reference_particles": len(sub),
         "reference_ms_per_particle_median": float(np.median(ref_times)),

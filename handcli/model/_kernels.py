@@ -17,6 +17,7 @@ evaluation. Tests compare the two and both against scipy SLSQP.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -204,9 +205,21 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     return out, failed, curv
 
 
-gamma3_parallel = njit(cache=True, parallel=True)(_gamma3)
+def _named_copy(fn, suffix: str):
+    """The same Python function under another name. numba's on-disk cache is keyed by
+    the function's qualified name and not by the ``parallel`` flag, so two dispatchers
+    of one function share cache entries and whichever compiled first serves both:
+    each variant needs a name of its own."""
+    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
+                           fn.__defaults__, fn.__closure__)
+    g.__qualname__ = fn.__qualname__ + suffix
+    g.__doc__ = fn.__doc__
+    return g
+
+
+gamma3_parallel = njit(cache=True, parallel=True)(_named_copy(_gamma3, "_parallel"))
 """The kernel with particles spread over all cores (``prange``)."""
-gamma3_serial = njit(cache=True)(_gamma3)
+gamma3_serial = njit(cache=True)(_named_copy(_gamma3, "_serial"))
 """The same kernel on one thread: for small batches (the tracker's 100 particles, the
 controller's Jacobian, the refinement), where starting the thread pool costs more than
 the work (measured 0.2-20 ms per call on a loaded machine against 0.06 ms)."""
@@ -375,8 +388,8 @@ def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     return out, failed, curv
 
 
-gamma2_parallel = njit(cache=True, parallel=True)(_gamma2)
-gamma2_serial = njit(cache=True)(_gamma2)
+gamma2_parallel = njit(cache=True, parallel=True)(_named_copy(_gamma2, "_parallel"))
+gamma2_serial = njit(cache=True)(_named_copy(_gamma2, "_serial"))
 
 
 def gamma2(*args):
