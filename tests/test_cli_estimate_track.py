@@ -177,8 +177,8 @@ def test_estimate_online_sim(workdir):
     (["--resampling", "bogus"], "--resampling"),
     (["--max-steps", "0"], "--max-steps"),
     (["--hand", "no_such_hand"], "no_such_hand"),
-    (["--sigma-pos", "0"], "sigma_p"),
-    (["--sigma-rot", "-1"], "sigma_r"),
+    (["--sigma-pos", "0"], "--sigma-pos"),
+    (["--sigma-rot", "-1"], "--sigma-rot"),
 ])
 def test_estimate_bad_options_exit_2(args, word):
     line = one_error_line(run("estimate", MODEL_O_LOG, *args))

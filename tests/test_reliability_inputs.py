@@ -288,9 +288,6 @@ def _cases() -> list[Case]:
                       group="output path"))
     # option values out of range ----------------------------------------------------------
     tw = ("twiddle", "--sim", "-o", out)
-    noise = {"--frame-rate": "frame_rate", "--settle": "settle", "--dwell": "dwell",
-             "--tag-noise-pos": "tag_pos_sigma", "--tag-noise-rot": "tag_rot_sigma",
-             "--motor-noise": "motor_sigma", "--dropout": "dropout", "--object": "object"}
     for opt, val in [("--steps", "0"), ("--steps", "-3"), ("--amplitude", "-0.1"),
                      ("--amplitude", "0"), ("--amplitude", "7"), ("--amplitude", "nan"),
                      ("--window", "-1"), ("--window", "0"), ("--seed", "-1"),
@@ -298,15 +295,15 @@ def _cases() -> list[Case]:
                      ("--dwell", "-1"), ("--tag-noise-pos", "-0.001"),
                      ("--tag-noise-rot", "-1"), ("--motor-noise", "-1"), ("--dropout", "1.5"),
                      ("--dropout", "-0.2"), ("--object", "banana"), ("--object", "LC")]:
-        # the simulator's noise options are named by the noise-model field they set
-        c.append(Case(f"twiddle{opt}={val}", (*tw, opt, val), noise.get(opt, opt),
-                      group="option range"))
+        # every error names the option (an object preset: the word "object")
+        c.append(Case(f"twiddle{opt}={val}", (*tw, opt, val),
+                      "object" if opt == "--object" else opt, group="option range"))
     es = ("estimate", "{good.mcap}")
     for opt, val in [("--particles", "0"), ("--particles", "-5"), ("--particles", "1"),
                      ("--prior", "flat"), ("--frames", "some"), ("--resampling", "magic"),
                      ("--sigma-pos", "0"), ("--sigma-pos", "-1"), ("--sigma-rot", "-0.01"),
                      ("--sigma-rot", "inf"), ("--max-steps", "0"), ("--max-steps", "-1")]:
-        needle = {"--sigma-pos": "sigma_p", "--sigma-rot": "sigma_r"}.get(opt, opt)
+        needle = opt
         c.append(Case(f"estimate{opt}={val}", (*es, opt, val), needle,
                       group="option range"))
     ess = ("estimate", "--sim", "--particles", "20")

@@ -72,8 +72,14 @@ def _print_result(result, json_out: bool) -> None:
 
 def _settings(particles: int | None, hand_name: str, prior: str, resampling: str,
               sigma_p: float, sigma_r: float):
+    import math
+
+    from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
 
+    for value, option in ((sigma_p, "--sigma-pos"), (sigma_r, "--sigma-rot")):
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"{option}: expected a positive noise sigma, found {value}")
     n = particles if particles is not None else (10_000 if hand_name != "t42" else 1_000)
     s = FilterSettings(n_particles=n, prior=prior, resampling=resampling, sigma_p=sigma_p,
                        sigma_r=sigma_r)

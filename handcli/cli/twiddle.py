@@ -107,6 +107,12 @@ def twiddle(
              no_palm_tag, calibration, overwrite, json_out)
 
 
+_NOISE_OPTIONS = {"tag_pos_sigma": "--tag-noise-pos", "tag_rot_sigma": "--tag-noise-rot",
+                  "motor_sigma": "--motor-noise", "dropout": "--dropout",
+                  "frame_rate": "--frame-rate", "settle_s": "--settle", "dwell_s": "--dwell",
+                  "motion_s": "--settle"}
+
+
 def _run_sim(output: Path, hand_name: str, object_name: str | None, steps: int,
              amplitude: float, window: float | None, seed: int, frame_rate: float,
              settle: float, dwell: float, tag_noise_pos: float, tag_noise_rot: float,
@@ -122,9 +128,15 @@ def _run_sim(output: Path, hand_name: str, object_name: str | None, steps: int,
     from handcli.sim.world import Mismatch, NoiseModel, SimWorld
 
     hand = load_hand(hand_name)
-    noise = NoiseModel(tag_pos_sigma=tag_noise_pos, tag_rot_sigma=tag_noise_rot,
-                       motor_sigma=motor_noise, dropout=dropout, frame_rate=frame_rate,
-                       settle_s=settle, dwell_s=dwell, motion_s=min(0.2, settle))
+    try:
+        noise = NoiseModel(tag_pos_sigma=tag_noise_pos, tag_rot_sigma=tag_noise_rot,
+                           motor_sigma=motor_noise, dropout=dropout, frame_rate=frame_rate,
+                           settle_s=settle, dwell_s=dwell, motion_s=min(0.2, settle))
+    except InputError as exc:  # name the option, not the NoiseModel field
+        msg = str(exc)
+        for field, option in _NOISE_OPTIONS.items():
+            msg = msg.replace(f"noise {field}:", f"{option}:")
+        raise InputError(msg) from None
     mismatch = Mismatch.none() if no_mismatch else Mismatch()
     win = 2.0 * amplitude if window is None else window
     cal_text, u_range = None, None
