@@ -54,6 +54,7 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
+from _timing import time_ms  # benchmarks/_timing.py (the script's folder)
 
 from handcli.estimation import filter as filter_mod
 from handcli.estimation import resampling
@@ -131,18 +132,6 @@ def copy_filter(pf: ParticleFilter, seed: int) -> ParticleFilter:
 
 
 # --------------------------------------------------------------------------- timing
-
-
-def time_ms(fn, repeats: int) -> tuple[np.ndarray, np.ndarray]:
-    """Wall and process-CPU times (repeats,) of fn() in ms, after one warm-up call."""
-    fn()
-    wall, cpu = np.empty(repeats), np.empty(repeats)
-    for i in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        wall[i] = (time.perf_counter() - t0) * 1e3
-        cpu[i] = (time.process_time() - c0) * 1e3
-    return wall, cpu
 
 
 @contextmanager

@@ -31,27 +31,12 @@ import sys
 import time
 
 import numpy as np
+from _timing import time_ms  # benchmarks/_timing.py (the script's folder)
 
 from handcli.model.grasps import sample_grasps
 from handcli.model.hand import HandModel, load_hand
 from handcli.model.motion import DEFAULT_OPTIONS, gamma
 from handcli.model.reference import gamma_reference
-
-
-def _time(fn, repeats: int) -> tuple[np.ndarray, np.ndarray]:
-    """Wall and process-CPU times (repeats,) of fn() in ms, after one warm-up call.
-
-    CPU time sums every thread of the process (numba runs one per core); on a shared
-    machine it is less sensitive than wall time to other processes' load.
-    """
-    fn()
-    wall, cpu = np.empty(repeats), np.empty(repeats)
-    for i in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        wall[i] = (time.perf_counter() - t0) * 1e3
-        cpu[i] = (time.process_time() - c0) * 1e3
-    return wall, cpu
 
 
 def problem(hand: HandModel, n: int, amplitude: float, seed: int
@@ -67,11 +52,11 @@ def bench_hand(name: str, n: int, repeats: int, n_ref: int, amplitude: float, se
                numpy_path: bool) -> dict:
     hand = load_hand(name)
     c, du = problem(hand, n, amplitude, seed)
-    t_batched, cpu_batched = _time(lambda: gamma(hand, c, du), repeats)
+    t_batched, cpu_batched = time_ms(lambda: gamma(hand, c, du), repeats)
     c_new, failed = gamma(hand, c, du)
     # the same step without the continuation re-solve of hard particles (where time goes)
     single = dataclasses.replace(DEFAULT_OPTIONS, substeps=1)
-    t_single, _ = _time(lambda: gamma(hand, c, du, single), repeats)
+    t_single, _ = time_ms(lambda: gamma(hand, c, du, single), repeats)
     _, failed_single = gamma(hand, c, du, single)
 
     rng = np.random.default_rng(seed + 1)
@@ -120,7 +105,7 @@ def bench_hand(name: str, n: int, repeats: int, n_ref: int, amplitude: float, se
         out["numba_threading_layer"] = numba.threading_layer()
         out["target_ms"] = 5.0 * n / 10_000
         if numpy_path:
-            t_np, _ = _time(lambda: gamma(hand, c, du, compiled=False), max(3, repeats // 3))
+            t_np, _ = time_ms(lambda: gamma(hand, c, du, compiled=False), max(3, repeats // 3))
             c_np, failed_np = gamma(hand, c, du, compiled=False)
             both = ~failed & ~failed_np
             out["numpy_median_ms"] = float(np.median(t_np))

@@ -158,6 +158,18 @@ def predict_ll(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
 # numpy semantics documented, in handcli.estimation.resampling).
 
 
+@njit(cache=True, inline="always")
+def _ess_from_max(lw: np.ndarray, ll: np.ndarray, b: float, m: float) -> float:
+    """(sum e)^2 / sum e^2 with e = exp(lw + b ll - m): the ESS once the max m is known."""
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(lw.shape[0]):
+        e = math.exp(lw[i] + b * ll[i] - m)
+        s1 += e
+        s2 += e * e
+    return s1 * s1 / s2
+
+
 @njit(cache=True)
 def _ess_compact(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
     """ESS of normalise(lw + b ll) for finite lw, ll (no -inf, NaN or inf)."""
@@ -169,13 +181,7 @@ def _ess_compact(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
         x = lw[i] + b * ll[i]
         if x > m:
             m = x
-    s1 = 0.0
-    s2 = 0.0
-    for i in range(n):
-        e = math.exp(lw[i] + b * ll[i] - m)
-        s1 += e
-        s2 += e * e
-    return s1 * s1 / s2
+    return _ess_from_max(lw, ll, b, m)
 
 
 @njit(cache=True)
@@ -192,13 +198,7 @@ def _ess_full(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
             m = x
     if m == -np.inf:
         return 0.0
-    s1 = 0.0
-    s2 = 0.0
-    for i in range(n):
-        e = math.exp(lw[i] + b * ll[i] - m)
-        s1 += e
-        s2 += e * e
-    return s1 * s1 / s2
+    return _ess_from_max(lw, ll, b, m)
 
 
 @njit(cache=True)

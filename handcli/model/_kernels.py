@@ -80,6 +80,41 @@ def _dist(pf: tuple, pg: tuple) -> float:
     return math.sqrt((pf[0] - pg[0]) ** 2 + (pf[1] - pg[1]) ** 2 + (pf[2] - pg[2]) ** 2)
 
 
+@njit(cache=True, inline="always")
+def _bad_input(c_prev: np.ndarray, du: np.ndarray, m: int, out: np.ndarray) -> bool:
+    """True when row m of c_prev or du is not finite; then out[m] = c_prev[m] with
+    non-finite entries replaced by 0 (the caller flags the row failed)."""
+    finite = True
+    for j in range(c_prev.shape[1]):
+        if not math.isfinite(c_prev[m, j]):
+            finite = False
+    for j in range(du.shape[1]):
+        if not math.isfinite(du[m, j]):
+            finite = False
+    if not finite:
+        for j in range(c_prev.shape[1]):
+            v = c_prev[m, j]
+            out[m, j] = v if math.isfinite(v) else 0.0
+    return not finite
+
+
+@njit(cache=True, inline="always")
+def _accept(c_prev: np.ndarray, m: int, out: np.ndarray, good: bool, limits: np.ndarray,
+            limit_slack: float, max_joint_step: float) -> bool:
+    """Keep out[m] if the solve was good and it stays inside the joint limits and within
+    max_joint_step of c_prev[m]; otherwise put c_prev[m] back. Returns failed."""
+    for j in range(c_prev.shape[1]):
+        lo = limits[j % 2, 0] - limit_slack
+        hi = limits[j % 2, 1] + limit_slack
+        v = out[m, j]
+        if not (lo <= v <= hi) or abs(v - c_prev[m, j]) > max_joint_step:
+            good = False
+    if not good:
+        for j in range(c_prev.shape[1]):
+            out[m, j] = c_prev[m, j]
+    return not good
+
+
 def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
            inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
            r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
@@ -109,17 +144,7 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     curv = np.zeros(M)
     st = contact_st
     for m in prange(M):
-        finite = True
-        for j in range(6):
-            if not math.isfinite(c_prev[m, j]):
-                finite = False
-        for j in range(3):
-            if not math.isfinite(du[m, j]):
-                finite = False
-        if not finite:
-            for j in range(6):
-                v = c_prev[m, j]
-                out[m, j] = v if math.isfinite(v) else 0.0
+        if _bad_input(c_prev, du, m, out):
             curv[m] = np.inf
             continue
         x0, x1, x2 = c_prev[m, 0], c_prev[m, 2], c_prev[m, 4]
@@ -191,17 +216,7 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         out[m, 2], out[m, 3] = x1, f1 - x1
         out[m, 4], out[m, 5] = x2, f2 - x2
         curv[m] = max(abs(x0 - lx0), abs(x1 - lx1), abs(x2 - lx2))
-        good = converged
-        for j in range(6):
-            lo = limits[j % 2, 0] - limit_slack
-            hi = limits[j % 2, 1] + limit_slack
-            v = out[m, j]
-            if not (lo <= v <= hi) or abs(v - c_prev[m, j]) > max_joint_step:
-                good = False
-        if not good:
-            for j in range(6):
-                out[m, j] = c_prev[m, j]
-        failed[m] = not good
+        failed[m] = _accept(c_prev, m, out, converged, limits, limit_slack, max_joint_step)
     return out, failed, curv
 
 
@@ -278,17 +293,7 @@ def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     curv = np.zeros(M)
     st = contact_st
     for m in prange(M):
-        finite = True
-        for j in range(4):
-            if not math.isfinite(c_prev[m, j]):
-                finite = False
-        for j in range(2):
-            if not math.isfinite(du[m, j]):
-                finite = False
-        if not finite:
-            for j in range(4):
-                v = c_prev[m, j]
-                out[m, j] = v if math.isfinite(v) else 0.0
+        if _bad_input(c_prev, du, m, out):
             curv[m] = np.inf
             continue
         x0, x1 = c_prev[m, 0], c_prev[m, 2]
@@ -375,16 +380,7 @@ def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         out[m, 2], out[m, 3] = x1, f1 - x1
         curv[m] = max(abs(x0 - lx0), abs(x1 - lx1))
         good = converged and abs(dfin - D) <= 1e-9
-        for j in range(4):
-            lo = limits[j % 2, 0] - limit_slack
-            hi = limits[j % 2, 1] + limit_slack
-            v = out[m, j]
-            if not (lo <= v <= hi) or abs(v - c_prev[m, j]) > max_joint_step:
-                good = False
-        if not good:
-            for j in range(4):
-                out[m, j] = c_prev[m, j]
-        failed[m] = not good
+        failed[m] = _accept(c_prev, m, out, good, limits, limit_slack, max_joint_step)
     return out, failed, curv
 
 
