@@ -33,7 +33,12 @@ def test_virtual_twiddle_log_then_estimate_converges(tmp_path: Path, cam320: Pat
 
     At 320 x 240 the hand description's 30 mm palm tag registers the camera only to
     about 6 mm / 0.02 rad, which the estimator's gate rejects; a 60 mm palm tag (the
-    virtual camera renders the configured size) registers it well enough.
+    virtual camera renders the configured size) registers it well enough. At that
+    resolution the 20 mm POM tag's pose is off by up to about 1 mm from one still pose
+    to the next (pixel quantisation: a bias per pose that averaging the step's frames
+    does not remove), twice the default per-frame sigma, so the estimate is told
+    --sigma-pos 1 mm / --sigma-rot 0.02 rad; with the defaults the truth itself scores
+    chi2 up to 49 on 6 dof, and the result depended on the frames' timing (0.03-0.14 rad).
     """
     log = tmp_path / "run.mcap"
     r = runner.invoke(app, ["twiddle", "--port", "virtual", "--camera", "virtual",
@@ -51,7 +56,8 @@ def test_virtual_twiddle_log_then_estimate_converges(tmp_path: Path, cam320: Pat
     # every step has frames after it settled, and they carry ground truth
     assert all(s.frames_in_camera is not None and len(s.frames_in_camera) >= 2
                for s in h.steps())
-    r = runner.invoke(app, ["estimate", str(log), "--particles", "4000", "--json", "-q"])
+    r = runner.invoke(app, ["estimate", str(log), "--particles", "4000", "--sigma-pos",
+                            "0.001", "--sigma-rot", "0.02", "--json", "-q"])
     assert r.exit_code in (0, 3), r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["max_abs_error_rad"] is not None and res["max_abs_error_rad"] < 0.06
