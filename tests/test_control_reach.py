@@ -211,3 +211,70 @@ def test_reach_never_commands_outside_the_window(k, lo_w, hi_w, goal, controller
     assert np.all(U >= lo - 1e-12) and np.all(U <= hi + 1e-12)
     assert len(U) - 1 == r.iterations
     assert np.all(np.abs(np.diff(U, axis=0)) <= max_step + 1e-12)
+
+
+# --------------------------------------------------------------------------- model step
+
+
+def _model_error(c, pom, du, goal):
+    from handcli.model.motion import gamma
+    from handcli.model.pom import lambda_pom
+
+    c_new, failed = gamma(HAND, c[None], du[None])
+    if failed[0]:
+        return np.inf
+    return float(np.linalg.norm(lambda_pom(HAND, c[None], c_new, pom)[0][:3, 3] - goal))
+
+
+def _random_goals(n: int, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        k = int(rng.integers(len(GRASPS)))
+        c, pom, _, u0, window = _setup(k)
+        yield c, pom, u0, window, pom[:3, 3] + rng.uniform(-0.012, 0.012, 3)
+
+
+@pytest.mark.parametrize("controller", ["dls", "transpose"])
+def test_model_step_never_commands_what_the_model_calls_worse(controller):
+    """The line search: the commanded move's predicted error (Gamma + Lambda, the
+    oracle computed here independently) is below the current one, or the move is zero;
+    it stays inside max_step and the window. Among the goals are some where the plain
+    damped least-squares step itself makes the predicted error worse, so the search is
+    exercised (the transpose step, with its error-minimising gain, is more timid)."""
+    from handcli.control.controller import _weighted, model_step
+    from handcli.control.jacobian import pom_jacobian
+
+    plain_worse = 0
+    for c, pom, u0, (lo, hi), goal in _random_goals(40):
+        e0 = float(np.linalg.norm(goal - pom[:3, 3]))
+        J = _weighted(pom_jacobian(HAND, c, pom), "translation", 0.02)
+        plain = (dls_step if controller == "dls" else transpose_step)(J, goal - pom[:3, 3])
+        plain, _ = clip_to_window(plain, u0, lo, hi)
+        plain_worse += _model_error(c, pom, plain, goal) >= e0
+        du, c_pred, why = model_step(HAND, c, pom, goal, u0, (lo, hi), controller, inner=1)
+        assert c_pred is not None, why
+        assert np.max(np.abs(du)) <= 0.5 + 1e-12
+        assert np.all(u0 + du >= lo - 1e-12) and np.all(u0 + du <= hi + 1e-12)
+        if np.any(du != 0):
+            assert _model_error(c, pom, du, goal) < e0
+    assert plain_worse >= 1 or controller == "transpose"
+
+
+def test_inner_steps_on_the_model_need_fewer_moves_on_the_true_model():
+    """Perfect knowledge: with 5 quasi-Newton steps on the model per move, the "I"'s
+    6 mm waypoints are reached to 0.05 mm in at most 2 moves each, and in fewer moves
+    than one step per move."""
+    totals = {}
+    for inner in (1, 5):
+        moves = 0
+        for k in range(len(GRASPS)):
+            c, pom, plant, u0, window = _setup(k)
+            wps = lay_in_plane(letter_waypoints("I").points, pom)
+            res = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0,
+                         window, controller="dls", max_iter=10, tol=5e-5, inner=inner)
+            assert all(r.reached and r.error_m < 5e-5 for r in res)
+            if inner == 5:
+                assert all(r.iterations <= 2 for r in res), [r.iterations for r in res]
+            moves += sum(r.iterations for r in res)
+        totals[inner] = moves
+    assert totals[5] < totals[1], totals

@@ -127,7 +127,7 @@ def _kill_trials(tmp: Path, n: int, ref_size: int, rng: np.random.Generator
             if pid == 0:
                 _child_run([*TWIDDLE, "-o", str(path)])
             running[pid] = {"trial": k, "path": path, "target": int(rng.integers(ref_size)),
-                            "delay": float(rng.uniform(0.0, 0.04)), "seen": None}
+                            "delay": float(rng.uniform(0.0, 0.01)), "seen": None}
         time.sleep(0.001)
         for pid, r in list(running.items()):
             done, status = os.waitpid(pid, os.WNOHANG)
@@ -187,6 +187,11 @@ def _check_killed_log(r: dict, ref) -> str:
         return "nothing recorded"
     if not r["killed"]:
         assert not log.recovered
+        return "finished before the kill"
+    if not log.recovered and data.endswith(MAGIC) and ref is not None:
+        # the log was closed (footer and magic written) and the process was killed in
+        # its teardown: the file must then be the whole run
+        assert len(log.motor_command) == len(ref.motor_command)
         return "finished before the kill"
     assert log.recovered, f"{path}: killed at byte {len(data)} but not reported as recovered"
     assert log.recovery_note.startswith("recovered ") and "\n" not in log.recovery_note
@@ -253,7 +258,9 @@ def _sigint_argv(cmd: str, path: Path) -> list[str]:
         # wide sigmas: it never converges, so it is still running when interrupted
         return ["estimate", "--sim", "--particles", "2000", "--max-steps", "500",
                 "--sigma-pos", "0.05", "--sigma-rot", "1.0", "-q", "--log", str(path)]
-    return ["write", "Hello", "--sim", "-q", "-o", str(path)]
+    # long enough to be still writing when interrupted on a loaded machine
+    return ["write", "Hello world, hello again, and hello once more", "--sim", "-q", "-o",
+            str(path)]
 
 
 def test_sigint_exits_130_and_finishes_the_mcap(tmp_path: Path) -> None:

@@ -90,6 +90,11 @@ def main() -> None:
     except KeyboardInterrupt:
         print("handcli: error: interrupted", file=sys.stderr)
         sys.exit(130)
+    # the work is done and reported: a Ctrl-C in the interpreter's teardown (the
+    # compiled kernels' thread pool shutting down) must not turn it into a signal death
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.exit(code if isinstance(code, int) else 0)
 
 

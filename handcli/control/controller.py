@@ -163,6 +163,97 @@ def _step(controller: str, J: Array, err: Array, damping: float, gain: float | N
     return transpose_step(J, err, gain, max_step)
 
 
+# --------------------------------------------------------------------------- model step
+
+
+def _weighted_norm(goal: Array, pom: Array, rows: str, rot_weight: float) -> float:
+    return float(np.linalg.norm(pose_error_vector(goal, pom, rows, rot_weight)))
+
+
+def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array, u: Array,
+               safe_window: tuple[Array, Array], controller: str = "dls",
+               rows: str = "translation", rot_weight: float = ROT_WEIGHT,
+               damping: float = DEFAULT_DAMPING, gain: float | None = None,
+               max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, inner: int = 3,
+               halvings: int = 4, tol: float = 0.0,
+               options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, Array | None, str]:
+    """One commanded move for Algorithm 3 line 9, checked (and refined) on the model.
+
+    The step rule (``dls_step`` or ``transpose_step``) gives a direction from the
+    Jacobian at the estimate; the move is then predicted with the model itself (Gamma
+    from the estimate c, Lambda from the perceived POM) and halved, up to ``halvings``
+    times, until the predicted error is smaller than the current one (a backtracking
+    line search: a Jacobian step across a nonlinearity, such as a joint reaching its
+    limit, can throw the POM 20 mm away, and the model knows it beforehand). With
+    ``inner > 1`` the step is repeated on the model's prediction (a quasi-Newton
+    solve on the model: Broyden's rank-one updates of the eq. 13 Jacobian from each
+    predicted move, and eq. 13 again where a move crossed a nonlinearity: it needed
+    halving, or gave less than half the decrease its linearisation promised), and the
+    accumulated move is commanded once: the
+    hand then lands where the model predicts up to the model's mismatch, instead of up
+    to the linearisation error. Every candidate is the whole move from c, predicted as
+    one Gamma call, so what is commanded is exactly what was checked.
+
+    Args:
+        c: (2F,) configuration estimate, rad.  pom_in_hand: (4, 4) perceived POM.
+        goal_in_hand: (4, 4) or (3,).  u: (F,) absolute motor positions, rad.
+        safe_window: (lo (F,), hi (F,)) absolute motor limits, rad.
+        inner: steps on the model (1 = the plain step with the line search).
+        tol: stop refining once the predicted weighted error is below this, m.
+    Returns:
+        (du (F,) rad inside the window and at most max_step, zero when the model sees
+        no improvement along the step; c_pred (2F,) the model's configuration after
+        it, or None when Gamma fails for the Jacobian's small moves at c; the reason
+        for that failure ("" otherwise)).
+    """
+    lo, hi = (np.asarray(a, float) for a in safe_window)
+    goal = np.asarray(goal_in_hand, float)
+    c = np.asarray(c, float)
+    u = np.asarray(u, float)
+    pom0 = np.asarray(pom_in_hand, float)
+    total = np.zeros(len(u))
+    J, ok = pom_jacobian_batch(hand, c[None], pom0, eps, rows, options)   # eq. 13
+    if not ok.all():
+        return total, None, ("Gamma fails for a small move of the current estimate "
+                             "(singular grasp or joint limit)")
+    Jw = _weighted(J[0], rows, rot_weight)
+    err = pose_error_vector(goal, pom0, rows, rot_weight)
+    e_k = float(np.linalg.norm(err))
+    c_k = c
+    for _ in range(max(inner, 1)):
+        if e_k <= tol:
+            break
+        d = _step(controller, Jw, err, damping, gain, max_step)
+        accepted = False
+        for _h in range(halvings + 1):
+            cand, _ = clip_to_window(clip_step(total + d, max_step), u, lo, hi)
+            c_new, failed = gamma(hand, c[None], cand[None], options)
+            if not failed[0]:
+                pom_new = lambda_pom(hand, c[None], c_new, pom0)[0]
+                err_new = pose_error_vector(goal, pom_new, rows, rot_weight)
+                if float(np.linalg.norm(err_new)) < e_k:
+                    accepted = True
+                    break
+            d = d * 0.5
+        if not accepted:
+            break
+        s_k = cand - total
+        lin = float(np.linalg.norm(err - Jw @ s_k))        # the linear model's promise
+        relinearise = _h > 0 or (e_k - float(np.linalg.norm(err_new))) < 0.5 * (e_k - lin)
+        total, c_k, pom_k = cand, c_new[0], pom_new
+        if relinearise:   # the step crossed a nonlinearity: eq. 13 again, at c_k
+            J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, eps, rows, options)
+            if not ok.all():
+                break
+            Jw = _weighted(J[0], rows, rot_weight)
+            # the local Jacobian maps moves from c_k; carry on from there
+        elif float(s_k @ s_k) > 0.0:  # Broyden's rank-one update from the prediction
+            Jw = Jw + np.outer((err - err_new) - Jw @ s_k, s_k) / float(s_k @ s_k)
+        err, e_k = err_new, float(np.linalg.norm(err_new))
+    # a zero move: the model sees no improvement along the step (a stall), or the window
+    return total, c_k, ""
+
+
 # --------------------------------------------------------------------------- prediction
 
 
@@ -180,6 +271,18 @@ def _safe_move(hand: HandModel, c: Array, du: Array, options: GammaOptions,
             return du, c_new[0], ""
         du = du * 0.5
     return du, None, _failure_reason(hand, c, du * 2.0, options)
+
+
+def _stall_reason(hand: HandModel, c: Array, du: Array, u: Array, lo: Array, hi: Array,
+                  options: GammaOptions) -> str:
+    """Why no fraction of the step du helps: the model fails along it (a joint limit or
+    a singular grasp; see :func:`_failure_reason`), or "" when the window or the model's
+    error surface is the cause (the caller's message then applies)."""
+    du, _ = clip_to_window(du, u, lo, hi)
+    if np.max(np.abs(du)) < 1e-12:
+        return ""
+    _, c_new, why = _safe_move(hand, c, du, options)
+    return why if c_new is None else ""
 
 
 def _failure_reason(hand: HandModel, c: Array, du: Array, options: GammaOptions) -> str:
@@ -254,13 +357,19 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
                                                       np.flatnonzero(~ok[0])))
         err = pose_error_vector(goal, pom, rows, rot_weight)
         du = dls_step(_weighted(J[0], rows, rot_weight), err, damping, max_step)
-        du, clipped = clip_to_window(du, u, lo, hi)
-        clipped_any |= clipped
-        if np.max(np.abs(du)) < 1e-9:
-            break
-        du, c_new, why = _safe_move(hand, c, du, options)
+        clipped_any |= clip_to_window(du, u, lo, hi)[1]
+        # the move the loop would command: the same step, line-searched on the model
+        du, c_new, why = model_step(hand, c, pom, goal, u, (lo, hi), "dls", rows,
+                                    rot_weight, damping, None, max_step, eps, inner=1,
+                                    options=options)
         if c_new is None:
             blocked = why
+            break
+        if np.max(np.abs(du)) < 1e-9:
+            if not blocked:
+                blocked = _stall_reason(hand, c, dls_step(
+                    _weighted(J[0], rows, rot_weight), err, damping, max_step), u, lo, hi,
+                    options)
             break
         pom = lambda_pom(hand, c[None], c_new[None], pom)[0]
         c, u = c_new, u + du
@@ -334,7 +443,7 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
           damping: float = DEFAULT_DAMPING, gain: float | None = None,
           max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, check_reachable: bool = True,
           unreachable_factor: float = 5.0, pom_in_hand: Array | None = None,
-          options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
+          inner: int | None = None, options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
     """Algorithm 3 for one waypoint.
 
     Args:
@@ -359,6 +468,9 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
         check_reachable: predict reachability with the model before moving.
         unreachable_factor: the prediction must end within this many tolerances.
         pom_in_hand: (4, 4) the current POM if already perceived (skips one perceive()).
+        inner: steps on the model per commanded move (:func:`model_step`; 1 = the
+            plain step, with the model's line search). Default: 3 for "dls", 1 for
+            "transpose" (the paper's step, one per move).
     Returns:
         :class:`ReachResult`.
     """
@@ -371,6 +483,8 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
                          f"shape {goal.shape}")
     if goal.shape not in ((4, 4), (3,)):
         raise ValueError(f"goal_in_hand: expected shape (4, 4) or (3,), found {goal.shape}")
+    if inner is None:
+        inner = 3 if controller == "dls" else 1
     lo, hi = (np.asarray(a, dtype=float) for a in safe_window)
     c = np.asarray(c_estimate, dtype=float).copy()
     u = np.asarray(u, dtype=float).copy()
@@ -410,16 +524,10 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
             return result(True, predicted=predicted)                 # line 6
         if len(du_hist) >= max_iter:
             break
-        J, ok = pom_jacobian_batch(hand, c[None], pom, eps, rows, options)   # line 8
-        if not ok.all():
-            return result(False, False, "Gamma fails for a small move of the current "
-                          "estimate (singular grasp or joint limit)", predicted)
-        err = pose_error_vector(goal, pom, rows, rot_weight)
-        du = _step(controller, _weighted(J[0], rows, rot_weight), err, damping, gain,
-                   max_step)                                         # line 9
-        du, _ = clip_to_window(du, u, lo, hi)
-        # never force: shrink a move that the model says breaks the grasp
-        du, c_pred, why = _safe_move(hand, c, du, options)
+        # lines 8-9: Jacobian at the estimate, step, checked and refined on the model
+        du, c_pred, why = model_step(hand, c, pom, goal, u, (lo, hi), controller, rows,
+                                     rot_weight, damping, gain, max_step, eps, inner,
+                                     tol=0.1 * tol, options=options)
         if c_pred is None:
             return result(False, False, why, predicted)
         if np.max(np.abs(du)) < 1e-12:

@@ -10,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.model.grasp_frame import grasp_frame
+from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
-from handcli.model.kinematics import contacts
 from handcli.model.se3 import inv
 
 Array = NDArray[np.float64]
@@ -40,11 +39,12 @@ def lambda_pom(hand: HandModel, c_prev: Array, c_new: Array, pom_prev_in_hand: A
     """Lambda (eq. 9) given the configurations before and after Gamma.
 
     Args:
-        c_prev, c_new: (M, 2F) joint angles, rad.
+        c_prev, c_new: (M, 2F) joint angles, rad (grasp frames by the compiled
+            :func:`~handcli.model.grasp_frame.grasp_frames_of`, one call for both).
         pom_prev_in_hand: (4, 4) or (M, 4, 4).
     Returns:
         (M, 4, 4) predicted POM poses in the hand frame.
     """
-    G_prev = grasp_frame(contacts(hand, c_prev))
-    G_new = grasp_frame(contacts(hand, c_new))
-    return propagate_pom(G_prev, G_new, pom_prev_in_hand)
+    G = grasp_frames_of(hand, np.concatenate([np.atleast_2d(c_prev), np.atleast_2d(c_new)]))
+    M = len(G) // 2
+    return propagate_pom(G[:M], G[M:], pom_prev_in_hand)

@@ -41,9 +41,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from handcli.errors import InputError
 from handcli.model import se3
-from handcli.model.grasp_frame import grasp_frame
+from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
-from handcli.model.kinematics import contacts
 from handcli.model.motion import gamma
 from handcli.model.pom import propagate_pom
 from handcli.sim.objects import DEFAULT_OBJECT, OBJECTS, ObjectPreset, get_object
@@ -424,7 +423,7 @@ class SimWorld:
     # -------------------------------------------------------------- construction helpers
 
     def _grasp_frame(self, c: Array) -> Array:
-        return grasp_frame(contacts(self.true_hand, np.asarray(c, dtype=float)[None]))[0]
+        return grasp_frames_of(self.true_hand, np.asarray(c, dtype=float)[None])[0]
 
     def _pick_grasp(self, cands: Array, rng: np.random.Generator) -> tuple[Array, int]:
         """First candidate (2F,) whose probe moves all succeed, else the best; and its
