@@ -82,10 +82,18 @@ def _session(world, settings, rng, est, a, controller: str):
     return w, s
 
 
+def _lay(s, points: np.ndarray, place: str) -> np.ndarray:
+    """The letter in the plane through the POM: centred, or at the offset the model
+    predicts best (:func:`~handcli.control.placement.place_in_workspace`)."""
+    if place == "centre":
+        return lay_in_plane(points, s.obs.pose)
+    return s.place(points).waypoints
+
+
 def _stats(outcomes: list, key_iters: bool = True) -> dict:
     e = np.array([o.error_m for o in outcomes])
     it = np.array([o.result.iterations for o in outcomes])
-    ok = np.array([o.result.reachable for o in outcomes])
+    ok = np.array([o.result.reachable for o in outcomes], dtype=bool)
     ctl = [c + t for o in outcomes for c, t in zip(o.controller_ms, o.track_ms, strict=True)]
     return {"waypoints": len(outcomes), "reached": int(sum(o.result.reached for o in outcomes)),
             "unreachable": int((~ok).sum()),
@@ -108,7 +116,7 @@ def letters(a: argparse.Namespace, controllers: list[str], log) -> dict:
             for c in controllers:
                 _w, s = _session(world, settings, rng, est, a, c)
                 p = letter_waypoints(L, height=a.height)
-                W = lay_in_plane(p.points, s.obs.pose)
+                W = _lay(s, p.points, a.place)
                 runs[c] += s.write(L, W, p.pen_up, p.stroke_index).outcomes
             log(f"{L} trial {t + 1}/{a.trials} (seed {seed}, estimate max error "
                 f"{est.max_abs_error_rad:.3f} rad, {est.iterations} iterations)")
@@ -195,6 +203,9 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=10_000)
     ap.add_argument("--object", default="C")
     ap.add_argument("--controllers", default="dls,transpose")
+    ap.add_argument("--place", choices=["auto", "centre"], default="auto",
+                    help="letters at the offset the model predicts reachable (auto) or "
+                         "centred on the POM")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args()
@@ -209,7 +220,8 @@ def main() -> None:
     t0 = time.perf_counter()
     noise = {"sim_noise": NoiseModel().to_dict(), "mismatch": Mismatch().to_dict(),
              "object": a.object, "window_rad": a.window, "tol_m": a.tol,
-             "particles": a.particles, "tracking_particles": 100, "height_m": a.height}
+             "particles": a.particles, "tracking_particles": 100, "height_m": a.height,
+             "place": a.place}
     L = letters(a, controllers, log)
     S = se3(a, controllers, log)
     res = {"loop": "handcli.control.writing (SimWorld + estimate_online + Tracker)",

@@ -56,6 +56,16 @@ def test_json_keys_and_accuracy(letter_i):
     assert all(w["reason"] for w in s["per_waypoint"] if not w["reached"])
     assert s["mean_error_mm"] <= s["max_error_mm"] and s["mean_iterations"] <= 10
     assert s["estimate"]["converged"]
+    pl = s["placement"]
+    assert pl["mode"] == "auto" and pl["waypoints"] == 3 and len(pl["offset_mm"]) == 2
+    assert max(abs(v) for v in pl["offset_mm"]) <= 6.0 + 1e-9
+    assert pl["predicted_reachable"] >= pl["predicted_reachable_centred"]
+
+
+def test_place_centre_writes_centred_on_the_pom():
+    res = run("I", *FAST, "--seed", "2", "--place", "centre", "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["placement"] == {"mode": "centre"}
 
 
 def test_log_has_waypoints_pen_events_and_stays_in_window(letter_i):
@@ -139,6 +149,7 @@ def test_ctrl_c_closes_the_log_and_exits_130(tmp_path, monkeypatch):
     (["I", "--sim", "--window", "0"], "--window"),
     (["I", "--sim", "--estimate", "est.npz"], "--estimate"),
     (["I", "--sim", "--port", "virtual", "--camera", "virtual"], "--sim"),
+    (["I", "--sim", "--place", "left"], "--place"),
 ])
 def test_bad_input_exit_2_one_line(args, needle):
     res = run(*args)

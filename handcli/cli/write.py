@@ -113,6 +113,9 @@ def write(
                               "perceived POM is this close, m (0.4 mm: a 0.2 mm tolerance "
                               "only chases the simulated camera's ~0.3 mm noise)."),
     font: str = typer.Option("futural", "--font", help="Hershey font for text."),
+    place: str = typer.Option("auto", "--place", help="auto: shift the text in its plane "
+                              "(up to 6 mm each way) to where the model predicts the "
+                              "hand can reach it; centre: centred on the POM."),
     object_name: str = typer.Option(None, "--object", help="Object preset (default C / "
                                     "MC: the tag 50 / 40 mm above the grasp)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated world and filter."),
@@ -148,6 +151,8 @@ def write(
     if spacing > height * 2:
         raise InputError(f"--spacing: expected at most twice --height ({height}), found "
                          f"{spacing}")
+    if place not in ("auto", "centre"):
+        raise InputError(f"--place: expected 'auto' or 'centre', found {place!r}")
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     if particles is not None and particles < 2:
@@ -175,7 +180,8 @@ def write(
     path2d = _waypoints_2d(text, height, spacing, font)
     opts = dict(text=text, controller=controller, max_iter=max_iter, tol=tol,
                 window=window, seed=seed, particles=particles, output=output,
-                overwrite=overwrite, quiet=quiet, path2d=path2d, object_name=object_name)
+                overwrite=overwrite, quiet=quiet, path2d=path2d, object_name=object_name,
+                place=place)
     if live:
         summary, result = _run_live(live_setup, estimate_path, **opts)
     else:
@@ -227,10 +233,28 @@ def _estimate(backend, settings, rng, writer, u_range, quiet: bool):  # -> Estim
     return res
 
 
-def _lay(path2d, session):  # -> (n, 3)
+def _lay(path2d, session, place: str, quiet: bool) -> tuple:  # -> ((n, 3), dict)
+    """The waypoints in the plane through the POM, centred or placed by the model."""
+    import numpy as np
+
     from handcli.control.letters import lay_in_plane
 
-    return lay_in_plane(path2d.points, session.obs.pose)
+    if place == "centre":
+        return lay_in_plane(path2d.points, session.obs.pose), {"mode": "centre"}
+    console = err_console()
+    if not quiet:
+        console.print(f"placing: predicting {len(path2d.points)} waypoints on the model "
+                      "at offsets up to 6 mm")
+    pl = session.place(path2d.points)
+    n = len(pl.waypoints)
+    info = {"mode": "auto", "offset_mm": (np.asarray(pl.offset_2d) * 1e3).tolist(),
+            "predicted_reachable": pl.reachable, "predicted_reachable_centred":
+            pl.reachable_centred, "waypoints": n, "candidates": pl.candidates}
+    if not quiet:
+        console.print(f"placing: offset ({pl.offset_2d[0] * 1e3:+.0f}, "
+                      f"{pl.offset_2d[1] * 1e3:+.0f}) mm; the model predicts {pl.reachable}"
+                      f"/{n} waypoints reachable ({pl.reachable_centred}/{n} centred)")
+    return pl.waypoints, info
 
 
 def _finish(result, est_info: dict, extra: dict) -> dict:
@@ -241,7 +265,7 @@ def _finish(result, est_info: dict, extra: dict) -> dict:
 
 
 def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, particles,
-             output, overwrite, quiet, path2d, object_name):
+             output, overwrite, quiet, path2d, object_name, place):
     import numpy as np
 
     from handcli.cli.common import sigint_as_keyboard_interrupt
@@ -268,7 +292,7 @@ def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, p
                                     settings=_control(controller, max_iter, tol),
                                     true_pom=lambda: world.pom_in_hand,
                                     step_index=res.iterations)
-            W = _lay(path2d, session)
+            W, placement = _lay(path2d, session, place, quiet)
             result = session.write(text, W, path2d.pen_up, path2d.stroke_index,
                                    _progress(quiet, len(W)))
         finally:
@@ -276,11 +300,12 @@ def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, p
     est = {"converged": res.converged, "iterations": res.iterations,
            "max_abs_error_rad": res.max_abs_error_rad, "particles": settings.n_particles}
     return _finish(result, est, {"backend": "sim", "controller": controller,
+                                 "placement": placement,
                                  "log": None if output is None else str(output)}), result
 
 
 def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, seed,
-              particles, output, overwrite, quiet, path2d, object_name):
+              particles, output, overwrite, quiet, path2d, object_name, place):
     import contextlib
 
     import numpy as np
@@ -321,12 +346,13 @@ def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, 
                                     u_range=backend.u_range,
                                     settings=_control(controller, max_iter, tol),
                                     true_pom=true_pom, step_index=steps)
-            W = _lay(path2d, session)
+            W, placement = _lay(path2d, session, place, quiet)
             result = session.write(text, W, path2d.pen_up, path2d.stroke_index,
                                    _progress(quiet, len(W)))
         finally:
             run.safe_stop(writer)
     return _finish(result, est, {"backend": run.backend_name, "controller": controller,
+                                 "placement": placement,
                                  "log": None if output is None else str(output)}), result
 
 

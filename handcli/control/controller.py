@@ -310,6 +310,8 @@ class Prediction:
     reachable: the open-loop rollout got within the tolerance band.
     error_m, error_rad: predicted final errors (error_rad None for translation goals).
     iterations: rollout steps used.  reason: why not reachable ("" when reachable).
+    end: where the rollout ended, (c (2F,), POM (4, 4), u (F,)): the start of the next
+    waypoint's prediction when a whole path is predicted (:mod:`.placement`).
     """
 
     reachable: bool
@@ -317,6 +319,7 @@ class Prediction:
     error_rad: float | None
     iterations: int
     reason: str = ""
+    end: tuple[Array, Array, Array] | None = None   # the rollout's last (c, pom, u)
 
 
 def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array,
@@ -375,7 +378,7 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
         c, u = c_new, u + du
     e_m, e_r = _errors(goal, pom, rows)
     if e_m <= band_m and (e_r is None or e_r <= band_r):
-        return Prediction(True, e_m, e_r, k)
+        return Prediction(True, e_m, e_r, k, end=(c, pom, u))
     if blocked:
         why = f"{blocked}, {e_m * 1e3:.2f} mm from the goal"
     elif clipped_any:
@@ -388,7 +391,7 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
                "outside the grasp's workspace)")
     if e_r is not None:
         why += f", {e_r:.3f} rad"
-    return Prediction(False, e_m, e_r, k, why)
+    return Prediction(False, e_m, e_r, k, why, end=(c, pom, u))
 
 
 # --------------------------------------------------------------------------- Algorithm 3
@@ -443,7 +446,8 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
           damping: float = DEFAULT_DAMPING, gain: float | None = None,
           max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, check_reachable: bool = True,
           unreachable_factor: float = 5.0, pom_in_hand: Array | None = None,
-          inner: int | None = None, options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
+          inner: int | None = None, refuse_retries: int = 2,
+          options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
     """Algorithm 3 for one waypoint.
 
     Args:
@@ -471,6 +475,8 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
         inner: steps on the model per commanded move (:func:`model_step`; 1 = the
             plain step, with the model's line search). Default: 3 for "dls", 1 for
             "transpose" (the paper's step, one per move).
+        refuse_retries: when ``execute`` refuses a move, retry with half of it at most
+            this many times before giving the waypoint up.
     Returns:
         :class:`ReachResult`.
     """
@@ -532,8 +538,16 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
             return result(False, False, why, predicted)
         if np.max(np.abs(du)) < 1e-12:
             return result(False, True, "step is zero (window or stall)", predicted)
-        if not execute(du):                                          # line 10
-            return result(False, False, "the hand refused the move", predicted)
+        refused = 0
+        while not execute(du):                                       # line 10
+            # the hand (or the simulator) would not make the move: a smaller one may do
+            refused += 1
+            du = du * 0.5
+            c_new, failed = gamma(hand, c[None], du[None], options)
+            if refused > refuse_retries or failed[0]:
+                return result(False, False, "the hand refused the move" + (
+                    f" and {refused - 1} smaller one(s)" if refused > 1 else ""), predicted)
+            c_pred = c_new[0]
         du_hist.append(du)
         u = u + du
         pom_after = perceive()

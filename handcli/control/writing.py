@@ -65,6 +65,8 @@ class ControlSettings:
         noise averaged, is ~0.3 mm off; a tighter tolerance only chases that noise).
     tol_rot: angle tolerance (SE(3) goals), rad.
     check_reachable: predict reachability with the model before moving.
+    fuse_pom: act on the perceived POM fused with the model's prediction of each move
+        (:class:`~handcli.control.pom_filter.PomFilter`) instead of the raw perception.
     """
 
     controller: str = "dls"
@@ -77,6 +79,7 @@ class ControlSettings:
     max_step: float = DEFAULT_MAX_STEP
     eps: float = 1e-4
     unreachable_factor: float = 5.0
+    fuse_pom: bool = True
 
 
 @dataclass
@@ -237,16 +240,50 @@ class WriteSession:
         self.true_path: list[Array] | None = None if t is None else [t[:3, 3].copy()]
         self._exec_s = 0.0
         self._track_ms: list[float] = []
+        self.pom_filter = None
+        if self.settings.fuse_pom:
+            from handcli.control.pom_filter import PomFilter
+
+            vp, vr = self._obs_variances(anchor)
+            self.pom_filter = PomFilter(anchor.pose, vp, vr)
 
     # ------------------------------------------------------------------ callables
 
     def _true(self) -> Array | None:
         return None if self.true_pom is None else self.true_pom()
 
+    def _obs_variances(self, obs: Any) -> tuple[float, float]:
+        """Per-axis variances (m^2, rad^2) of an averaged observation: sigma^2 / K."""
+        k = max(int(obs.frames), 1)
+        return self.obs_settings.sigma_p ** 2 / k, self.obs_settings.sigma_r ** 2 / k
+
     def perceive(self) -> Array | None:
-        """The latest perceived POM (4, 4) in the hand frame, None when the tag was not
-        seen in the last step's usable frames."""
-        return None if self.obs is None else self.obs.pose.copy()
+        """The POM (4, 4) in the hand frame the controller acts on: the perception of the
+        last step fused with the model's prediction (``fuse_pom``), or the perception
+        alone; None when the tag was not seen in the last step's usable frames."""
+        if self.obs is None:
+            return None
+        return (self.obs.pose if self.pom_filter is None else self.pom_filter.pose).copy()
+
+    def _fuse(self, c_before: Array, du: Array, obs: Any) -> None:
+        """PomFilter step: predict with Lambda for the model's Gamma of the measured move
+        from the tracked configuration (not the tracker's posterior, which has already
+        used this observation), then fuse the observation."""
+        from handcli.model.grasp_frame import grasp_frames_of
+        from handcli.model.motion import gamma
+        from handcli.model.pom import grasp_motion
+
+        c_new, failed = gamma(self.hand, c_before[None], np.asarray(du, float)[None])
+        if not failed[0]:
+            G = grasp_frames_of(self.hand, np.stack([c_before, c_new[0]]))
+            self.pom_filter.predict(grasp_motion(G[:1], G[1:])[0])
+        if obs is not None:
+            if failed[0]:   # no prediction: perception alone
+                vp, vr = self._obs_variances(obs)
+                self.pom_filter.pose, self.pom_filter.var_p = obs.pose.copy(), vp
+                self.pom_filter.var_r = vr
+            else:
+                self.pom_filter.update(obs.pose, *self._obs_variances(obs))
 
     def execute(self, du: Array) -> bool:
         """One move on the backend, logged; the tracker steps with the measured delta."""
@@ -284,8 +321,11 @@ class WriteSession:
                  else self.u_meas + du)
         obs = observation_of(tl.usable(), self.cam, self.obs_settings, self.frames)
         t1 = time.perf_counter()
+        c_before = self.tracker.mean()
         self.tracker.step(StepData(u_new - self.u_meas, obs,
                                    None if last is None else last.c_true, u_new))
+        if self.pom_filter is not None:
+            self._fuse(c_before, u_new - self.u_meas, obs)
         self._track_ms.append((time.perf_counter() - t1) * 1e3)
         self.u_meas = u_new
         self.obs = obs
@@ -386,6 +426,31 @@ class WriteSession:
                 true_r = float(geodesic_angle(goal[:3, :3], t[:3, :3]))
         return WaypointOutcome(index, goal, pen_up, stroke, r, float(r.error_m), true_m,
                                true_r, ctl_ms, track_ms, predict_ms)
+
+    # ------------------------------------------------------------------ placement
+
+    def place(self, points_2d: Array, offsets: Array | None = None) -> Any:
+        """Lay a 2-D path (n, 2) in the plane through the current POM (normal to the
+        hand's z axis) at the in-plane offset the model predicts best from the tracked
+        estimate (:func:`~handcli.control.placement.place_in_workspace`); nothing moves.
+
+        Returns:
+            :class:`~handcli.control.placement.Placement`.
+        """
+        from handcli.control.letters import lay_in_plane
+        from handcli.control.placement import place_in_workspace
+
+        pts = np.asarray(points_2d, dtype=float)
+        pose = self.perceive()
+        if pose is None:
+            raise ValueError("place: the POM was not seen in the last step")
+        s = self.settings
+        with _one_thread():
+            return place_in_workspace(
+                self.hand, self.tracker.mean(), pose,
+                np.asarray(self.backend.u_command, dtype=float), (self.lo, self.hi),
+                lambda off: lay_in_plane(pts + off, pose), offsets, s.tol,
+                s.unreachable_factor)
 
     # ------------------------------------------------------------------ writing
 

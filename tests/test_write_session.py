@@ -1,0 +1,80 @@
+"""The write session on the simulator: the POM fusion and the placement, each against
+the session without it, from the same world and estimate (deep copies, seeds fixed)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from handcli.control.letters import lay_in_plane, letter_waypoints
+from handcli.control.writing import ControlSettings, start_session
+from handcli.estimation.filter import FilterSettings
+from handcli.estimation.online import estimate_online
+from handcli.model.hand import load_hand
+from handcli.sim.world import SimWorld
+
+
+class _Null:
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+
+def _estimated(seeds):
+    """Seeded worlds with converged estimates (4000 particles)."""
+    hand = load_hand("model_o")
+    out = []
+    for seed in seeds:
+        world = SimWorld(hand, "C", seed=seed, window=1.0)
+        settings = FilterSettings(n_particles=4000)
+        rng = np.random.default_rng([seed, 5])
+        est = estimate_online(world, settings, rng, _Null(), strategy="active")
+        assert est.converged
+        out.append((world, settings, rng, est))
+    return out
+
+
+@pytest.fixture(scope="module")
+def estimated():
+    return _estimated((201, 202))
+
+
+@pytest.fixture(scope="module")
+def cramped():
+    """Grasps where the centred "J" runs into joint limits (table2 seeds 101, 103)."""
+    return _estimated((101, 103))
+
+
+def _write(world, settings, rng, est, letter: str, place: bool, **control):
+    w, r = copy.deepcopy(world), copy.deepcopy(rng)
+    s = start_session(w, est.particles, settings, r, 1.0, _Null(),
+                      settings=ControlSettings(**control), true_pom=lambda: w.pom_in_hand)
+    p = letter_waypoints(letter, height=0.012)
+    W = s.place(p.points).waypoints if place else lay_in_plane(p.points, s.obs.pose)
+    res = s.write(letter, W, p.pen_up, p.stroke_index)
+    # every commanded position inside the window, whatever the options
+    for o in res.outcomes:
+        assert np.all(o.result.u >= s.lo - 1e-12) and np.all(o.result.u <= s.hi + 1e-12)
+    return res.outcomes
+
+
+def test_fusing_the_pom_with_the_model_saves_moves(estimated):
+    """Fewer moves in total over the two worlds' "R" (the noise-chasing tail goes), at a
+    true error no worse than 0.1 mm above the raw loop's."""
+    moves, errs = {}, {}
+    for fuse in (False, True):
+        outs = [o for args in estimated for o in _write(*args, "R", True, fuse_pom=fuse)]
+        moves[fuse] = sum(o.result.iterations for o in outs)
+        errs[fuse] = float(np.mean([o.error_m for o in outs if o.result.reachable]))
+    assert moves[True] < moves[False], moves
+    assert errs[True] < errs[False] + 1e-4 and errs[True] < 5e-4, errs
+
+
+def test_placement_reaches_more_waypoints_where_the_grasp_is_cramped(cramped):
+    placed = centred = 0
+    for args in cramped:
+        p = sum(o.result.reached for o in _write(*args, "J", True))
+        c = sum(o.result.reached for o in _write(*args, "J", False))
+        placed, centred = placed + p, centred + c
+    assert placed > centred, (placed, centred)
