@@ -16,8 +16,8 @@ The maths is exactly that of :func:`handcli.model.pom.propagate_pom` followed by
     ll   = -0.5 (dp^2 / sigma_p^2 + ang^2 / sigma_r^2)                  (eq. 11, log)
 
 ``inv`` is the rigid inverse (R^T), as :func:`handcli.model.se3.inv`. NaN in gives
-NaN out, as numpy does. A serial driver (the default, see :data:`PARALLEL_MIN`) and a
-parallel one (prange) for very large batches.
+NaN out, as numpy does. A serial driver for small batches (tracking) and a parallel
+one (prange) from :data:`PARALLEL_MIN` particles on.
 """
 
 from __future__ import annotations
@@ -27,12 +27,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
-# The parallel driver only from this many particles on. Measured on the 2-core machine
-# shared with other jobs (benchmarks/bench_filter.py, components): at 10,000 particles the
-# serial loop takes about 1 ms (frames) / 0.5 ms (likelihood) and the parallel one about the
-# same median with 3-10x slower outliers (a launch waits for a descheduled worker, and the
-# Gamma kernel's own parallel launches run just before), so serial is the default here.
-PARALLEL_MIN = 200_000
+# The parallel driver from this many particles on (as the Gamma kernels). Measured on
+# the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
+# waiting): at 10,000 particles the serial loop takes 1.22 ms (frames) / 0.47 ms
+# (likelihood) and the parallel one 0.55 / 0.22 ms; a whole filter iteration went from
+# 21.0 to 19.2 ms (p90 19.6). With the work-queue layer the parallel launches had
+# 3-10x slower outliers, which is why this was once serial up to 200,000.
+PARALLEL_MIN = 2_000
 
 
 @njit(cache=True, inline="always")

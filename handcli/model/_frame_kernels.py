@@ -17,10 +17,9 @@ restricted to the first three contacts, the only ones eq. 5 uses:
 ``error_model="numpy"``: a degenerate grasp (coincident or colinear contacts) gives
 NaN, as the numpy code does, instead of raising ZeroDivisionError.
 
-Two drivers share one inlined per-particle body: a serial one (the default: on the
-shared 2-core machine it was as fast in the median as the parallel one at 10,000
-particles, and without its slow outliers; see :data:`PARALLEL_MIN`) and a parallel
-one (prange over particles) for very large batches or a quiet many-core machine.
+Two drivers share one inlined per-particle body: a serial one for small batches (the
+tracker's 100 particles, one configuration in the controller) and a parallel one
+(prange over particles) from :data:`PARALLEL_MIN` particles on.
 """
 
 from __future__ import annotations
@@ -30,12 +29,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
-# The parallel driver only from this many particles on. Measured on the 2-core machine
-# shared with other jobs (benchmarks/bench_filter.py, components): at 10,000 particles the
-# serial loop takes about 1 ms (frames) / 0.5 ms (likelihood) and the parallel one about the
-# same median with 3-10x slower outliers (a launch waits for a descheduled worker, and the
-# Gamma kernel's own parallel launches run just before), so serial is the default here.
-PARALLEL_MIN = 200_000
+# The parallel driver from this many particles on (as the Gamma kernels). Measured on
+# the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
+# waiting): at 10,000 particles the serial loop takes 1.22 ms (frames) / 0.47 ms
+# (likelihood) and the parallel one 0.55 / 0.22 ms; a whole filter iteration went from
+# 21.0 to 19.2 ms (p90 19.6). With the work-queue layer the parallel launches had
+# 3-10x slower outliers, which is why this was once serial up to 200,000.
+PARALLEL_MIN = 2_000
 
 
 @njit(cache=True, inline="always", error_model="numpy")
