@@ -20,7 +20,10 @@ The real loop, as ``handcli write --sim`` runs it (:mod:`handcli.control.writing
   controllers (dls, transpose) start from the same world and estimate (deep copies);
 * letters: ``--height`` (12 mm default: the Model O's in-plane workspace around this
   grasp is small; the paper's letters look about 18 mm), 6 mm spacing (12 mm on the
-  long edge of the "J"), centred on the POM in the plane normal to the hand's z axis;
+  long edge of the "J"), in the plane through the POM normal to the hand's z axis, at
+  the offset the model predicts reachable (``--place auto``, as ``handcli write``;
+  ``--place centre``: centred on the POM); the controller acts on the POM filter's
+  fused pose and checks each move on the model (docs/control.md);
 * SE(3): 30 trials, one goal each within +-5 mm and +-0.2 rad roll and pitch of the
   POM. "paper": drawn at random as in the paper (most such 5-D goals are not
   reachable with three motors; the least-squares compromise is measured, no
@@ -33,7 +36,8 @@ error at skip time in the first mean; the bracketed mean is over the others.
 Compute per iteration = everything the loop spends outside the backend (Jacobian,
 step, the model check of the move) + the tracking update.
 
-    python benchmarks/table2.py [--trials 5] [--se3-trials 30] [--seed 0] [--json]
+    python benchmarks/table2.py [--trials 5] [--se3-trials 30] [--seed 0]
+        [--place auto|centre] [--json]
 """
 
 from __future__ import annotations
@@ -91,6 +95,11 @@ def _lay(s, points: np.ndarray, place: str) -> np.ndarray:
 
 
 def _stats(outcomes: list, key_iters: bool = True) -> dict:
+    if not outcomes:
+        return {"waypoints": 0, "reached": 0, "unreachable": 0, "mean_error_mm": None,
+                "std_error_mm": None, "mean_error_mm_reachable": None,
+                "mean_iterations": None, "mean_iterations_reachable": None,
+                "compute_ms": []}
     e = np.array([o.error_m for o in outcomes])
     it = np.array([o.result.iterations for o in outcomes])
     ok = np.array([o.result.reachable for o in outcomes], dtype=bool)
