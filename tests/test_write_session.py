@@ -78,3 +78,20 @@ def test_placement_reaches_more_waypoints_where_the_grasp_is_cramped(cramped):
         c = sum(o.result.reached for o in _write(*args, "J", False))
         placed, centred = placed + p, centred + c
     assert placed > centred, (placed, centred)
+
+
+def test_a_wrong_estimate_shows_as_pom_filter_resets(estimated):
+    """The same world written from its estimate and from one 0.2 rad off on three joints:
+    the camera keeps contradicting the model's prediction only in the second case
+    (what `handcli write` warns about), and no reset happens in the first."""
+    world, settings, rng, est = estimated[0]
+    counts = {}
+    for off in (0.0, 0.2):
+        w, r = copy.deepcopy(world), copy.deepcopy(rng)
+        parts = est.particles + np.array([off, -off, off, 0.0, 0.0, 0.0])
+        s = start_session(w, parts, settings, r, 1.0, _Null(),
+                          true_pom=lambda w=w: w.pom_in_hand)
+        p = letter_waypoints("R", height=0.012)
+        counts[off] = s.write("R", s.place(p.points).waypoints, p.pen_up,
+                              p.stroke_index).pom_resets
+    assert counts[0.0] == 0 and counts[0.2] >= 2, counts

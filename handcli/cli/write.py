@@ -192,6 +192,11 @@ def write(
     if plot is not None:
         _plot(plot, result, summary)
         summary["plot"] = str(plot)
+    resets = summary.get("pom_filter_resets") or 0
+    if resets >= 2:
+        print(f"handcli: warning: the camera contradicted the model's prediction of {resets} "
+              "moves; the joint estimate may be wrong (re-estimate if the errors are "
+              "large)", file=sys.stderr, flush=True)
     if json_out:
         print_json(summary)
     else:

@@ -130,6 +130,8 @@ class WriteResult:
     true_path: (m, 3) true POM positions after every move (None without truth).
     perceived_path: (m, 3) perceived POM positions.  error_source: "true" | "perceived".
     window: (lo (F,), hi (F,)) the absolute safe window used, rad.
+    pom_resets: how often the camera contradicted the model's prediction of a move
+        (the POM filter reset; None when the filter is off): a sign of a wrong estimate.
     """
 
     text: str
@@ -142,6 +144,7 @@ class WriteResult:
     window: tuple[Array, Array]
     refused: int = 0
     interrupted: bool = False
+    pom_resets: int | None = None
 
     def summary(self) -> dict[str, Any]:
         """The ``--json`` object (mm, iterations per waypoint)."""
@@ -168,6 +171,7 @@ class WriteResult:
             "mean_iterations": float(np.mean(its)) if its.size else None,
             "error_source": self.error_source,
             "refused_moves": self.refused,
+            "pom_filter_resets": self.pom_resets,
             "interrupted": self.interrupted,
             "window_rad": {"lo": self.window[0].tolist(), "hi": self.window[1].tolist()},
             "compute_ms_per_iteration_median": med(per_iter),
@@ -283,7 +287,11 @@ class WriteSession:
                 self.pom_filter.pose, self.pom_filter.var_p = obs.pose.copy(), vp
                 self.pom_filter.var_r = vr
             else:
+                before = self.pom_filter.resets
                 self.pom_filter.update(obs.pose, *self._obs_variances(obs))
+                if self.pom_filter.resets > before:
+                    self._note(self.t_ns, "the camera contradicts the model's prediction "
+                               "of the move (POM filter reset)")
 
     def execute(self, du: Array) -> bool:
         """One move on the backend, logged; the tracker steps with the measured delta."""
@@ -499,7 +507,8 @@ class WriteSession:
                            np.array(self.true_path) if has_true else None,
                            np.array(self.perceived_path).reshape(-1, 3),
                            "true" if has_true else "perceived", (self.lo, self.hi),
-                           self.refused, interrupted)
+                           self.refused, interrupted,
+                           None if self.pom_filter is None else self.pom_filter.resets)
 
 
 def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.random.Generator,
