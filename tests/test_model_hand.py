@@ -76,6 +76,8 @@ def _err(d: dict | str) -> str:
         (lambda d: d["contacts"][0].update(finger="pinky"), "contacts[0].finger"),
         (lambda d: d["fingers"][2].update(flexion_axis=[0, 0, 1]), "perpendicular"),
         (lambda d: d["palm_tag"].update(size=5.0), "palm_tag.size"),
+        (lambda d: d["fingers"][0].update(flexion_axis=[1e200, 0, 0]),
+         "fingers[0].flexion_axis: expected numbers of magnitude at most 1e6"),
     ],
 )
 def test_invalid_descriptions_name_key_and_problem(mutate, expect):

@@ -275,7 +275,10 @@ class _Validator:
     def vector(self, v: Any, key: str, n: int) -> Array:
         if not isinstance(v, list) or len(v) != n:
             raise self.fail(key, f"a list of {n} numbers", v)
-        return np.array([self.number(x, f"{key}[{i}]") for i, x in enumerate(v)])
+        a = np.array([self.number(x, f"{key}[{i}]") for i, x in enumerate(v)])
+        if np.any(np.abs(a) > 1e6):   # geometry in m and directions: 1e6 is already absurd
+            raise self.fail(key, "numbers of magnitude at most 1e6", v)
+        return a
 
     def interval(self, v: Any, key: str) -> Array:
         a = self.vector(v, key, 2)
