@@ -8,7 +8,12 @@ import pytest
 
 from handcli.control.controller import ModelPlant, follow
 from handcli.control.letters import lay_in_plane, letter_waypoints
-from handcli.control.placement import limit_margin, offset_grid, place_in_workspace
+from handcli.control.placement import (
+    limit_margin,
+    offset_grid,
+    place_in_workspace,
+    predict_path,
+)
 from handcli.model.grasp_frame import grasp_frame
 from handcli.model.hand import load_hand
 from handcli.model.kinematics import contacts
@@ -60,6 +65,10 @@ def test_placement_reaches_what_the_centred_path_cannot():
 
     pl = place_in_workspace(HAND, C, pom, u0, window, lay)
     assert pl.reachable_centred < pl.reachable
+    attempted, within, _ = predict_path(HAND, C, pom, pl.waypoints, u0, window)
+    assert int(within.sum()) == pl.reachable
+    assert len(pl.reasons) == int((~attempted).sum())
+    assert all(isinstance(r, str) and r for r in pl.reasons)
     assert np.any(pl.offset_2d != 0) and np.max(np.abs(pl.offset_2d)) <= 0.006 + 1e-12
     np.testing.assert_allclose(pl.waypoints, lay(pl.offset_2d))
     reached = {}

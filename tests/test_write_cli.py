@@ -62,6 +62,20 @@ def test_json_keys_and_accuracy(letter_i):
     assert pl["predicted_reachable"] >= pl["predicted_reachable_centred"]
 
 
+def test_a_grasp_too_cramped_for_the_letter_is_said_before_writing():
+    """Seed 5 (2000 particles): the model predicts part of the R out of reach from
+    this grasp at every offset; one warning line says so, with the first reason, and
+    the JSON lists the reasons; those waypoints are then reported, not forced."""
+    res = runner.invoke(app, ["write", "R", *FAST, "--seed", "5", "--json"])
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    reasons = s["placement"]["unreachable_reasons"]
+    assert reasons and all(reasons)
+    warn = [ln for ln in res.stderr.splitlines() if "warning: from this grasp" in ln]
+    assert len(warn) == 1 and reasons[0] in warn[0]
+    assert s["unreachable"] >= 1
+
+
 def test_place_centre_writes_centred_on_the_pom():
     res = run("I", *FAST, "--seed", "2", "--place", "centre", "--json")
     assert res.exit_code == 0, res.output

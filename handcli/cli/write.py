@@ -259,6 +259,11 @@ def _lay(path2d, session, place: str, quiet: bool) -> tuple:  # -> ((n, 3), dict
         console.print(f"placing: offset ({pl.offset_2d[0] * 1e3:+.0f}, "
                       f"{pl.offset_2d[1] * 1e3:+.0f}) mm; the model predicts {pl.reachable}"
                       f"/{n} waypoints reachable ({pl.reachable_centred}/{n} centred)")
+    if pl.reasons:
+        info["unreachable_reasons"] = pl.reasons
+        print(f"handcli: warning: from this grasp the model predicts {len(pl.reasons)} of "
+              f"{n} waypoints out of reach ({pl.reasons[0]}); a smaller --height, a wider "
+              "--window or a grasp with more room may fit", file=sys.stderr, flush=True)
     return pl.waypoints, info
 
 

@@ -20,7 +20,7 @@ makes before each waypoint, so it is as good as the estimate and the model.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,7 @@ class Placement:
     candidates: offsets tried.
     margin: the predicted path's smallest joint-limit margin, rad (capped at the
         search's enough_margin).
+    reasons: why the waypoints predicted unreachable there are (one per waypoint).
     """
 
     offset_2d: Array
@@ -54,6 +55,7 @@ class Placement:
     reachable_centred: int
     candidates: int
     margin: float
+    reasons: list[str] = field(default_factory=list)
 
 
 def offset_grid(reach_mm: float = DEFAULT_REACH_MM, step_mm: float = DEFAULT_STEP_MM
@@ -94,18 +96,30 @@ def predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array
         within_tol (n,): the rollout ends within tol (the waypoint would be reached);
         margin: the smallest joint-limit margin of the predicted configurations, rad.
     """
+    attempted, within, margin, _ = _predict_path(hand, c, pom_in_hand, waypoints, u,
+                                                 safe_window, tol, unreachable_factor)
+    return attempted, within, margin
+
+
+def _predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array, u: Array,
+                  safe_window: tuple[Array, Array], tol: float, unreachable_factor: float
+                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], float, list[str]]:
+    """:func:`predict_path` and the reasons of the waypoints predicted unreachable."""
     n = len(waypoints)
     attempted, within = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     state = (np.asarray(c, float), np.asarray(pom_in_hand, float), np.asarray(u, float))
     margin = limit_margin(hand, state[0])
+    reasons: list[str] = []
     for i, w in enumerate(np.asarray(waypoints, float)):
         p = predict_reach(hand, state[0], state[1], w, state[2], safe_window, "translation",
                           tol, unreachable_factor=unreachable_factor)
         attempted[i], within[i] = p.reachable, p.error_m <= tol
+        if not p.reachable:
+            reasons.append(p.reason)
         if p.reachable and p.end is not None:
             state = p.end
             margin = min(margin, limit_margin(hand, state[0]))
-    return attempted, within, margin
+    return attempted, within, margin, reasons
 
 
 def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
@@ -151,4 +165,7 @@ def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
             break
     assert best is not None
     off = cands[best[2]]
-    return Placement(off.copy(), lay(off), best[0], first, k + 1, best[1])
+    W = lay(off)
+    *_, reasons = _predict_path(hand, c, pom_in_hand, W, u, safe_window, tol,
+                                unreachable_factor)
+    return Placement(off.copy(), W, best[0], first, k + 1, best[1], reasons)
