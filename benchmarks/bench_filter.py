@@ -17,6 +17,8 @@ or compile every numba kernel):
   most tempering stages);
 - ``filter_step_numpy``: ``filter_step`` again with the numpy reference grasp frames
   and likelihood patched in (what the compiled kernels buy at step level);
+- ``filter_step_1stage``: ``filter_step`` again with ``max_stages=1`` (the paper's
+  plain SIR step: no tempering, one Gamma pass), for what tempering costs;
 - ``track_step``: one step of ``ParticleFilter.downsample(100)`` of the filter after
   ``--converge`` iterations (Sec. 4: 100 particles for tracking);
 - the components of one stage (Gamma, grasp frames, likelihood, ESS check, kernel
@@ -392,6 +394,15 @@ def run(args: argparse.Namespace) -> list[dict]:
         np_row = bench_step("filter_step_numpy", pf, moves[k_at], obs[k_at], args.repeats,
                             args.seed)
     rows.append(with_naive(np_row, naive_main))
+    # the same state as the paper's plain SIR step: one stage, no tempering
+    import dataclasses
+
+    plain = copy_filter(pf, args.seed + 4)
+    plain.settings = dataclasses.replace(pf.settings, max_stages=1)
+    sir = bench_step("filter_step_1stage", plain, moves[k_at], obs[k_at], args.repeats,
+                     args.seed)
+    rows.append(with_naive(sir, bench_naive(plain, moves[k_at], obs[k_at], args.naive,
+                                            args.seed)))
 
     # tracking: 100 particles drawn by weight from the filter after --converge iterations
     pc = copy_filter(pf, args.seed + 3)
