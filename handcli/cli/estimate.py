@@ -52,6 +52,8 @@ def _print_result(result, json_out: bool) -> None:
           f"({result.settings.n_particles} particles, prior {result.settings.prior}, "
           f"{'refined' if result.refined else 'particle mean'}, {result.elapsed_s:.1f} s)")
     hdr = f"{'joint':<18} {'estimate':>9} {'std':>8}"
+    if result.std_with_model is not None:
+        hdr += f" {'std+hand':>8}"
     if result.crlb_std is not None:
         hdr += f" {'bound':>8}"
     if result.truth is not None:
@@ -59,6 +61,8 @@ def _print_result(result, json_out: bool) -> None:
     print(hdr + "   (rad)")
     for j, n in enumerate(names):
         line = f"{n:<18} {result.mean[j]:>9.4f} {result.std[j]:>8.4f}"
+        if result.std_with_model is not None:
+            line += f" {result.std_with_model[j]:>8.4f}"
         if result.crlb_std is not None:
             line += f" {result.crlb_std[j]:>8.4f}"
         if result.truth is not None:
@@ -66,6 +70,10 @@ def _print_result(result, json_out: bool) -> None:
         print(line)
     if result.max_abs_error_rad is not None:
         print(f"max |error|: {result.max_abs_error_rad:.4f} rad")
+    if result.std_with_model is not None:
+        print("estimate: the refinement that also fits the hand's pulley ratios and contact "
+              "points; std+hand carries their uncertainty, std (fixed hand) judges "
+              "convergence")
     for note in result.notes:
         print(f"note: {note}")
 

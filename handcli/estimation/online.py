@@ -140,7 +140,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     refine_estimate: bool = True,
                     on_iteration: Callable[[IterationRecord], None] | None = None,
                     max_tries: int = 20, stop_at_convergence: bool = True,
-                    refine_model: bool = False) -> EstimateResult:
+                    refine_model: bool = False, point: str = "model") -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -150,6 +150,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         strategy: "random" or "active". frames: "all" or "first".
         stop_at_convergence: False keeps twiddling (random moves once converged) until
             ``max_steps``, e.g. to record a log for tracking.
+        point, refine_model: the estimate's point and convergence std; see
+            :class:`~handcli.estimation.session.Estimation`.
     """
     from handcli.sim.twiddle import TwiddleSummary, write_frames
 
@@ -173,7 +175,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     truth0 = first.frames[-1].c_true
     est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),
                      truth0=truth0, refine_estimate=refine_estimate, bound=True,
-                     refine_model=refine_model)
+                     refine_model=refine_model, point=point)
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
     for k in range(max_steps):
         timeline = None

@@ -161,6 +161,8 @@ class EstimateResult:
     source: str = ""
     steps_used: int = 0
     anchor_pose: Array | None = None
+    std_with_model: Array | None = None
+    point: str = "plain"
 
     def to_json(self) -> dict[str, Any]:
         names = self.hand.joint_names
@@ -180,6 +182,10 @@ class EstimateResult:
         }
         if self.crlb_std is not None:
             out["crlb_std"] = dict(zip(names, self.crlb_std.tolist(), strict=True))
+        out["point_estimate"] = self.point
+        if self.std_with_model is not None:
+            out["std_with_model"] = dict(zip(names, self.std_with_model.tolist(),
+                                             strict=True))
         if self.truth is not None:
             out["truth"] = dict(zip(names, self.truth.tolist(), strict=True))
         if self.notes:
@@ -199,14 +205,29 @@ class Estimation:
     Args:
         bound: True to accumulate the Cramer-Rao bound (:mod:`handcli.estimation.crlb`)
             for the moves made, linearised at the estimates, or a CrlbAccumulator.
+        point: "model" (the default): the reported configuration comes from a second
+            refinement that also fits the hand's uncertain parameters (pulley ratios,
+            contact points) under their priors, which removes most of the bias a
+            mis-described hand leaves (Table 1: mean errors 0.016-0.027 rad against
+            0.020-0.053 with "plain"). Its std, wider because it carries the
+            parameters' uncertainty, is reported as ``std_with_model``; convergence is
+            still judged on the fixed-hand std (Sec. 6.1's criterion), which that
+            wider std rarely meets. "plain": the fixed-hand refinement's point.
+        refine_model: judge convergence on the std with the parameters as well (honest,
+            but it rarely reaches 0.01 rad).
     """
 
     def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
                  initial: Observation, u0: Array, *, truth0: Array | None = None,
                  refine_estimate: bool = True, refine_below: float = 0.15,
-                 bound: Any = None, refine_model: bool = False) -> None:
+                 bound: Any = None, refine_model: bool = False,
+                 point: str = "model") -> None:
+        if point not in ("model", "plain"):
+            raise InputError(f"point: expected 'model' or 'plain', found {point!r}")
         self.t0 = time.perf_counter()
         self.refine_model = refine_model
+        self.point = point if refine_estimate else "plain"
+        self.std_model: Array | None = None
         self.hand, self.settings = hand, settings
         self.pf = ParticleFilter(hand, settings, rng,
                                  motor_u=u0 if settings.prior == "tendon" else None)
@@ -255,12 +276,25 @@ class Estimation:
         self.hist.obs.append(None if rep.rejected else st.obs)
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
+        self.std_model = None
         if self.refine_estimate and float(np.max(self.std)) < self.refine_below:
             r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                        self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
                        with_model=self.refine_model)
             if r.ok and np.all(np.isfinite(r.std)):
+                guess = self.mean
                 self.mean, self.std, self.refined = r.c, r.std, True
+                if self.refine_model:
+                    self.std_model = r.std
+                elif self.point == "model":
+                    # the point from the refinement that also fits the hand's pulley
+                    # ratios and contact points (less bias from a mis-described hand);
+                    # the std that judges convergence stays the fixed-hand one
+                    rm = refine(self.hand, self.hist, guess, self.settings.sigma_p,
+                                self.settings.sigma_r, self.prior_u,
+                                self.settings.tendon_slack, with_model=True)
+                    if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
+                        self.mean, self.std_model = rm.c, rm.std
         if st.truth is not None:
             self.truth = st.truth
         self.error = None if st.truth is None else float(np.max(np.abs(self.mean - st.truth)))
@@ -284,19 +318,22 @@ class Estimation:
             particles=pf.particles, weights=pf.weights, settings=self.settings,
             refined=self.refined, crlb_std=None if self.bound is None else self.bound.std,
             truth=self.truth, notes=self.notes, steps_used=len(self.records),
-            anchor_pose=None if pf.anchor is None else pf.anchor.pose)
+            anchor_pose=None if pf.anchor is None else pf.anchor.pose,
+            std_with_model=self.std_model if self.refined else None,
+            point="model" if (self.refined and self.std_model is not None) else "plain")
 
 
 def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
              rng: np.random.Generator, *, refine_estimate: bool = True,
              refine_below: float = 0.15, stop_at_convergence: bool = True,
              on_iteration: Callable[[IterationRecord], None] | None = None,
-             bound: Any = True, refine_model: bool = False) -> EstimateResult:
+             bound: Any = True, refine_model: bool = False, point: str = "model"
+             ) -> EstimateResult:
     """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out);
     see :class:`Estimation`."""
     est = Estimation(hand, settings, rng, data.initial, data.u0, truth0=data.truth0,
                      refine_estimate=refine_estimate, refine_below=refine_below, bound=bound,
-                     refine_model=refine_model)
+                     refine_model=refine_model, point=point)
     for st in data.steps:
         rec = est.step(st)
         if on_iteration is not None:

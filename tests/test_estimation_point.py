@@ -1,0 +1,76 @@
+"""The estimate's point (handcli.estimation.session, ``point=``): the refinement that
+also fits the hand's pulley ratios and contact points, against the fixed-hand one.
+
+Oracle: the simulator's ground truth, on worlds whose true hand differs from the
+description by the default mismatch (pulleys 2 %, springs 10 %, contacts 0.5 mm).
+Both runs share the seed, so they twiddle alike and stop at the same iteration.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handcli.errors import InputError
+from handcli.estimation.filter import FilterSettings
+from handcli.estimation.likelihood import Observation
+from handcli.estimation.online import estimate_online
+from handcli.estimation.session import Estimation
+from handcli.model.hand import load_hand
+from handcli.sim.world import SimWorld
+
+
+class _Null:
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+
+@pytest.fixture(scope="module")
+def runs():
+    hand = load_hand("model_o")
+    out = []
+    for obj, seed in (("DC", 1), ("DC", 2), ("TTP", 1), ("TTP", 2)):
+        pair = {}
+        for point in ("plain", "model"):
+            w = SimWorld(hand, obj, seed=seed)
+            pair[point] = estimate_online(w, FilterSettings(n_particles=4000),
+                                          np.random.default_rng(seed), _Null(),
+                                          strategy="active", point=point)
+        out.append(pair)
+    return out
+
+
+def test_the_model_point_has_less_error_at_the_same_iteration(runs):
+    plain = [float(np.max(np.abs(p["plain"].mean - p["plain"].truth))) for p in runs]
+    model = [float(np.max(np.abs(p["model"].mean - p["model"].truth))) for p in runs]
+    for p in runs:
+        assert p["model"].iterations == p["plain"].iterations
+        assert p["model"].converged and p["plain"].converged
+        assert p["model"].point == "model" and p["plain"].point == "plain"
+        assert p["plain"].std_with_model is None
+    assert sum(model) < 0.6 * sum(plain), (model, plain)
+    assert max(model) < 0.03, model
+
+
+def test_std_with_model_covers_the_error_the_fixed_hand_std_does_not(runs):
+    """The fixed-hand std is optimistic under mismatch (the error is several of it);
+    std_with_model, which carries the parameters' uncertainty, covers the error."""
+    for p in runs:
+        m = p["model"]
+        e = np.abs(m.mean - m.truth)
+        assert np.all(e < 2.0 * m.std_with_model), (e, m.std_with_model)
+        assert np.all(m.std_with_model >= m.std - 1e-12)
+        js = m.to_json()
+        assert js["point_estimate"] == "model" and set(js["std_with_model"]) == set(
+            m.hand.joint_names)
+    ratios = [float(np.max(np.abs(p["plain"].mean - p["plain"].truth) / p["plain"].std))
+              for p in runs]
+    assert min(ratios) > 3.0, ratios
+
+
+def test_point_is_checked():
+    hand = load_hand("model_o")
+    with pytest.raises(InputError, match="point: expected 'model' or 'plain'"):
+        Estimation(hand, FilterSettings(n_particles=10, prior="box"),
+                   np.random.default_rng(0), Observation(np.eye(4), 1), np.zeros(3),
+                   point="best")
