@@ -166,3 +166,41 @@ def test_averaged_frames_weigh_in_as_the_bound_says(model_o, run8):
     np.testing.assert_allclose(r.std, bound9.std[-1], rtol=2e-3)
     bound1 = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none")
     np.testing.assert_allclose(r.std, bound1.std[-1] / 3, rtol=2e-3)
+
+
+def test_hand_with_zero_parameters_is_the_hand(model_o, run8):
+    from handcli.estimation.refine import hand_with, model_parameters
+
+    names, std = model_parameters(model_o)
+    assert len(names) == len(std) == 2 + 2 * model_o.n_fingers and np.all(std > 0)
+    cs, du, _, _ = run8
+    same = hand_with(model_o, np.zeros(len(std)))
+    a, _ = gamma(model_o, cs[:-1], du)
+    b, _ = gamma(same, cs[:-1], du)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_fitting_the_hand_reduces_the_bias_of_a_mis_described_one(model_o):
+    """Noise-free data from hands whose pulley ratios and contact points differ from
+    the description (drawn at 0.7 of the prior std, seeded): over 8 runs the fit with
+    the parameters lands closer to the truth on average than the fixed-hand fit, its
+    std (carrying the parameters' uncertainty) is the wider one, and it covers the
+    error (within 3 std on every joint of every run)."""
+    from handcli.estimation.refine import hand_with, model_parameters
+
+    _, std = model_parameters(model_o)
+    rng = np.random.default_rng(0)
+    e_plain, e_fit = [], []
+    for seed in range(8):
+        true_hand = hand_with(model_o, rng.normal(0.0, 1.0, len(std)) * std * 0.7)
+        cs, du, _, z = _run(true_hand, seed=seed, T=10, amplitude=0.3)
+        hist = _history(z, du)
+        guess = cs[-1] + rng.normal(0.0, 0.01, 6)
+        plain = refine(model_o, hist, guess, SP, SR)
+        fitted = refine(model_o, hist, guess, SP, SR, with_model=True)
+        assert plain.ok and fitted.ok
+        e_plain.append(np.max(np.abs(plain.c - cs[-1])))
+        e_fit.append(np.max(np.abs(fitted.c - cs[-1])))
+        assert np.all(fitted.std >= plain.std - 1e-12)
+        assert np.all(np.abs(fitted.c - cs[-1]) < 3 * fitted.std)
+    assert np.mean(e_fit) < 0.85 * np.mean(e_plain), (e_fit, e_plain)

@@ -115,9 +115,10 @@ def estimate(
                                   "assumed by the likelihood, rad."),
     no_refine: bool = typer.Option(False, "--no-refine", help="Report the particle mean and "
                                    "std instead of the least-squares refinement."),
-    refine_model: bool = typer.Option(False, "--refine-model", help="Also estimate the pulley "
-                                      "ratios and contact points in the refinement (less "
-                                      "bias from a mis-described hand, wider std; slower)."),
+    refine_model: bool = typer.Option(False, "--refine-model", help="Judge convergence on "
+                                      "std+hand, the std that carries the uncertainty of "
+                                      "the pulley ratios and contact points (honest, but "
+                                      "it rarely reaches 0.01 rad)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the filter (and, with --sim, of the "
                              "simulated world)."),
     all_steps: bool = typer.Option(False, "--all-steps", help="Keep going after convergence "
