@@ -193,6 +193,12 @@ class EstimateResult:
         return out
 
 
+# The hand-parameter fit only changes the reported point, not the filter or the
+# convergence test, so it runs only near convergence (it costs 2P more residual passes
+# per Levenberg-Marquardt iteration, over a history that grows with every step).
+MODEL_POINT_BELOW = 0.03
+
+
 class Estimation:
     """Algorithm 2 driven one step at a time (offline from a log, or online).
 
@@ -212,7 +218,8 @@ class Estimation:
             0.020-0.053 with "plain"). Its std, wider because it carries the
             parameters' uncertainty, is reported as ``std_with_model``; convergence is
             still judged on the fixed-hand std (Sec. 6.1's criterion), which that
-            wider std rarely meets. "plain": the fixed-hand refinement's point.
+            wider std rarely meets. "plain": the fixed-hand refinement's point. The
+            second fit runs once the fixed-hand std is below MODEL_POINT_BELOW.
         refine_model: judge convergence on the std with the parameters as well (honest,
             but it rarely reaches 0.01 rad).
     """
@@ -286,7 +293,7 @@ class Estimation:
                 self.mean, self.std, self.refined = r.c, r.std, True
                 if self.refine_model:
                     self.std_model = r.std
-                elif self.point == "model":
+                elif self.point == "model" and float(np.max(r.std)) < MODEL_POINT_BELOW:
                     # the point from the refinement that also fits the hand's pulley
                     # ratios and contact points (less bias from a mis-described hand);
                     # the std that judges convergence stays the fixed-hand one
