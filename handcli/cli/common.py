@@ -177,3 +177,28 @@ class recording_path:
     def __exit__(self, *exc: object) -> None:
         if self.tmp is not None:
             self.tmp.unlink(missing_ok=True)
+
+
+def note_first_compile(quiet: bool, model_dir: Any = None) -> bool:
+    """On stderr, say that the compiled kernels are being built, when this install has
+    no numba cache for them yet (the first run after ``pip install``: about 30-40 s on
+    a 2-core machine, then a few seconds). Returns whether the note was printed.
+
+    The check looks for numba's index files next to the kernel modules (in
+    ``model_dir``, default the installed ``handcli/model``), where numba caches when
+    the package directory is writable; elsewhere it cannot tell, and says nothing.
+    """
+    import os
+    import sys
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parent.parent / "model" if model_dir is None \
+        else Path(model_dir)
+    cache = model / "__pycache__"
+    if quiet or not os.access(model, os.W_OK):
+        return False
+    if cache.is_dir() and any(cache.glob("_kernels._gamma3_*.nbi")):
+        return False
+    print("handcli: first run of this install: compiling the numerical kernels (about "
+          "30-40 s, once)", file=sys.stderr, flush=True)
+    return True

@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json
+from handcli.cli.common import cli_errors, err_console, note_first_compile, print_json
 
 
 def _table_printer(has_truth: bool, quiet: bool):  # -> Callable[[IterationRecord], None]
@@ -190,6 +190,7 @@ def estimate(
     if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     rng = np.random.default_rng(seed)
+    note_first_compile(quiet)
     if live_setup is not None:
         result = _online_live(live_setup, object_name, particles, prior, frames, resampling,
                               sigma_p, sigma_r, not no_refine, seed, twiddle, amplitude,

@@ -15,7 +15,13 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, recording_path
+from handcli.cli.common import (
+    cli_errors,
+    err_console,
+    note_first_compile,
+    print_json,
+    recording_path,
+)
 
 
 def _print_summary(summary: dict, json_out: bool) -> None:
@@ -97,6 +103,7 @@ def track(
     if live_setup is None and sim == (log_path is not None):
         raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
                          "(or a setup file) for live hardware")
+    note_first_compile(quiet)
     rng = np.random.default_rng(seed)
     console = err_console()
 

@@ -23,7 +23,13 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, recording_path
+from handcli.cli.common import (
+    cli_errors,
+    err_console,
+    note_first_compile,
+    print_json,
+    recording_path,
+)
 
 _CONTROLLERS = ("dls", "transpose")
 
@@ -177,6 +183,7 @@ def write(
         raise InputError("--estimate: a saved estimate describes the grasp it was made on, "
                          "and --sim builds a new simulated grasp each run; drop --estimate "
                          "(write estimates first) or use it with --port/--camera")
+    note_first_compile(quiet)
     path2d = _waypoints_2d(text, height, spacing, font)
     opts = dict(text=text, controller=controller, max_iter=max_iter, tol=tol,
                 window=window, seed=seed, particles=particles, output=output,
