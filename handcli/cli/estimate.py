@@ -51,23 +51,15 @@ def _print_result(result, json_out: bool) -> None:
     print(f"{state} after {result.iterations} iterations "
           f"({result.settings.n_particles} particles, prior {result.settings.prior}, "
           f"{'refined' if result.refined else 'particle mean'}, {result.elapsed_s:.1f} s)")
-    hdr = f"{'joint':<18} {'estimate':>9} {'std':>8}"
-    if result.std_with_model is not None:
-        hdr += f" {'std+hand':>8}"
-    if result.crlb_std is not None:
-        hdr += f" {'bound':>8}"
-    if result.truth is not None:
-        hdr += f" {'truth':>9} {'error':>8}"
-    print(hdr + "   (rad)")
+    # (title, values (2F,) or None, width, sign): a column only when it has values
+    error = None if result.truth is None else result.mean - result.truth
+    cols = [(t, v, w, sign) for t, v, w, sign in (
+        ("estimate", result.mean, 9, ""), ("std", result.std, 8, ""),
+        ("std+hand", result.std_with_model, 8, ""), ("bound", result.crlb_std, 8, ""),
+        ("truth", result.truth, 9, ""), ("error", error, 8, "+")) if v is not None]
+    print(f"{'joint':<18}" + "".join(f" {t:>{w}}" for t, _, w, _ in cols) + "   (rad)")
     for j, n in enumerate(names):
-        line = f"{n:<18} {result.mean[j]:>9.4f} {result.std[j]:>8.4f}"
-        if result.std_with_model is not None:
-            line += f" {result.std_with_model[j]:>8.4f}"
-        if result.crlb_std is not None:
-            line += f" {result.crlb_std[j]:>8.4f}"
-        if result.truth is not None:
-            line += f" {result.truth[j]:>9.4f} {result.mean[j] - result.truth[j]:>+8.4f}"
-        print(line)
+        print(f"{n:<18}" + "".join(f" {v[j]:>{sign}{w}.4f}" for _, v, w, sign in cols))
     if result.max_abs_error_rad is not None:
         print(f"max |error|: {result.max_abs_error_rad:.4f} rad")
     if result.std_with_model is not None:

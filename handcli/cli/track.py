@@ -202,7 +202,7 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
     if anchor_obs is None:
         raise InputError("the simulated camera did not see the POM tag after estimation")
     tracker = Tracker(hand, res.particles, anchor_obs, settings, rng, particles)
-    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+    fi = hand.finger_columns
     u_prev = np.asarray(now[-1].motor_position, dtype=float)[fi]
     for _ in range(steps):
         du = random_twiddle(rng, world.u0, world.u_command, amplitude)
@@ -261,7 +261,7 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
                 if anchor is None:
                     raise InputError("the POM tag was not seen after estimation")
                 tracker = Tracker(hand, res.particles, anchor, settings, rng, particles)
-                fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+                fi = hand.finger_columns
                 u_prev = np.asarray(now.frames[-1].motor_position, dtype=float)[fi]
                 k0 = res.iterations
                 for k in range(steps):

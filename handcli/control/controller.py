@@ -175,7 +175,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
                rows: str = "translation", rot_weight: float = ROT_WEIGHT,
                damping: float = DEFAULT_DAMPING, gain: float | None = None,
                max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, inner: int = 3,
-               halvings: int = 4, tol: float = 0.0,
+               halvings: int = 4, tol: float = 0.0, jacobian: Array | None = None,
                options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, Array | None, str]:
     """One commanded move for Algorithm 3 line 9, checked (and refined) on the model.
 
@@ -200,6 +200,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         safe_window: (lo (F,), hi (F,)) absolute motor limits, rad.
         inner: steps on the model (1 = the plain step with the line search).
         tol: stop refining once the predicted weighted error is below this, m.
+        jacobian: (r, F) the unweighted eq. 13 Jacobian at c, when the caller has it.
     Returns:
         (du (F,) rad inside the window and at most max_step, zero when the model sees
         no improvement along the step; c_pred (2F,) the model's configuration after
@@ -212,11 +213,13 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
     u = np.asarray(u, float)
     pom0 = np.asarray(pom_in_hand, float)
     total = np.zeros(len(u))
-    J, ok = pom_jacobian_batch(hand, c[None], pom0, eps, rows, options)   # eq. 13
-    if not ok.all():
-        return total, None, ("Gamma fails for a small move of the current estimate "
-                             "(singular grasp or joint limit)")
-    Jw = _weighted(J[0], rows, rot_weight)
+    if jacobian is None:
+        J, ok = pom_jacobian_batch(hand, c[None], pom0, eps, rows, options)   # eq. 13
+        if not ok.all():
+            return total, None, ("Gamma fails for a small move of the current estimate "
+                                 "(singular grasp or joint limit)")
+        jacobian = J[0]
+    Jw = _weighted(jacobian, rows, rot_weight)
     err = pose_error_vector(goal, pom0, rows, rot_weight)
     e_k = float(np.linalg.norm(err))
     c_k = c
@@ -359,20 +362,15 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
                               "motor(s) " + ", ".join(hand.finger_motor[i] for i in
                                                       np.flatnonzero(~ok[0])))
         err = pose_error_vector(goal, pom, rows, rot_weight)
-        du = dls_step(_weighted(J[0], rows, rot_weight), err, damping, max_step)
-        clipped_any |= clip_to_window(du, u, lo, hi)[1]
+        plain = dls_step(_weighted(J[0], rows, rot_weight), err, damping, max_step)
+        clipped_any |= clip_to_window(plain, u, lo, hi)[1]
         # the move the loop would command: the same step, line-searched on the model
-        du, c_new, why = model_step(hand, c, pom, goal, u, (lo, hi), "dls", rows,
-                                    rot_weight, damping, None, max_step, eps, inner=1,
-                                    options=options)
-        if c_new is None:
-            blocked = why
-            break
+        du, c_new, _ = model_step(hand, c, pom, goal, u, (lo, hi), "dls", rows,
+                                  rot_weight, damping, None, max_step, eps, inner=1,
+                                  jacobian=J[0], options=options)
+        assert c_new is not None   # given the Jacobian, model_step has nothing to fail on
         if np.max(np.abs(du)) < 1e-9:
-            if not blocked:
-                blocked = _stall_reason(hand, c, dls_step(
-                    _weighted(J[0], rows, rot_weight), err, damping, max_step), u, lo, hi,
-                    options)
+            blocked = _stall_reason(hand, c, plain, u, lo, hi, options)
             break
         pom = lambda_pom(hand, c[None], c_new[None], pom)[0]
         c, u = c_new, u + du

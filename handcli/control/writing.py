@@ -237,7 +237,7 @@ class WriteSession:
         self.step_index = int(step_index)
         self.t_ns = int(t_ns)
         self.cam = np.asarray(backend.camera_in_hand, dtype=float)
-        self.fi = [self.hand.motor_names.index(m) for m in self.hand.finger_motor]
+        self.fi = self.hand.finger_columns
         self.refused = 0
         self.perceived_path: list[Array] = [self.obs.pose[:3, 3].copy()]
         t = self._true()
@@ -541,7 +541,7 @@ def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.ran
     anchor = observation_of(tl.frames, cam, obs_settings, frames)
     if anchor is None:
         raise InputError("the camera does not see the POM tag at the start of writing")
-    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+    fi = hand.finger_columns
     u_meas = np.asarray(tl.frames[-1].motor_position, dtype=float)[fi]
     u_cmd = np.asarray(backend.u_command, dtype=float)
     lo, hi = u_cmd - window_half, u_cmd + window_half

@@ -170,7 +170,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     init = observation_of(first.frames, cam, settings, frames)
     if init is None:
         raise InputError("no POM tag seen before the first move")
-    fi = [hand.motor_names.index(m) for m in hand.finger_motor]
+    fi = hand.finger_columns
     u_meas = np.asarray(first.frames[-1].motor_position, dtype=float)[fi]
     truth0 = first.frames[-1].c_true
     est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),

@@ -131,6 +131,13 @@ class HandModel:
     def motor_names(self) -> list[str]:
         return [m.name for m in self.motors]
 
+    @property
+    def finger_columns(self) -> list[int]:
+        """Positions of the finger motors (finger order) in :attr:`motor_names`: the
+        columns of a motor vector of this hand that the model's u and du use."""
+        names = self.motor_names
+        return [names.index(m) for m in self.finger_motor]
+
     def replace(self, **changes: Any) -> HandModel:
         """A copy with some parameters changed (e.g. the simulator's true parameters)."""
         return dataclasses.replace(self, **changes)

@@ -71,7 +71,7 @@ class SimPlant:
         cal = [self.calibration.motors[n] for n in self.names]
         self.zero = np.array([c.zero_raw_rad for c in cal])
         self.direction = np.array([float(c.direction) for c in cal])
-        self._finger = np.array([hand.motor_names.index(m) for m in hand.finger_motor])
+        self._finger = np.array(hand.finger_columns)
         self.x = self.zero + self.direction * world.u_all          # raw rad, motor order
         self.v = np.zeros(len(self.ids))
         self.goal = self.x.copy()

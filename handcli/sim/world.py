@@ -368,7 +368,7 @@ class SimWorld:
         self.true_hand = self.mismatch.apply(hand, np.random.default_rng(s_mismatch))
         th = self.true_hand
         F = hand.n_fingers
-        self._finger_idx = np.array([hand.motor_names.index(m) for m in hand.finger_motor])
+        self._finger_idx = np.array(hand.finger_columns)
         self._abduction = np.zeros(len(hand.motors))
         for k, m in enumerate(hand.motors):
             if m.kind == "abduction":
