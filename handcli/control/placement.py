@@ -150,22 +150,19 @@ def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
     cands = offset_grid() if offsets is None else np.asarray(offsets, float)
     if cands.ndim != 2 or cands.shape[1] != 2 or len(cands) == 0:
         raise ValueError(f"offsets: expected shape (K, 2) with K >= 1, found {cands.shape}")
-    best: tuple[int, float, int] | None = None
+    best: Placement | None = None
     first = -1
     for k, off in enumerate(cands):
         W = lay(off)
-        _, ok, margin = predict_path(hand, c, pom_in_hand, W, u, safe_window, tol,
-                                     unreachable_factor)
-        score = (int(ok.sum()), min(margin, enough_margin))
+        _, ok, margin, reasons = _predict_path(hand, c, pom_in_hand, W, u, safe_window, tol,
+                                               unreachable_factor)
+        n_ok, margin = int(ok.sum()), min(margin, enough_margin)
         if k == 0:
-            first = score[0]
-        if best is None or score > best[:2]:
-            best = (*score, k)
-        if score == (len(W), enough_margin):
+            first = n_ok
+        if best is None or (n_ok, margin) > (best.reachable, best.margin):
+            best = Placement(off.copy(), W, n_ok, first, 0, margin, reasons)
+        if (n_ok, margin) == (len(W), enough_margin):
             break
     assert best is not None
-    off = cands[best[2]]
-    W = lay(off)
-    *_, reasons = _predict_path(hand, c, pom_in_hand, W, u, safe_window, tol,
-                                unreachable_factor)
-    return Placement(off.copy(), W, best[0], first, k + 1, best[1], reasons)
+    best.candidates = k + 1
+    return best
