@@ -63,6 +63,11 @@ class PomFilter:
         self.settings = settings if settings is not None else PomFilterSettings()
         self.resets = 0
 
+    def reset(self, z: Array, var_p: float, var_r: float) -> None:
+        """Take the perceived pose z (4, 4) as it is (no prediction to fuse it with)."""
+        self.pose = np.asarray(z, dtype=float).copy()
+        self.var_p, self.var_r = float(var_p), float(var_r)
+
     def predict(self, motion: Array) -> None:
         """Carry the estimate by the model's rigid motion (4, 4) of one move (eq. 8)."""
         s = self.settings
@@ -81,7 +86,7 @@ class PomFilter:
         dr = rotvec_from_matrix(z[:3, :3] @ self.pose[:3, :3].T)
         g = self.settings.gate_chi2
         if dp @ dp > g * (self.var_p + var_p) or dr @ dr > g * (self.var_r + var_r):
-            self.pose, self.var_p, self.var_r = z.copy(), float(var_p), float(var_r)
+            self.reset(z, var_p, var_r)
             self.resets += 1
             return
         kp = self.var_p / (self.var_p + var_p)

@@ -283,9 +283,7 @@ class WriteSession:
             self.pom_filter.predict(grasp_motion(G[:1], G[1:])[0])
         if obs is not None:
             if failed[0]:   # no prediction: perception alone
-                vp, vr = self._obs_variances(obs)
-                self.pom_filter.pose, self.pom_filter.var_p = obs.pose.copy(), vp
-                self.pom_filter.var_r = vr
+                self.pom_filter.reset(obs.pose, *self._obs_variances(obs))
             else:
                 before = self.pom_filter.resets
                 self.pom_filter.update(obs.pose, *self._obs_variances(obs))
