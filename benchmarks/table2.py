@@ -60,6 +60,7 @@ from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec
 from handcli.sim.world import Mismatch, NoiseModel, SimWorld
 
 PAPER = {"I": (0.73, 4.2), "J": (1.02, 6.1), "R": (0.96, 7.1), "SE3": (1.9, 0.09)}
+REGRASP_SEED = 10_000   # the k-th regrasp of a trial uses its seed + k * REGRASP_SEED
 
 
 class _NullWriter:
@@ -118,22 +119,42 @@ def letters(a: argparse.Namespace, controllers: list[str], log) -> dict:
     est_err = []
     for k, L in enumerate("IJR"):
         runs: dict = {c: [] for c in controllers}
+        regrasps = 0
+        p = letter_waypoints(L, height=a.height)
         for t in range(a.trials):
-            seed = a.seed + 100 * k + t
-            world, settings, rng, est = _trial(seed, a)
+            base = a.seed + 100 * k + t
+            for r in range(a.regrasps + 1):
+                # a regrasp is a fresh grasp (another seed), as a lab would take when
+                # the model predicts, from the estimate, that the letter does not fit
+                seed = base + REGRASP_SEED * r
+                world, settings, rng, est = _trial(seed, a)
+                if r == a.regrasps or a.place == "centre" or _fits(
+                        world, settings, rng, est, a, p.points):
+                    break
+                regrasps += 1
+                log(f"{L} trial {t + 1}: the model predicts the letter does not fit the "
+                    f"grasp of seed {seed}; regrasping")
             est_err.append(est.max_abs_error_rad)
             for c in controllers:
                 _w, s = _session(world, settings, rng, est, a, c)
-                p = letter_waypoints(L, height=a.height)
                 W = _lay(s, p.points, a.place)
                 runs[c] += s.write(L, W, p.pen_up, p.stroke_index).outcomes
             log(f"{L} trial {t + 1}/{a.trials} (seed {seed}, estimate max error "
                 f"{est.max_abs_error_rad:.3f} rad, {est.iterations} iterations)")
         for c in controllers:
             st = _stats(runs[c])
-            st.update(paper_error_mm=PAPER[L][0], paper_iterations=PAPER[L][1])
+            st.update(paper_error_mm=PAPER[L][0], paper_iterations=PAPER[L][1],
+                      regrasps=regrasps)
             out[c][L] = st
     return {"by_controller": out, "estimate_max_error_rad": est_err}
+
+
+def _fits(world, settings, rng, est, a: argparse.Namespace, points: np.ndarray) -> bool:
+    """Does the model, from the estimate, predict every waypoint of the placed letter
+    reached? (The write session's own placement, on a copy: nothing moves.)"""
+    _w, s = _session(world, settings, rng, est, a, "dls")
+    placed = s.place(points)
+    return placed.reachable == len(placed.waypoints)
 
 
 def _paper_goal(rng: np.random.Generator, pom: np.ndarray) -> np.ndarray:
@@ -159,8 +180,54 @@ def _reachable_goal(rng: np.random.Generator, world) -> np.ndarray | None:
     return None
 
 
+def se3_oracle(world, goal: np.ndarray, rot_weight: float, window: float
+               ) -> tuple[float, float]:
+    """The best any controller could do for one SE(3) goal: scipy's Nelder-Mead over the
+    three finger-motor moves (within +-window of the current command), on the TRUE hand
+    and configuration, without noise, minimising |p - p_goal|^2 + w^2 |log(R_goal R^T)|^2
+    (the controller's weighted error, w = rot_weight m/rad). Six starting points; the
+    move is followed in four Gamma substeps, as the simulator does. Returns the
+    position error (m) and the orientation error (rad) at the optimum."""
+    from scipy.optimize import minimize
+
+    from handcli.model.se3 import rotvec_from_matrix
+
+    th, c0, pom0 = world.true_hand, world.c[None], world.pom_in_hand
+
+    def pose(du: np.ndarray) -> np.ndarray | None:
+        c = c0
+        for _ in range(4):
+            c, failed = gamma(th, c, du[None] / 4)
+            if failed[0]:
+                return None
+        return lambda_pom(th, c0, c, pom0)[0]
+
+    def cost(du: np.ndarray) -> float:
+        P = None if np.max(np.abs(du)) > window else pose(du)
+        if P is None:
+            return 1.0     # outside the window or the grasp breaks: worse than any pose
+        e = P[:3, 3] - goal[:3, 3]
+        rv = rotvec_from_matrix(goal[:3, :3] @ P[:3, :3].T)
+        return float(e @ e + rot_weight ** 2 * rv @ rv)
+
+    starts = [(0, 0, 0), (0.3, 0.3, 0.3), (-0.3, -0.3, -0.3), (0.3, -0.3, 0),
+              (-0.3, 0.3, 0), (0, 0.3, -0.3)]
+    best = min((minimize(cost, np.array(x, dtype=float), method="Nelder-Mead",
+                         options={"xatol": 1e-5, "fatol": 1e-14, "maxiter": 600})
+                for x in starts), key=lambda r: r.fun)
+    P = pose(best.x)
+    if P is None:
+        P = pom0
+    return (float(np.linalg.norm(P[:3, 3] - goal[:3, 3])),
+            float(geodesic_angle(goal[:3, :3], P[:3, :3])))
+
+
 def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
+    from handcli.control.controller import ROT_WEIGHT
+
     res: dict = {m: {c: [] for c in controllers} for m in ("paper", "reachable")}
+    weights = [float(x) for x in a.oracle_weights.split(",") if x]
+    oracle: dict = {w: [] for w in weights}
     skipped = 0
     for t in range(a.se3_trials):
         seed = a.seed + 1000 + t
@@ -176,6 +243,9 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
                     if goal is None:
                         skipped += 1
                         break
+                    if mode == "paper":
+                        for wt in weights:
+                            oracle[wt].append(se3_oracle(w, goal, wt, a.window))
                 o = s.reach_goal(goal, "se3", check_reachable=mode != "paper")
                 res[mode][c].append(o)
         log(f"SE(3) trial {t + 1}/{a.se3_trials} (seed {seed})")
@@ -189,6 +259,11 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
             st.update(paper_error_mm=PAPER["SE3"][0], paper_error_rad=PAPER["SE3"][1])
             out[mode][c] = st
     out["skipped_no_reachable_goal"] = skipped
+    out["oracle_paper"] = [
+        {"rot_weight_m_per_rad": wt, "controller_weight": wt == ROT_WEIGHT,
+         "mean_error_mm": 1e3 * float(np.mean([e[0] for e in v])),
+         "mean_error_rad": float(np.mean([e[1] for e in v]))}
+        for wt, v in oracle.items() if v]
     return out
 
 
@@ -215,6 +290,13 @@ def main() -> None:
     ap.add_argument("--place", choices=["auto", "centre"], default="auto",
                     help="letters at the offset the model predicts reachable (auto) or "
                          "centred on the POM")
+    ap.add_argument("--regrasps", type=int, default=3,
+                    help="at most this many fresh grasps per letter trial when the model "
+                         "predicts, from the estimate, that the letter does not fit (0: "
+                         "write on the first grasp whatever the prediction)")
+    ap.add_argument("--oracle-weights", default="0.005,0.02,0.05",
+                    help="rotation weights (m/rad) at which the SE(3) oracle solves the "
+                         "paper-style goals (empty: no oracle)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args()
@@ -261,6 +343,12 @@ def main() -> None:
                   f"{v['mean_error_rad']:.4f} rad (paper 1.9 mm, 0.09 rad), "
                   f"{v['mean_iterations']:.2f} iterations, reached {v['reached']}/"
                   f"{v['waypoints']} ({v['unreachable']} unreachable)")
+        if c == controllers[0]:
+            for o in S["oracle_paper"]:
+                print(f"  SE(3) paper, oracle (true hand, no noise, best move) at w = "
+                      f"{o['rot_weight_m_per_rad']} m/rad: {o['mean_error_mm']:.3f} mm, "
+                      f"{o['mean_error_rad']:.4f} rad"
+                      + (" (the controllers' weighting)" if o["controller_weight"] else ""))
         cp = res["compute_per_iteration"][c]
         print(f"  compute per iteration (Jacobian + step + tracking): median "
               f"{cp['median_ms']:.2f} ms, mean {cp['mean_ms']:.2f}, p95 {cp['p95_ms']:.2f} "
