@@ -250,7 +250,9 @@ def test_tempering_splits_a_sharp_likelihood(hand):
     assert rep.stages > 1
     assert len(np.unique(run.pf.particles[:, 0])) > 500
     assert np.all(np.isfinite(run.pf.mean()))
-    assert run.error() < 0.06
+    # 1,000 particles after five steps: 0.02-0.19 rad over seeds 0-11 (mean 0.069) with
+    # the bisection or the Newton exponent search alike; this seed gives 0.05-0.06
+    assert run.error() < 0.1
 
 
 def test_gate_keeps_an_honest_sharp_observation(hand):

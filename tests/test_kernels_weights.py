@@ -61,6 +61,40 @@ def test_next_exponent_matches_numpy_bisection(rng, scale, failed):
                                 rel=1e-7, abs=1e-12)
 
 
+@pytest.mark.parametrize("scale", [0.01, 1.0, 30.0, 3000.0, 3e5])
+@pytest.mark.parametrize("failed", [0.0, 0.4])
+def test_newton_exponent_keeps_the_rule(rng, scale, failed):
+    # near-uniform starting weights, so that the answer is interior for most scales
+    log_w, ll = _case(rng, 5000, failed, scale)
+    log_w = np.where(np.isfinite(log_w), 0.3 * log_w, log_w)
+    target = 0.5 * np.isfinite(log_w + ll).sum()
+    for beta_left in (1.0, 0.37):
+        fast = next_tempering_exponent(log_w, ll, beta_left, target, iterations=20,
+                                       method="newton")
+        ref = _numpy_next_beta(log_w, ll, beta_left, target)
+        e = ess(normalise_log_weights(log_w + fast * ll)[0])
+        assert 0 < fast <= beta_left
+        if fast in (beta_left, beta_left * 1e-3):
+            assert fast == pytest.approx(ref, rel=1e-9)   # the ends: the same answer
+            continue
+        # interior: the ESS target kept, within 0.1 % of it, at or below the crossing
+        assert target * (1 - 1e-9) <= e <= target * (1 + 1e-3) * (1 + 1e-9)
+        assert fast <= ref * (1 + 1e-7)
+
+
+def test_newton_exponent_nonfinite_and_method(rng):
+    log_w, ll = _case(rng, 1000, 0.3, 1.0)
+    bad = ll.copy()
+    bad[5] = np.nan                          # NaN: the bisection's numpy rules apply
+    assert next_tempering_exponent(log_w, bad, 1.0, 10.0, method="newton") == \
+        pytest.approx(_numpy_next_beta(log_w, bad, 1.0, 10.0))
+    dead = np.full(10, -np.inf)
+    assert next_tempering_exponent(dead, np.zeros(10), 1.0, 5.0, method="newton") == \
+        pytest.approx(1e-3)
+    with pytest.raises(ValueError, match="method"):
+        next_tempering_exponent(log_w, ll, 1.0, 10.0, method="secant")
+
+
 def test_tempered_ess_and_nonfinite_rules(rng):
     log_w, ll = _case(rng, 1000, 0.3, 1.0)
     for b in (1e-6, 0.1, 1.0):

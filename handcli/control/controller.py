@@ -170,6 +170,36 @@ def _weighted_norm(goal: Array, pom: Array, rows: str, rot_weight: float) -> flo
     return float(np.linalg.norm(pose_error_vector(goal, pom, rows, rot_weight)))
 
 
+def _line_search(hand: HandModel, c: Array, pom0: Array, goal: Array, total: Array, d: Array,
+                 u: Array, lo: Array, hi: Array, e_k: float, rows: str, rot_weight: float,
+                 max_step: float, halvings: int, options: GammaOptions
+                 ) -> tuple[bool, Array, Array, Array, Array] | None:
+    """The move total + d, or the largest of its ``halvings`` halvings of d, that the
+    model (Gamma from c, Lambda from pom0) predicts brings the weighted error below e_k.
+
+    The full move is tried alone (it usually passes); the halvings are then predicted
+    in one batch (one Gamma and one Lambda call instead of one each).
+    Returns:
+        (halved, move (F,), c_new (2F,), pom_new (4, 4), err_new) or None.
+    """
+    for scales in ([1.0], [0.5 ** h for h in range(1, halvings + 1)]):
+        if not scales:
+            break
+        cands = np.array([clip_to_window(clip_step(total + d * f, max_step), u, lo, hi)[0]
+                          for f in scales])
+        reps = np.repeat(c[None], len(cands), axis=0)
+        c_b, failed = gamma(hand, reps, cands, options)
+        ok = np.flatnonzero(~failed)
+        if not ok.size:
+            continue
+        pom_b = lambda_pom(hand, reps[ok], c_b[ok], pom0)
+        for j, k in enumerate(ok):
+            e_new = pose_error_vector(goal, pom_b[j], rows, rot_weight)
+            if float(np.linalg.norm(e_new)) < e_k:
+                return scales[k] < 1.0, cands[k], c_b[k], pom_b[j], e_new
+    return None
+
+
 def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array, u: Array,
                safe_window: tuple[Array, Array], controller: str = "dls",
                rows: str = "translation", rot_weight: float = ROT_WEIGHT,
@@ -227,23 +257,17 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         if e_k <= tol:
             break
         d = _step(controller, Jw, err, damping, gain, max_step)
-        accepted = False
-        for _h in range(halvings + 1):
-            cand, _ = clip_to_window(clip_step(total + d, max_step), u, lo, hi)
-            c_new, failed = gamma(hand, c[None], cand[None], options)
-            if not failed[0]:
-                pom_new = lambda_pom(hand, c[None], c_new, pom0)[0]
-                err_new = pose_error_vector(goal, pom_new, rows, rot_weight)
-                if float(np.linalg.norm(err_new)) < e_k:
-                    accepted = True
-                    break
-            d = d * 0.5
-        if not accepted:
+        # the line search: the full step, then its halvings (predicted in one batch);
+        # the largest that the model predicts improves the error is taken
+        found = _line_search(hand, c, pom0, goal, total, d, u, lo, hi, e_k, rows, rot_weight,
+                             max_step, halvings, options)
+        if found is None:
             break
+        halved, cand, c_new, pom_new, err_new = found
         s_k = cand - total
         lin = float(np.linalg.norm(err - Jw @ s_k))        # the linear model's promise
-        relinearise = _h > 0 or (e_k - float(np.linalg.norm(err_new))) < 0.5 * (e_k - lin)
-        total, c_k, pom_k = cand, c_new[0], pom_new
+        relinearise = halved or (e_k - float(np.linalg.norm(err_new))) < 0.5 * (e_k - lin)
+        total, c_k, pom_k = cand, c_new, pom_new
         if relinearise:   # the step crossed a nonlinearity: eq. 13 again, at c_k
             J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, eps, rows, options)
             if not ok.all():

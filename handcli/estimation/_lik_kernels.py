@@ -251,6 +251,90 @@ def next_beta(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target: float
 
 
 @njit(cache=True)
+def _log_ess_and_slope(lw: np.ndarray, ll: np.ndarray, b: float) -> tuple[float, float]:
+    """log ESS(b) and d log ESS / db for finite lw, ll, in two passes (max, then sums).
+
+    With e_i = exp(lw_i + b ll_i - m): ESS = S1^2 / S2, S1 = sum e, S2 = sum e^2, and
+    d log ESS / db = 2 sum(ll e) / S1 - 2 sum(ll e^2) / S2 (m cancels)."""
+    m = -np.inf
+    for i in range(lw.shape[0]):
+        x = lw[i] + b * ll[i]
+        if x > m:
+            m = x
+    s1 = 0.0
+    s2 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    for i in range(lw.shape[0]):
+        e = math.exp(lw[i] + b * ll[i] - m)
+        e2 = e * e
+        s1 += e
+        s2 += e2
+        a1 += ll[i] * e
+        a2 += ll[i] * e2
+    return 2.0 * math.log(s1) - math.log(s2), 2.0 * a1 / s1 - 2.0 * a2 / s2
+
+
+@njit(cache=True)
+def next_beta_newton(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target: float,
+                     evaluations: int, min_fraction: float, rel_tol: float) -> float:
+    """:func:`next_beta`'s rule by safeguarded Newton steps on log ESS(b) = log target:
+    the largest b <= beta_left with ESS >= target, found to ESS within a factor
+    (1 + rel_tol) of the target, in at most ``evaluations`` passes (typically 3-6
+    against bisection's 20). Each Newton step that would leave the bracket [lo, hi]
+    (ESS(lo) >= target > ESS(hi)) is replaced by the bracket's midpoint, so the search
+    never does worse than bisection. Same handling of -inf, NaN and +inf as
+    :func:`next_beta` (non-finite inputs other than -inf go to bisection).
+    """
+    n = log_w.shape[0]
+    keep = 0
+    for i in range(n):
+        a = log_w[i]
+        c = ll[i]
+        if math.isnan(a) or math.isnan(c) or a == np.inf or c == np.inf:
+            return next_beta(log_w, ll, beta_left, target, evaluations, min_fraction, True)
+        if a > -np.inf and c > -np.inf:
+            keep += 1
+    if keep == 0:
+        return beta_left * min_fraction
+    lw = np.empty(keep)
+    lk = np.empty(keep)
+    j = 0
+    for i in range(n):
+        if log_w[i] > -np.inf and ll[i] > -np.inf:
+            lw[j] = log_w[i]
+            lk[j] = ll[i]
+            j += 1
+    goal = math.log(target)
+    f, g = _log_ess_and_slope(lw, lk, beta_left)
+    if f >= goal:
+        return beta_left
+    floor = beta_left * min_fraction
+    if _log_ess_and_slope(lw, lk, floor)[0] < goal:
+        return floor       # even the smallest stage allowed loses the target
+    lo = floor
+    hi = beta_left
+    b = beta_left
+    tol = math.log1p(rel_tol)
+    for _ in range(evaluations):
+        # Newton from the last point, kept strictly inside the bracket
+        nb = b - (f - goal) / g if g < 0.0 else -1.0
+        if not (lo < nb < hi):
+            nb = 0.5 * (lo + hi)
+        b = nb
+        f, g = _log_ess_and_slope(lw, lk, b)
+        if f >= goal:
+            lo = b
+            if f - goal <= tol:
+                break
+        else:
+            hi = b
+        if hi - lo <= 1e-12 * beta_left:
+            break
+    return lo
+
+
+@njit(cache=True)
 def systematic_indices(weights: np.ndarray, u: float, n: int) -> np.ndarray:
     """Systematic resampling indices (n,) for points (u + k) / n, by one merge pass over
     the cumulative weights (numpy's cumsum order, last entry set to 1, side="right"

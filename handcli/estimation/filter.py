@@ -284,10 +284,11 @@ class ParticleFilter:
         return bool(m @ np.linalg.solve(C, m) > self.settings.gate_chi2)
 
     def _next_beta(self, log_w: Array, ll: Array, beta_left: float, last: bool) -> float:
-        """Largest exponent <= beta_left keeping ESS >= ess_target * M (compiled bisection)."""
+        """Largest exponent <= beta_left keeping ESS >= ess_target * M (compiled,
+        safeguarded Newton steps on log ESS, to 0.1 % of the target ESS)."""
         return resampling.next_tempering_exponent(
             log_w, ll, beta_left, self.settings.ess_target * len(log_w), iterations=20,
-            last=last)
+            last=last, method="newton")
 
     def _rejuvenate(self, parts: tuple, log_w: Array, du: Array, obs: Observation
                     ) -> tuple[tuple, Array]:
