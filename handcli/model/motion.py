@@ -59,8 +59,12 @@ class GammaOptions:
     """Solver settings for :func:`gamma`.
 
     max_iter: Newton iterations at most.
-    tol_h: convergence when every rigidity residual is below this, m.
-    tol_x: and the last Newton step below this, rad.
+    tol_h: convergence when every rigidity residual is below this, m (before the
+        last Newton step).
+    tol_x: and the last Newton step below this, rad. Newton converges quadratically
+        here, so the error after that step is of the order of its square: 1e-6 leaves
+        about 1e-12 rad (measured 1.5e-12 against 1e-11 and 1e-10 m, with one Newton
+        iteration fewer: 1.1-1.15x faster on 10,000 Model O or 1,000 T42 particles).
     max_joint_step: a step moving any joint by more than this (rad) is flagged as a
         jump to another branch of the constraint set.
     min_pivot: a Jacobian whose |det| (normalised) is below this is flagged singular.
@@ -76,8 +80,8 @@ class GammaOptions:
     """
 
     max_iter: int = 20
-    tol_h: float = 1e-10
-    tol_x: float = 1e-11
+    tol_h: float = 1e-7
+    tol_x: float = 1e-6
     max_joint_step: float = 0.6
     min_pivot: float = 1e-9
     limit_slack: float = 1e-9
