@@ -123,3 +123,24 @@ def test_systematic_compiled_gives_the_same_indices(rng, m, n):
     np.testing.assert_array_equal(a, b)
     assert b.dtype == np.int64 and b.shape == (n,)
     assert "systematic" in resampling.SCHEMES        # the registry itself is untouched
+
+
+def test_compiled_kernel_move_matches_the_numpy_formula(rng):
+    """The Liu-West move's compiled mean, covariance and move against numpy's."""
+    from handcli.estimation import _lik_kernels
+
+    c = rng.normal(size=(3000, 6)) * [0.1, 0.2, 0.05, 0.3, 0.1, 0.01]
+    w = rng.random(3000)
+    w[::7] = 0.0                                   # failed particles weigh nothing
+    w /= w.sum()
+    mu, cov = _lik_kernels.weighted_mean_cov(c, w)
+    mu0 = w @ c
+    cov0 = (w[:, None] * (c - mu0)).T @ (c - mu0)
+    np.testing.assert_allclose(mu, mu0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(cov, cov0, rtol=1e-12, atol=1e-18)
+    L = np.linalg.cholesky(cov0)
+    idx = rng.integers(0, 3000, 2000)
+    z = rng.standard_normal((2000, 6))
+    out = _lik_kernels.shrink_move(c, idx, mu, L, z, 0.98)
+    ref = 0.98 * c[idx] + 0.02 * mu0 + np.sqrt(1 - 0.98 ** 2) * (z @ L.T)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14)

@@ -355,3 +355,53 @@ def systematic_indices(weights: np.ndarray, u: float, n: int) -> np.ndarray:
             j += 1
         out[k] = min(j, M - 1)
     return out
+
+
+# --------------------------------------------------------------------------- kernel move
+
+
+@njit(cache=True)
+def weighted_mean_cov(c: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean (d,) and covariance sum_i w_i (c_i - mu)(c_i - mu)^T (d, d) of
+    c (M, d) under normalised weights w (M,), in two passes without temporaries."""
+    M, d = c.shape
+    mu = np.zeros(d)
+    for i in range(M):
+        for j in range(d):
+            mu[j] += w[i] * c[i, j]
+    cov = np.zeros((d, d))
+    e = np.empty(d)
+    for i in range(M):
+        if w[i] == 0.0:
+            continue
+        for j in range(d):
+            e[j] = c[i, j] - mu[j]
+        for j in range(d):
+            wj = w[i] * e[j]
+            for k in range(j + 1):
+                cov[j, k] += wj * e[k]
+    for j in range(d):
+        for k in range(j):
+            cov[k, j] = cov[j, k]
+    return mu, cov
+
+
+@njit(cache=True)
+def shrink_move(c: np.ndarray, idx: np.ndarray, mu: np.ndarray, L: np.ndarray,
+                z: np.ndarray, a: float) -> np.ndarray:
+    """The Liu-West move a c[idx] + (1 - a) mu + sqrt(1 - a^2) z L^T in one pass.
+
+    c (M, d) particles, idx (n,) ancestors, mu (d,), L (d, d) lower Cholesky factor of
+    the covariance, z (n, d) standard normal draws; returns (n, d)."""
+    n = idx.shape[0]
+    d = c.shape[1]
+    s = math.sqrt(1.0 - a * a)
+    out = np.empty((n, d))
+    for i in range(n):
+        src = idx[i]
+        for j in range(d):
+            acc = 0.0
+            for k in range(j + 1):
+                acc += z[i, k] * L[j, k]
+            out[i, j] = a * c[src, j] + (1.0 - a) * mu[j] + s * acc
+    return out

@@ -318,14 +318,16 @@ class ParticleFilter:
 
     def _shrink(self, c: Array, w: Array, idx: NDArray[np.int64]) -> Array:
         """Liu-West kernel: a c_i + (1 - a) mean + N(0, (1 - a^2) Cov), keeps mean and cov."""
+        from handcli.estimation import _lik_kernels  # compiled: one pass each
+
         a = self.settings.shrinkage
-        mu = w @ c
-        d = c - mu
-        cov = (w[:, None] * d).T @ d
+        c = np.ascontiguousarray(c, dtype=float)
+        mu, cov = _lik_kernels.weighted_mean_cov(c, np.ascontiguousarray(w, dtype=float))
         cov += np.eye(c.shape[1]) * 1e-12
         L = np.linalg.cholesky(cov)
-        noise = self.rng.standard_normal((len(idx), c.shape[1])) @ L.T
-        return a * c[idx] + (1 - a) * mu + np.sqrt(1 - a * a) * noise
+        z = self.rng.standard_normal((len(idx), c.shape[1]))
+        return _lik_kernels.shrink_move(c, np.ascontiguousarray(idx, dtype=np.int64), mu, L,
+                                        z, a)
 
     def _resample_if_needed(self) -> None:
         """Algorithm 2 steps 9-13 when the ESS is low, with the regularisation kernel."""

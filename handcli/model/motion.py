@@ -291,8 +291,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     c_new, failed, curv = _gamma_once(hand, c_prev, du, options, compiled)
     if options.substeps <= 1:
         return c_new, failed
-    hard = failed | (curv > options.continuation_curvature)
-    hard &= np.all(np.isfinite(c_prev), axis=1) & np.all(np.isfinite(du), axis=1)
+    # rows with non-finite input come back failed with curvature inf: not retried
+    hard = (failed | (curv > options.continuation_curvature)) & np.isfinite(curv)
     if not hard.any():
         return c_new, failed
     idx = np.flatnonzero(hard)
@@ -341,7 +341,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
         c_new = np.empty_like(c_prev)
         c_new[:, 0::2] = x
         c_new[:, 1::2] = phi - x
-        return (*_flag_failures(hand, c_prev, c_new, ok & ~bad, options), curv)
+        return (*_flag_failures(hand, c_prev, c_new, ok & ~bad, options),
+                np.where(bad, np.inf, curv))      # as the kernels: inf for bad input
     xp = c_safe[:, 0::2]
     dp_prev = c_safe[:, 1::2]
     # eq. 18 solved for the distal angle: th_d = base_d - rho * x
@@ -435,7 +436,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     h_final = np.linalg.norm(cen[:, fi] - cen[:, gi], axis=-1) - D
     ok = converged & ~singular & ~bad & (np.max(np.abs(h_final), axis=1) <= 1e-9)
     curv = np.max(np.abs(x - tangent), axis=1) if tangent is not None else np.zeros(M)
-    return (*_flag_failures(hand, c_prev, c_new, ok, options), curv)
+    return (*_flag_failures(hand, c_prev, c_new, ok, options), np.where(bad, np.inf, curv))
 
 
 def _flag_failures(hand: HandModel, c_prev: Array, c_new: Array, ok: NDArray[np.bool_],
