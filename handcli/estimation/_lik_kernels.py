@@ -203,6 +203,31 @@ def _ess_full(lw: np.ndarray, ll: np.ndarray, b: float) -> float:
 
 
 @njit(cache=True)
+def _finite_pairs(log_w: np.ndarray, ll: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray]:
+    """(clean, lw, lk): the entries where both log_w and ll are > -inf (particles of
+    zero weight dropped), or the inputs themselves with clean False when a NaN or +inf
+    is anywhere (the numpy rules then apply)."""
+    n = log_w.shape[0]
+    keep = 0
+    for i in range(n):
+        a = log_w[i]
+        c = ll[i]
+        if math.isnan(a) or math.isnan(c) or a == np.inf or c == np.inf:
+            return False, log_w, ll
+        if a > -np.inf and c > -np.inf:
+            keep += 1
+    lw = np.empty(keep)
+    lk = np.empty(keep)
+    j = 0
+    for i in range(n):
+        if log_w[i] > -np.inf and ll[i] > -np.inf:
+            lw[j] = log_w[i]
+            lk[j] = ll[i]
+            j += 1
+    return True, lw, lk
+
+
+@njit(cache=True)
 def next_beta(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target: float,
               iterations: int, min_fraction: float, check_first: bool) -> float:
     """Largest exponent b <= beta_left with ESS(normalise(log_w + b ll)) >= target, by
@@ -211,29 +236,7 @@ def next_beta(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target: float
     passes. Particles with log_w or ll = -inf weigh nothing at every b > 0 and are
     dropped once before the search; with a NaN or +inf anywhere the numpy rules apply.
     """
-    n = log_w.shape[0]
-    clean = True
-    keep = 0
-    for i in range(n):
-        a = log_w[i]
-        c = ll[i]
-        if math.isnan(a) or math.isnan(c) or a == np.inf or c == np.inf:
-            clean = False
-            break
-        if a > -np.inf and c > -np.inf:
-            keep += 1
-    if clean:
-        lw = np.empty(keep)
-        lk = np.empty(keep)
-        j = 0
-        for i in range(n):
-            if log_w[i] > -np.inf and ll[i] > -np.inf:
-                lw[j] = log_w[i]
-                lk[j] = ll[i]
-                j += 1
-    else:
-        lw = log_w
-        lk = ll
+    clean, lw, lk = _finite_pairs(log_w, ll)
     if check_first:
         e = _ess_compact(lw, lk, beta_left) if clean else _ess_full(lw, lk, beta_left)
         if e >= target:
@@ -286,25 +289,11 @@ def next_beta_newton(log_w: np.ndarray, ll: np.ndarray, beta_left: float, target
     never does worse than bisection. Same handling of -inf, NaN and +inf as
     :func:`next_beta` (non-finite inputs other than -inf go to bisection).
     """
-    n = log_w.shape[0]
-    keep = 0
-    for i in range(n):
-        a = log_w[i]
-        c = ll[i]
-        if math.isnan(a) or math.isnan(c) or a == np.inf or c == np.inf:
-            return next_beta(log_w, ll, beta_left, target, evaluations, min_fraction, True)
-        if a > -np.inf and c > -np.inf:
-            keep += 1
-    if keep == 0:
+    clean, lw, lk = _finite_pairs(log_w, ll)
+    if not clean:
+        return next_beta(log_w, ll, beta_left, target, evaluations, min_fraction, True)
+    if lw.shape[0] == 0:
         return beta_left * min_fraction
-    lw = np.empty(keep)
-    lk = np.empty(keep)
-    j = 0
-    for i in range(n):
-        if log_w[i] > -np.inf and ll[i] > -np.inf:
-            lw[j] = log_w[i]
-            lk[j] = ll[i]
-            j += 1
     goal = math.log(target)
     f, g = _log_ess_and_slope(lw, lk, beta_left)
     if f >= goal:
