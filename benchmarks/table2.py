@@ -228,6 +228,7 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
     res: dict = {m: {c: [] for c in controllers} for m in ("paper", "reachable")}
     weights = [float(x) for x in a.oracle_weights.split(",") if x]
     oracle: dict = {w: [] for w in weights}
+    oracle_check: list = []
     skipped = 0
     for t in range(a.se3_trials):
         seed = a.seed + 1000 + t
@@ -246,6 +247,8 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
                     if mode == "paper":
                         for wt in weights:
                             oracle[wt].append(se3_oracle(w, goal, wt, a.window))
+                    elif weights:   # the oracle's self-check: these goals it must reach
+                        oracle_check.append(se3_oracle(w, goal, ROT_WEIGHT, a.window))
                 o = s.reach_goal(goal, "se3", check_reachable=mode != "paper")
                 res[mode][c].append(o)
         log(f"SE(3) trial {t + 1}/{a.se3_trials} (seed {seed})")
@@ -264,6 +267,11 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
          "mean_error_mm": 1e3 * float(np.mean([e[0] for e in v])),
          "mean_error_rad": float(np.mean([e[1] for e in v]))}
         for wt, v in oracle.items() if v]
+    if oracle_check:
+        out["oracle_reachable"] = {
+            "rot_weight_m_per_rad": ROT_WEIGHT,
+            "mean_error_mm": 1e3 * float(np.mean([e[0] for e in oracle_check])),
+            "mean_error_rad": float(np.mean([e[1] for e in oracle_check]))}
     return out
 
 
@@ -324,12 +332,15 @@ def main() -> None:
         return
     print(f"noise model: {json.dumps(noise)}")
     e = np.array(L["estimate_max_error_rad"])
-    print(f"letter estimates: max joint error median {np.median(e):.3f} rad, worst "
-          f"{e.max():.3f} rad ({len(e)} trials)")
+    if len(e):
+        print(f"letter estimates: max joint error median {np.median(e):.3f} rad, worst "
+              f"{e.max():.3f} rad ({len(e)} trials)")
     for c in controllers:
         print(f"\n[{c}]  letter: error mm (paper) [over predicted-reachable] | "
               "iterations/waypoint (paper) [reachable] | reached")
         for k, v in L["by_controller"][c].items():
+            if not v["waypoints"]:
+                continue
             ok, itok = v["mean_error_mm_reachable"], v["mean_iterations_reachable"]
             print(f"  {k}: {v['mean_error_mm']:.3f} ({v['paper_error_mm']}) "
                   f"[{'-' if ok is None else f'{ok:.3f}'}] | {v['mean_iterations']:.2f} "
@@ -349,6 +360,10 @@ def main() -> None:
                       f"{o['rot_weight_m_per_rad']} m/rad: {o['mean_error_mm']:.3f} mm, "
                       f"{o['mean_error_rad']:.4f} rad"
                       + (" (the controllers' weighting)" if o["controller_weight"] else ""))
+            o = S.get("oracle_reachable")
+            if o:
+                print(f"  SE(3) reachable, oracle (its self-check): {o['mean_error_mm']:.4f} "
+                      f"mm, {o['mean_error_rad']:.5f} rad")
         cp = res["compute_per_iteration"][c]
         print(f"  compute per iteration (Jacobian + step + tracking): median "
               f"{cp['median_ms']:.2f} ms, mean {cp['mean_ms']:.2f}, p95 {cp['p95_ms']:.2f} "
