@@ -151,10 +151,15 @@ def letters(a: argparse.Namespace, controllers: list[str], log) -> dict:
 
 def _fits(world, settings, rng, est, a: argparse.Namespace, points: np.ndarray) -> bool:
     """Does the model, from the estimate, predict every waypoint of the placed letter
-    reached? (The write session's own placement, on a copy: nothing moves.)"""
+    reached, with the placement's margin of 0.1 rad from the joint limits? (The write
+    session's own placement, on a copy: nothing moves.) Near a limit the true hand can
+    move very differently from its description: one such grasp (seed 100) took the
+    POM 30-50 mm off its path."""
+    from handcli.control.placement import DEFAULT_MARGIN
+
     _w, s = _session(world, settings, rng, est, a, "dls")
     placed = s.place(points)
-    return placed.reachable == len(placed.waypoints)
+    return placed.reachable == len(placed.waypoints) and placed.margin >= DEFAULT_MARGIN
 
 
 def _paper_goal(rng: np.random.Generator, pom: np.ndarray) -> np.ndarray:
