@@ -45,11 +45,12 @@ def test_without_motion_the_filter_is_the_running_mean(rng):
 def test_a_large_move_hands_the_estimate_to_perception(rng):
     truth = _truth()
     f = PomFilter(truth, SP**2, SR**2)
-    move = make_pose(matrix_from_rotvec([0.0, 0.0, 0.05]), [0.006, 0.0, 0.0])
+    move = make_pose(matrix_from_rotvec([0.0, 0.0, 0.05]), [0.012, 0.0, 0.0])
     f.predict(move)
-    # kappa * 6 mm = 1.2 mm of prediction std against 0.2 mm of observation noise
-    assert f.var_p == pytest.approx(SP**2 + (0.2 * np.linalg.norm(
-        (move @ truth)[:3, 3] - truth[:3, 3]))**2 + PomFilterSettings().q_p)
+    # kappa * 12 mm = 1.2 mm of prediction std against 0.2 mm of observation noise
+    s = PomFilterSettings()
+    assert f.var_p == pytest.approx(SP**2 + (s.kappa * np.linalg.norm(
+        (move @ truth)[:3, 3] - truth[:3, 3]))**2 + s.q_p)
     pred = f.pose.copy()
     z = _noisy(rng, move @ truth)
     f.update(z, SP**2, SR**2)

@@ -38,10 +38,16 @@ Array = NDArray[np.float64]
 class PomFilterSettings:
     """kappa: relative error of the model's predicted motion.  q_p (m^2), q_r (rad^2):
     variance added per move regardless of its size.  gate_chi2: reset when the
-    innovation's squared Mahalanobis distance (3 dof) exceeds this (16: p ~ 0.001)."""
+    innovation's squared Mahalanobis distance (3 dof) exceeds this (16: p ~ 0.001).
 
-    kappa: float = 0.2
-    q_p: float = (2e-5) ** 2
+    Measured in the simulator's write loop (72 moves of 7 letters, the declared
+    mismatch, the tracked estimate): the predicted POM move misses the true one by a
+    median of 0.04-0.06 mm on moves under 1 mm and 0.09-0.12 mm on moves of 1-10 mm,
+    about 0.03 mm plus 5 % of the move per axis. kappa = 0.1 and q_p = (0.03 mm)^2 are
+    that model with the relative part doubled (it varies with the grasp)."""
+
+    kappa: float = 0.1
+    q_p: float = (3e-5) ** 2
     q_r: float = (4e-4) ** 2
     gate_chi2: float = 16.0
 
