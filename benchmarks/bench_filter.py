@@ -24,8 +24,8 @@ or compile every numba kernel):
 - the components of one stage (Gamma, grasp frames, likelihood, ESS check, kernel
   move, resampling) on the state of ``filter_step``, compiled beside numpy, and the
   serial kernels beside their parallel drivers;
-- the ESS bisection of the first stage from the prior: the filter's numpy
-  ``_next_beta`` beside ``resampling.next_tempering_exponent``.
+- the tempering-exponent search of the first stage from the prior: the filter's
+  ``_next_beta`` (Newton) beside the bisection of ``resampling.next_tempering_exponent``.
 
 The naive implementation, measured in the same run: per particle, ``gamma_reference``
 (scipy SLSQP, the model's oracle), the contacts and grasp frame (eq. 5) and the
@@ -340,8 +340,9 @@ def bench_components(pf: ParticleFilter, du: np.ndarray, obs: Observation, repea
 
 def bench_bisection(pf: ParticleFilter, du: np.ndarray, obs: Observation, repeats: int
                     ) -> dict:
-    """The ESS bisection of a first stage from the prior (where it does run): the
-    filter's numpy ``_next_beta`` beside the compiled helper in resampling.py."""
+    """The tempering-exponent search of a first stage from the prior: the filter's
+    ``_next_beta`` (compiled safeguarded Newton steps) beside the compiled bisection of
+    ``resampling.next_tempering_exponent`` (20 and 12 halvings)."""
     s = pf.settings
     sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, pf.anchor.frames)
     new, failed = gamma(pf.hand, pf.particles, du)
@@ -357,13 +358,13 @@ def bench_bisection(pf: ParticleFilter, du: np.ndarray, obs: Observation, repeat
         return float(np.median(time_ms(fn, repeats)[0]))
 
     return {"bench": "ess_bisection", "particles": len(log_w),
-            "numpy_ms": med(lambda: helper._next_beta(log_w, ll, 1.0, False)),
-            "compiled_ms": med(lambda: fast(log_w, ll, 1.0, target)),
-            "compiled_12_iterations_ms": med(lambda: fast(log_w, ll, 1.0, target,
-                                                          iterations=12)),
-            "beta_numpy": helper._next_beta(log_w, ll, 1.0, False),
-            "beta_compiled": fast(log_w, ll, 1.0, target),
-            "beta_compiled_12_iterations": fast(log_w, ll, 1.0, target, iterations=12)}
+            "filter_ms": med(lambda: helper._next_beta(log_w, ll, 1.0, False)),
+            "bisection_ms": med(lambda: fast(log_w, ll, 1.0, target, iterations=20)),
+            "bisection_12_iterations_ms": med(lambda: fast(log_w, ll, 1.0, target,
+                                                           iterations=12)),
+            "beta_filter": helper._next_beta(log_w, ll, 1.0, False),
+            "beta_bisection": fast(log_w, ll, 1.0, target, iterations=20),
+            "beta_bisection_12_iterations": fast(log_w, ll, 1.0, target, iterations=12)}
 
 
 # --------------------------------------------------------------------------- main
@@ -468,10 +469,11 @@ def print_table(rows: list[dict]) -> None:
           f"systematic {comp['systematic_ms']:.2f} (compiled "
           f"{comp['systematic_compiled_ms']:.2f})")
     bis = next(x for x in rows if x["bench"] == "ess_bisection")
-    print(f"ESS bisection of the first stage from the prior: numpy {bis['numpy_ms']:.2f} ms, "
-          f"compiled {bis['compiled_ms']:.2f} ms (12 iterations "
-          f"{bis['compiled_12_iterations_ms']:.2f} ms); beta {bis['beta_numpy']:.6g} / "
-          f"{bis['beta_compiled']:.6g} / {bis['beta_compiled_12_iterations']:.6g}")
+    print(f"tempering exponent of the first stage from the prior: the filter's Newton "
+          f"search {bis['filter_ms']:.2f} ms, bisection {bis['bisection_ms']:.2f} ms (12 "
+          f"halvings {bis['bisection_12_iterations_ms']:.2f} ms); beta "
+          f"{bis['beta_filter']:.6g} / {bis['beta_bisection']:.6g} / "
+          f"{bis['beta_bisection_12_iterations']:.6g}")
 
 
 def main() -> None:
