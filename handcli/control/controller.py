@@ -55,6 +55,7 @@ Array = NDArray[np.float64]
 ROT_WEIGHT = 0.02          # m/rad: 1 rad of orientation error counts as 20 mm
 DEFAULT_DAMPING = 5e-4     # m/rad: lambda of the damped least-squares step
 DEFAULT_MAX_STEP = 0.5     # rad of motor shaft, largest move of any motor per iteration
+MIN_GAIN = 0.01            # model_step stops refining when a step gains less than 1 %
 CONTROLLERS = ("dls", "transpose")
 
 
@@ -218,7 +219,9 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
     ``inner > 1`` the step is repeated on the model's prediction (a quasi-Newton
     solve on the model: Broyden's rank-one updates of the eq. 13 Jacobian from each
     predicted move, and eq. 13 again where a move crossed a nonlinearity: it needed
-    halving, or gave less than half the decrease its linearisation promised), and the
+    halving, or gave less than half the decrease its linearisation promised; refining
+    stops once a step gains less than MIN_GAIN of the error, as near the least-squares
+    compromise of a goal the hand cannot reach), and the
     accumulated move is commanded once: the
     hand then lands where the model predicts up to the model's mismatch, instead of up
     to the linearisation error. Every candidate is the whole move from c, predicted as
@@ -265,9 +268,12 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
             break
         halved, cand, c_new, pom_new, err_new = found
         s_k = cand - total
+        e_new = float(np.linalg.norm(err_new))
         lin = float(np.linalg.norm(err - Jw @ s_k))        # the linear model's promise
-        relinearise = halved or (e_k - float(np.linalg.norm(err_new))) < 0.5 * (e_k - lin)
+        relinearise = halved or (e_k - e_new) < 0.5 * (e_k - lin)
         total, c_k, pom_k = cand, c_new, pom_new
+        if e_k - e_new < MIN_GAIN * e_k:
+            break   # diminishing returns (a goal the hand cannot reach): command this
         if relinearise:   # the step crossed a nonlinearity: eq. 13 again, at c_k
             J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, eps, rows, options)
             if not ok.all():
@@ -276,7 +282,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
             # the local Jacobian maps moves from c_k; carry on from there
         elif float(s_k @ s_k) > 0.0:  # Broyden's rank-one update from the prediction
             Jw = Jw + np.outer((err - err_new) - Jw @ s_k, s_k) / float(s_k @ s_k)
-        err, e_k = err_new, float(np.linalg.norm(err_new))
+        err, e_k = err_new, e_new
     # a zero move: the model sees no improvement along the step (a stall), or the window
     return total, c_k, ""
 
