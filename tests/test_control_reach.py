@@ -278,3 +278,49 @@ def test_inner_steps_on_the_model_need_fewer_moves_on_the_true_model():
             moves += sum(r.iterations for r in res)
         totals[inner] = moves
     assert totals[5] < totals[1], totals
+
+
+def test_refining_stops_at_the_compromise_of_an_unreachable_goal(monkeypatch):
+    """SE(3) goals 5 mm and 0.2 rad off (mostly unreachable with three motors): the
+    1 % rule (MIN_GAIN) saves model steps at the least-squares compromise, and the move
+    it commands is predicted within 2 % of the error of refining to the end."""
+    import handcli.control.controller as ctl
+    from handcli.control.controller import model_step, pose_error_vector
+    from handcli.model.motion import gamma
+    from handcli.model.pom import lambda_pom
+
+    rng = np.random.default_rng(7)
+
+    def predicted(c, pom, du, goal):
+        c_new, failed = gamma(HAND, c[None], du[None])
+        assert not failed[0]
+        return float(np.linalg.norm(pose_error_vector(
+            goal, lambda_pom(HAND, c[None], c_new, pom)[0], "se3")))
+
+    calls = {"rule": 0, "none": 0}
+    real_search = ctl._line_search
+    for k in range(len(GRASPS)):
+        for _ in range(3):
+            c, pom, plant, u0, window = _setup(k)
+            R = matrix_from_rotvec([*rng.uniform(-0.2, 0.2, 2), 0.0]) @ pom[:3, :3]
+            goal = make_pose(R, pom[:3, 3] + rng.uniform(-0.005, 0.005, 3))
+            for _move in range(2):   # two moves toward the compromise on the exact plant
+                du, c_pred, _ = model_step(HAND, c, pom, goal, u0, window, "dls", "se3")
+                if c_pred is None or not np.any(du != 0) or not plant.execute(du):
+                    break
+                c, pom, u0 = plant.c.copy(), plant.pom_in_hand.copy(), u0 + du
+            out = {}
+            for mode, gain in (("rule", ctl.MIN_GAIN), ("none", 0.0)):
+                monkeypatch.setattr(ctl, "MIN_GAIN", gain)
+
+                def counted(*a, mode=mode, **kw):
+                    calls[mode] += 1
+                    return real_search(*a, **kw)
+
+                monkeypatch.setattr(ctl, "_line_search", counted)
+                du, c_pred, why = model_step(HAND, c, pom, goal, u0, window, "dls", "se3")
+                assert c_pred is not None, why
+                out[mode] = predicted(c, pom, du, goal) if np.any(du != 0) else \
+                    float(np.linalg.norm(pose_error_vector(goal, pom, "se3")))
+            assert out["rule"] <= out["none"] * 1.02 + 1e-12, out
+    assert calls["rule"] < calls["none"], calls
