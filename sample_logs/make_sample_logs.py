@@ -1,17 +1,17 @@
 """Regenerate the shipped sample logs (deterministic: fixed seeds).
 
-    python sample_logs/make_sample_logs.py
+    python sample_logs/make_sample_logs.py [model_o] [t42]
 
-model_o_C.mcap: the Model O holding the cylinder C (simulator, default noise and
-mismatch), 30 twiddle steps: informative moves until the online estimator converged,
-random moves after that (for ``handcli track``). t42_MC.mcap: the T42 holding the
-middle cuboid, 20 random twiddles (``handcli twiddle --sim``).
+Both logs come from the simulator (default noise and mismatch) running the online
+estimator (Algorithm 2) with the paper's random twiddles for 30 steps, on past its
+convergence (the steps after it are for ``handcli track``).
+
+- model_o_C.mcap: the Model O holding the cylinder C (10,000 particles, seed 1).
+- t42_MC.mcap: the T42 holding the middle cuboid MC (1,000 particles, seed 2).
 """
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,32 +19,35 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 
-def model_o() -> None:
+def online_log(hand_name: str, obj: str, particles: int, seed: int) -> Path:
+    """Record one online estimation run to ``<hand>_<object>.mcap`` beside this script."""
     from handcli.estimation.filter import FilterSettings
     from handcli.estimation.online import estimate_online
     from handcli.logs.writer import LogWriter
     from handcli.model.hand import load_hand
     from handcli.sim.world import SimWorld
 
-    out = HERE / "model_o_C.mcap"
+    out = HERE / f"{hand_name}_{obj}.mcap"
     out.unlink(missing_ok=True)
-    hand = load_hand("model_o")
-    world = SimWorld(hand, "C", seed=1)
+    hand = load_hand(hand_name)
+    world = SimWorld(hand, obj, seed=seed)
     with LogWriter(out, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                    sim_model=world.sim_model(),
-                   metadata={"made_by": "sample_logs/make_sample_logs.py", "seed": "1"}) as w:
-        res = estimate_online(world, FilterSettings(), np.random.default_rng(1), w,
-                              max_steps=30, stop_at_convergence=False)
-    print(f"{out.name}: online estimate converged={res.converged}")
-
-
-def t42() -> None:
-    out = HERE / "t42_MC.mcap"
-    subprocess.run([sys.executable, "-m", "handcli.cli.app", "twiddle", "--sim", "--hand",
-                    "t42", "--object", "MC", "--steps", "20", "--seed", "2", "-o", str(out),
-                    "--overwrite"], check=True)
+                   metadata={"made_by": "sample_logs/make_sample_logs.py",
+                             "seed": str(seed)}) as w:
+        res = estimate_online(world, FilterSettings(n_particles=particles),
+                              np.random.default_rng(seed), w, max_steps=30,
+                              strategy="random", stop_at_convergence=False)
+    print(f"{out.name}: online estimate converged={res.converged} after "
+          f"{res.iterations} iterations, {out.stat().st_size / 1e3:.0f} kB")
+    return out
 
 
 if __name__ == "__main__":
-    model_o()
-    t42()
+    import sys
+
+    which = sys.argv[1:] or ["model_o", "t42"]
+    if "model_o" in which:
+        online_log("model_o", "C", 10_000, 1)
+    if "t42" in which:
+        online_log("t42", "MC", 1_000, 2)
