@@ -76,6 +76,27 @@ def test_a_grasp_too_cramped_for_the_letter_is_said_before_writing():
     assert s["unreachable"] >= 1
 
 
+def test_placement_warnings_say_out_of_reach_or_too_close_to_a_limit():
+    """One warning line for a placement with waypoints out of reach (the first reason),
+    one for a path predicted reached but closer to a joint limit than the placement's
+    margin, none for a path with room."""
+    import numpy as np
+
+    from handcli.cli.write import placement_warnings
+    from handcli.control.placement import DEFAULT_MARGIN, Placement
+
+    def pl(reasons, margin):
+        return Placement(np.zeros(2), np.zeros((4, 3)), 4 - len(reasons), 4, 1, margin,
+                         list(reasons))
+
+    out = placement_warnings(pl(["model: the move passes the joint limit of x"], 0.02))
+    assert len(out) == 1 and "1 of 4 waypoints out of reach" in out[0]
+    assert "joint limit of x" in out[0]
+    close = placement_warnings(pl([], 0.079))
+    assert len(close) == 1 and "within 0.079 rad of a joint limit" in close[0]
+    assert placement_warnings(pl([], DEFAULT_MARGIN)) == []
+
+
 def test_place_centre_writes_centred_on_the_pom():
     res = run("I", *FAST, "--seed", "2", "--place", "centre", "--json")
     assert res.exit_code == 0, res.output

@@ -266,12 +266,33 @@ def _lay(path2d, session, place: str, quiet: bool) -> tuple:  # -> ((n, 3), dict
         console.print(f"placing: offset ({pl.offset_2d[0] * 1e3:+.0f}, "
                       f"{pl.offset_2d[1] * 1e3:+.0f}) mm; the model predicts {pl.reachable}"
                       f"/{n} waypoints reachable ({pl.reachable_centred}/{n} centred)")
+    info["margin_rad"] = float(pl.margin)
     if pl.reasons:
         info["unreachable_reasons"] = pl.reasons
-        print(f"handcli: warning: from this grasp the model predicts {len(pl.reasons)} of "
-              f"{n} waypoints out of reach ({pl.reasons[0]}); a smaller --height, a wider "
-              "--window or a grasp with more room may fit", file=sys.stderr, flush=True)
+    for line in placement_warnings(pl):
+        print(f"handcli: warning: {line}", file=sys.stderr, flush=True)
     return pl.waypoints, info
+
+
+def placement_warnings(pl) -> list[str]:
+    """What a careful user should hear about a placement (Placement) before writing: the
+    waypoints the model predicts out of reach, or, when every one is predicted reached,
+    a path that comes closer to a joint limit than the placement's margin (there the
+    real hand can move very differently from its description: measured in simulation,
+    a J placed at 0.079 rad went 30-50 mm off its path)."""
+    from handcli.control.placement import DEFAULT_MARGIN
+
+    n = len(pl.waypoints)
+    if pl.reasons:
+        return [f"from this grasp the model predicts {len(pl.reasons)} of {n} waypoints out "
+                f"of reach ({pl.reasons[0]}); a smaller --height, a wider --window or a "
+                "grasp with more room may fit"]
+    if pl.margin < DEFAULT_MARGIN:
+        return [f"the model predicts every waypoint reached, but its path comes within "
+                f"{pl.margin:.3f} rad of a joint limit (less than {DEFAULT_MARGIN} rad); "
+                "near a limit the hand can move very differently from its description, "
+                "so a grasp with more room is safer"]
+    return []
 
 
 def _finish(result, est_info: dict, extra: dict) -> dict:
