@@ -39,6 +39,7 @@ runner = CliRunner()
 KILL_TRIALS = 22          # forked children killed with SIGKILL (docs/reliability.md)
 KILL_TRIALS_EXEC = 2      # real processes killed with SIGKILL
 PARALLEL = 2
+STALL_S = 120.0            # a forked child short of its kill point after this is stuck
 STEPS = 15
 SEED = 11
 TWIDDLE = ["twiddle", "--sim", "--hand", "t42", "--object", "TC", "--steps", str(STEPS),
@@ -89,6 +90,11 @@ def _child_run(argv: list[str]) -> None:
     """In a forked child: run the CLI with stdout/stderr to /dev/null, never return."""
     code = 1
     try:
+        # one numba thread: the parent's OpenMP thread pool does not survive fork(), and
+        # a parallel region in the child would wait for it forever
+        import numba
+
+        numba.set_num_threads(1)
         null = os.open(os.devnull, os.O_WRONLY)
         os.dup2(null, 1)
         os.dup2(null, 2)
@@ -127,7 +133,8 @@ def _kill_trials(tmp: Path, n: int, ref_size: int, rng: np.random.Generator
             if pid == 0:
                 _child_run([*TWIDDLE, "-o", str(path)])
             running[pid] = {"trial": k, "path": path, "target": int(rng.integers(ref_size)),
-                            "delay": float(rng.uniform(0.0, 0.01)), "seen": None}
+                            "delay": float(rng.uniform(0.0, 0.01)), "seen": None,
+                            "started": time.perf_counter()}
         time.sleep(0.001)
         for pid, r in list(running.items()):
             done, status = os.waitpid(pid, os.WNOHANG)
@@ -140,6 +147,16 @@ def _kill_trials(tmp: Path, n: int, ref_size: int, rng: np.random.Generator
             if r["seen"] is None and r["path"].exists() \
                     and r["path"].stat().st_size >= r["target"]:
                 r["seen"] = time.perf_counter()
+            if r["seen"] is None and time.perf_counter() - r["started"] > STALL_S:
+                # a child that never gets there is stuck (a lock held at fork): kill
+                # every child and fail with that reason, instead of waiting forever
+                size = r["path"].stat().st_size if r["path"].exists() else 0
+                for other in running:
+                    os.kill(other, signal.SIGKILL)
+                    os.waitpid(other, 0)
+                pytest.fail(f"forked twiddle {r['trial']} wrote {size} bytes in "
+                            f"{STALL_S:.0f} s, short of its kill point {r['target']}: "
+                            "stuck after fork")
             if r["seen"] is not None and time.perf_counter() - r["seen"] >= r["delay"]:
                 os.kill(pid, signal.SIGKILL)
                 _, status = os.waitpid(pid, 0)
