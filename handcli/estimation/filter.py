@@ -309,7 +309,11 @@ class ParticleFilter:
             anchor_G = G_moved @ np.linalg.inv(grasp_frames_of(self.hand, prev[idx])) \
                 @ self.anchor_G[idx]
         self.anchor_G = anchor_G
-        new, failed = gamma(self.hand, moved, du)
+        # Gamma warm-started at each ancestor's solution, shifted by its kernel move
+        # (the ancestors' proximal motion carried over): fewer Newton iterations
+        post = parts[1][idx]
+        new, failed = gamma(self.hand, moved, du,
+                            x_init=(post + (moved - prev[idx]))[:, 0::2])
         G_new = grasp_frames_of(self.hand, new)
         sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
         ll = predict_log_likelihood(anchor_G, G_new, self.anchor.pose, obs.pose, sp, sr)

@@ -119,7 +119,7 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
            inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
            r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
            limits: np.ndarray, limit_slack: float, max_joint_step: float,
-           max_newton_step: float
+           max_newton_step: float, x_init: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
     """Gamma for three fingers, one particle per loop iteration, all in registers.
 
@@ -129,10 +129,13 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         base, up, inward: (3, 3) finger geometry, m and unit vectors.
         contact_st: (3, 2) contact in the distal frame, m.
         limits: (2, 2) [[p_lo, p_hi], [d_lo, d_hi]] joint limits, rad.
+        x_init: (M, 3) proximal angles to start Newton from (a warm start: the distal
+            angles follow by eq. 18), or (0, 3) to start from c_prev.
     Returns:
         c_new (M, 6), failed (M,), and curvature (M,): how far the solution lies from
-        the first Newton step's tangent prediction (rad), a measure of how nonlinear
-        the step was (the caller re-solves large ones by continuation). Failed rows
+        the first Newton step's tangent prediction, or from the warm start (rad), a
+        measure of how nonlinear the step was (the caller re-solves large ones by
+        continuation from c_prev). Failed rows
         (singular, not converged, beyond the limits, jumped more than max_joint_step,
         or non-finite input) hold c_prev
         (zeros where c_prev itself was not finite).
@@ -167,8 +170,25 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         d = r_m * du[m, 2] / r_d
         f2 += d
         cf2, sf2 = _step_cs(cf2, sf2, d)
-        converged = False
         first = True
+        if x_init.shape[0] == M:     # warm start: move x there, phi along eq. 18
+            d = x_init[m, 0] - x0
+            x0 += d
+            cx0, sx0 = _step_cs(cx0, sx0, d)
+            f0 += (1.0 - rho) * d
+            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * d)
+            d = x_init[m, 1] - x1
+            x1 += d
+            cx1, sx1 = _step_cs(cx1, sx1, d)
+            f1 += (1.0 - rho) * d
+            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * d)
+            d = x_init[m, 2] - x2
+            x2 += d
+            cx2, sx2 = _step_cs(cx2, sx2, d)
+            f2 += (1.0 - rho) * d
+            cf2, sf2 = _step_cs(cf2, sf2, (1.0 - rho) * d)
+            first = False            # curvature: the distance from the warm start
+        converged = False
         lx0, lx1, lx2 = x0, x1, x2   # the first-order (tangent) prediction
         for _ in range(max_iter):
             p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)

@@ -91,6 +91,7 @@ class GammaOptions:
 
 
 DEFAULT_OPTIONS = GammaOptions()
+_NO_INIT = np.empty((0, 3))      # the kernels' "no warm start"
 
 
 def _pairs(n_fingers: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -269,8 +270,8 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
 
 
 def gamma(hand: HandModel, c_prev: Array, du: Array,
-          options: GammaOptions = DEFAULT_OPTIONS, compiled: bool = True
-          ) -> tuple[Array, NDArray[np.bool_]]:
+          options: GammaOptions = DEFAULT_OPTIONS, compiled: bool = True,
+          x_init: Array | None = None) -> tuple[Array, NDArray[np.bool_]]:
     """Gamma (eq. 7): the energy-minimising configurations after a finger-motor move.
 
     Args:
@@ -280,6 +281,10 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         options: solver settings.
         compiled: use the numba kernels (False: the numpy reference implementation of
             the same iteration).
+        x_init: (M, F) proximal angles to start Newton from, near the expected solution
+            (a warm start; used by the compiled three-finger kernel, ignored otherwise).
+            A row whose solution lies more than continuation_curvature from its warm
+            start is solved again from c_prev by continuation.
     Returns:
         c_new: (M, 2F) configurations after the move, rad; always finite (a failed
             particle gets its previous configuration back).
@@ -288,7 +293,7 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
-    c_new, failed, curv = _gamma_once(hand, c_prev, du, options, compiled)
+    c_new, failed, curv = _gamma_once(hand, c_prev, du, options, compiled, x_init)
     if options.substeps <= 1:
         return c_new, failed
     # rows with non-finite input come back failed with curvature inf: not retried
@@ -309,7 +314,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
 
 
 def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
-                compiled: bool) -> tuple[Array, NDArray[np.bool_], Array]:
+                compiled: bool, x_init: Array | None = None
+                ) -> tuple[Array, NDArray[np.bool_], Array]:
     """One solve of Gamma without continuation; see :func:`gamma`.
 
     Returns (c_new, failed, curvature): curvature (M,) is the distance of the solution
@@ -325,7 +331,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
             hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
             options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
-            options.limit_slack, options.max_joint_step, options.max_newton_step)
+            options.limit_slack, options.max_joint_step, options.max_newton_step,
+            _NO_INIT if x_init is None else np.ascontiguousarray(x_init, dtype=float))
     if F == 2 and compiled and _kernels is not None:
         return _kernels.gamma2(
             np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
