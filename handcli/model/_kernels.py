@@ -45,6 +45,16 @@ def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
 
 
 @njit(cache=True, inline="always")
+def _along_tendon(x: float, cx: float, sx: float, f: float, cf: float, sf: float, d: float,
+                  rho: float) -> tuple[float, float, float, float, float, float]:
+    """Move a proximal angle x by d with phi = x + th_d following eq. 18 (by
+    (1 - rho) d), carrying their cosines and sines: (x, cx, sx, f, cf, sf) after."""
+    cx, sx = _step_cs(cx, sx, d)
+    cf, sf = _step_cs(cf, sf, (1.0 - rho) * d)
+    return x + d, cx, sx, f + (1.0 - rho) * d, cf, sf
+
+
+@njit(cache=True, inline="always")
 def _finger(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
             up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
             ) -> tuple[float, float, float, float, float, float]:
@@ -172,21 +182,12 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         cf2, sf2 = _step_cs(cf2, sf2, d)
         first = True
         if x_init.shape[0] == M:     # warm start: move x there, phi along eq. 18
-            d = x_init[m, 0] - x0
-            x0 += d
-            cx0, sx0 = _step_cs(cx0, sx0, d)
-            f0 += (1.0 - rho) * d
-            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * d)
-            d = x_init[m, 1] - x1
-            x1 += d
-            cx1, sx1 = _step_cs(cx1, sx1, d)
-            f1 += (1.0 - rho) * d
-            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * d)
-            d = x_init[m, 2] - x2
-            x2 += d
-            cx2, sx2 = _step_cs(cx2, sx2, d)
-            f2 += (1.0 - rho) * d
-            cf2, sf2 = _step_cs(cf2, sf2, (1.0 - rho) * d)
+            x0, cx0, sx0, f0, cf0, sf0 = _along_tendon(x0, cx0, sx0, f0, cf0, sf0,
+                                                       x_init[m, 0] - x0, rho)
+            x1, cx1, sx1, f1, cf1, sf1 = _along_tendon(x1, cx1, sx1, f1, cf1, sf1,
+                                                       x_init[m, 1] - x1, rho)
+            x2, cx2, sx2, f2, cf2, sf2 = _along_tendon(x2, cx2, sx2, f2, cf2, sf2,
+                                                       x_init[m, 2] - x2, rho)
             first = False            # curvature: the distance from the warm start
         converged = False
         lx0, lx1, lx2 = x0, x1, x2   # the first-order (tangent) prediction
@@ -216,18 +217,9 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
                 dx0 *= max_newton_step / big
                 dx1 *= max_newton_step / big
                 dx2 *= max_newton_step / big
-            x0 += dx0
-            x1 += dx1
-            x2 += dx2
-            cx0, sx0 = _step_cs(cx0, sx0, dx0)
-            cx1, sx1 = _step_cs(cx1, sx1, dx1)
-            cx2, sx2 = _step_cs(cx2, sx2, dx2)
-            f0 += (1.0 - rho) * dx0
-            f1 += (1.0 - rho) * dx1
-            f2 += (1.0 - rho) * dx2
-            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * dx0)
-            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * dx1)
-            cf2, sf2 = _step_cs(cf2, sf2, (1.0 - rho) * dx2)
+            x0, cx0, sx0, f0, cf0, sf0 = _along_tendon(x0, cx0, sx0, f0, cf0, sf0, dx0, rho)
+            x1, cx1, sx1, f1, cf1, sf1 = _along_tendon(x1, cx1, sx1, f1, cf1, sf1, dx1, rho)
+            x2, cx2, sx2, f2, cf2, sf2 = _along_tendon(x2, cx2, sx2, f2, cf2, sf2, dx2, rho)
             rmax = max(abs(r0), abs(r1), abs(r2))
             if rmax < tol_h and max(abs(dx0), abs(dx1), abs(dx2)) < tol_x:
                 converged = True
