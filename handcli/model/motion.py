@@ -319,7 +319,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     """One solve of Gamma without continuation; see :func:`gamma`.
 
     Returns (c_new, failed, curvature): curvature (M,) is the distance of the solution
-    from the first Newton step's tangent prediction, rad.
+    from the first Newton step's tangent prediction, or from the warm start x_init when
+    one is given (compiled three-finger kernel), rad; inf for non-finite input.
     """
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
