@@ -8,13 +8,15 @@ motor noise 0.002 rad, pulley radii 2 %, springs 10 %, contact points 0.5 mm off
 10,000 particles on the Model O and 1,000 on the T42, and prints the figures beside
 the paper's (real hardware). Configurations compared side by side, same seeds:
 
-- ``active``: informative moves, every frame (the default of ``handcli estimate --sim``);
+- ``active``: informative moves, every frame (the default of ``handcli estimate --sim``),
+  with larger moves once the estimate is sharp (``handcli.estimation.online``);
+- ``active-fixed``: the same without the larger moves;
 - ``random``: the paper's random moves, every frame;
 - ``random-small``: random moves of half the amplitude (0.15 rad), every frame;
 - ``random-1frame``: random moves, one frame per step (the paper's data).
 
 Usage: python benchmarks/table1.py [--seeds 5] [--objects C,SC,...] [--configs ...]
-[--max-steps 30] [--json]
+[--first-seed 0] [--max-steps 30] [--json]
 """
 
 from __future__ import annotations
@@ -37,11 +39,12 @@ PAPER = {  # Table 1: iterations mean, std; max joint error (rad) mean, std
 }
 HAND = {"C": "model_o", "SC": "model_o", "TTP": "model_o", "TP": "model_o", "DC": "model_o",
         "TC": "t42", "MC": "t42", "LC": "t42"}
-CONFIGS = {  # strategy, frames, amplitude (None: --amplitude)
-    "active": ("active", "all", None),
-    "random": ("random", "all", None),
-    "random-small": ("random", "all", 0.15),
-    "random-1frame": ("random", "first", None),
+CONFIGS = {  # strategy, frames, amplitude (None: --amplitude), late amplitude (None: 2x)
+    "active": ("active", "all", None, None),
+    "active-fixed": ("active", "all", None, 0.0),
+    "random": ("random", "all", None, None),
+    "random-small": ("random", "all", 0.15, None),
+    "random-1frame": ("random", "first", None, None),
 }
 
 
@@ -52,7 +55,7 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
     from handcli.model.hand import load_hand
     from handcli.sim.world import SimWorld
 
-    strategy, frames, amp = CONFIGS[config]
+    strategy, frames, amp, late = CONFIGS[config]
     amplitude = amplitude if amp is None else amp
     hand = load_hand(HAND[obj])
     n = 10_000 if hand.n_fingers == 3 else 1_000
@@ -66,7 +69,7 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
             res = estimate_online(world, FilterSettings(n_particles=n),
                                   np.random.default_rng(1000 + seed), wr,
                                   max_steps=max_steps, amplitude=amplitude,
-                                  strategy=strategy, frames=frames)
+                                  strategy=strategy, frames=frames, late_amplitude=late)
     finally:
         Path(tmp).unlink(missing_ok=True)
     out = {"object": obj, "hand": hand.name, "seed": seed, "config": config,
@@ -81,6 +84,8 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed, ... "
+                    "(held-out seeds: e.g. --first-seed 5)")
     ap.add_argument("--objects", default=",".join(PAPER))
     ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--max-steps", type=int, default=30)
@@ -100,7 +105,7 @@ def main() -> None:
     for obj in objs:
         for config in configs:
             runs = []
-            for seed in range(args.seeds):
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 r = run_one(obj, seed, config, args.max_steps, args.amplitude)
                 runs.append(r)
                 if args.json:
@@ -129,15 +134,18 @@ def main() -> None:
     if not args.json:
         print("Table 1 in simulation (tag noise 0.5 mm / 0.01 rad per frame, 30 Hz, 9 frames "
               "per step, motor noise 0.002 rad, mismatch: pulleys 2 %, springs 10 %, contacts "
-              f"0.5 mm; amplitude {args.amplitude} rad; {args.seeds} seeds; at most "
+              f"0.5 mm; amplitude {args.amplitude} rad; seeds {args.first_seed}-"
+              f"{args.first_seed + args.seeds - 1}; at most "
               f"{args.max_steps} iterations)")
-        print(f"{'obj':<4} {'hand':<8} {'config':<14} {'conv':>5} {'iterations':>14} "
-              f"{'max error (rad)':>17} {'worst':>7}   paper: iterations, error")
+        print(f"{'obj':<4} {'hand':<8} {'config':<14} {'conv':>5} {'median':>6} "
+              f"{'iterations':>14} {'max error (rad)':>17} {'worst':>7}   "
+              "paper: iterations, error")
         for r in rows:
             b = f"  err/bound {r['error_to_bound_median']:.1f}" if "error_to_bound_median" \
                 in r else ""
             print(f"{r['object']:<4} {r['hand']:<8} {r['config']:<14} "
-                  f"{r['converged']:>2}/{r['runs']:<2} {r['iterations_mean']:>6.1f} +- "
+                  f"{r['converged']:>2}/{r['runs']:<2} {r['iterations_median']:>6.1f} "
+                  f"{r['iterations_mean']:>6.1f} +- "
                   f"{r['iterations_std']:<4.1f} {r['error_mean']:>8.4f} +- "
                   f"{r['error_std']:<6.4f} {r['error_max']:>7.4f}   "
                   f"{r['paper_iterations'][0]} +- {r['paper_iterations'][1]}, "

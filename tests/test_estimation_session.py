@@ -383,10 +383,60 @@ def _estimation_run(model_o, outlier_at: int | None, steps: int = 10):
             obs = Observation(pose, obs.frames)
         recs.append(est.step(StepData(u_new - u, obs, world.truth(), u_new)))
         u = u_new
-    return recs
+    return recs, est
 
 
 def test_a_rejected_observation_stays_out_of_the_refinement(model_o):
-    recs = _estimation_run(model_o, outlier_at=7)
+    recs, _ = _estimation_run(model_o, outlier_at=7)
     assert recs[6].rejected and not any(r.rejected for r in recs[:6] + recs[7:])
     assert recs[-1].max_abs_error_rad < 0.06, [r.max_abs_error_rad for r in recs]
+
+
+def test_an_unfit_refinement_leaves_the_particles_estimate(model_o, monkeypatch):
+    """A refinement whose cost the noise model cannot explain is not believed: the
+    particles' mean and std stand, and the run says so once (with the gate at 0, every
+    refinement is unfit)."""
+    import handcli.estimation.refine as refine_mod
+
+    recs, est = _estimation_run(model_o, outlier_at=None, steps=6)
+    assert est.refined and not any("did not fit" in n for n in est.notes)
+    monkeypatch.setattr(refine_mod, "FIT_GATE", 0.0)
+    recs, est = _estimation_run(model_o, outlier_at=None, steps=6)
+    assert not est.refined
+    np.testing.assert_allclose(est.mean, est.pf.mean())
+    np.testing.assert_allclose(est.std, est.pf.std())
+    said = [n for n in est.notes if "did not fit" in n]
+    assert len(said) == 1 and "per residual" in said[0], est.notes
+    unfit = [r.iteration for r in recs if "did not fit" in r.note]
+    assert len(unfit) >= 2 and said[0].startswith(f"iteration {unfit[0]}:")
+
+
+def test_larger_moves_only_once_the_particles_agree(model_o, monkeypatch):
+    """choose_move's late amplitude: with a spread set (the prior) never; with a sharp
+    set, the larger candidates when the small ones are predicted to teach too little
+    (LATE_NEED 0: always), never when they teach enough (LATE_NEED huge); always
+    inside the safe range."""
+    import handcli.estimation.online as online
+
+    world = SimWorld(model_o, "C", seed=4, mismatch=Mismatch.none())
+    settings = FilterSettings(n_particles=1000)
+    u0 = world.u0
+    u_range = np.stack([u0 - 0.5, u0 + 0.4], axis=1)
+    spread = ParticleFilter(model_o, settings, np.random.default_rng(1), motor_u=u0)
+    assert np.max(spread.std()) > online.LATE_STD
+    sharp = ParticleFilter(model_o, settings, np.random.default_rng(1), particles=(
+        world.truth()[None] + np.random.default_rng(2).normal(0.0, 0.01, (1000, 6))))
+    monkeypatch.setattr(online, "LATE_NEED", 0.0)
+
+    def pick(pf, late):
+        return choose_move("active", pf, np.random.default_rng(3), u0, u0, 0.15, 0.3,
+                           u_range, 9, n_candidates=8, late_amplitude=late)
+
+    small = np.max(np.abs(pick(spread, 0.3)))
+    assert small <= 0.15 + 1e-12
+    big = pick(sharp, 0.3)
+    assert 0.15 < np.max(np.abs(big)) <= 0.3 + 1e-12
+    assert np.all(u0 + big >= u_range[:, 0] - 1e-12) and np.all(u0 + big <= u_range[:, 1])
+    assert np.max(np.abs(pick(sharp, 0.0))) <= 0.15 + 1e-12       # off
+    monkeypatch.setattr(online, "LATE_NEED", 1e9)
+    assert np.max(np.abs(pick(sharp, 0.3))) <= 0.15 + 1e-12

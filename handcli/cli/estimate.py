@@ -120,7 +120,10 @@ def estimate(
     object_name: str = typer.Option(None, "--object", help="--sim: object preset (C, SC, TTP, "
                                     "TP, DC; TC, MC, LC)."),
     twiddle: str = typer.Option("active", "--twiddle", help="--sim: random (the paper) or "
-                                "active (the most informative of 16 candidate moves)."),
+                                "active (the most informative of 16 candidate moves; once "
+                                "the particles agree, moves of up to twice --amplitude "
+                                "when small ones would teach little, always inside the "
+                                "calibrated range)."),
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: largest move per motor "
                                     "and step, rad."),
     max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "

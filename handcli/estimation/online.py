@@ -11,6 +11,18 @@ by the observation noise, and the posterior covariance of the joint angles after
 seeing that move is predicted by the linear-Gaussian update of the ensemble,
 ``P = C_cc - C_cy (C_yy + I)^-1 C_yc``. The move with the smallest largest joint
 variance wins. Candidates the particles predict to break the grasp are skipped.
+
+Larger moves once the estimate is sharp (beyond the paper). Near convergence a move
+of the first amplitude may carry little information (the T42 with the large cuboid:
+its largest std fell by a few per cent a step, 12 iterations median over 20 seeds).
+So once the particles agree to within :data:`LATE_STD` and the best candidate is
+predicted to leave more than :data:`LATE_NEED` of the largest variance, candidates of
+``late_amplitude`` (default twice the amplitude) are scored too, within the same
+safe range, and the best of those is taken when every sampled particle predicts the
+grasp to hold. Measured over 20 T42 seeds (10 Model O), medians of iterations to
+convergence went LC 12 -> 5, MC 6 -> 5, TC 4 -> 4, with mean errors within 0.003 rad;
+docs/estimator.md has the table. Large moves from the start were tried and broke TC
+(mode confusion while the particles are still spread).
 """
 
 from __future__ import annotations
@@ -32,6 +44,12 @@ from handcli.model.motion import gamma
 from handcli.model.se3 import rotvec_from_matrix
 
 Array = NDArray[np.float64]
+
+LATE_STD = 0.04
+"""Largest particle std (rad) under which larger moves may be chosen."""
+LATE_NEED = 0.6
+"""Larger moves are scored when the best move of the first amplitude is predicted to
+leave more than this fraction of the largest joint variance."""
 
 
 def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude: float,
@@ -97,8 +115,16 @@ def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: 
 
 def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0: Array,
                 u_now: Array, amplitude: float, window: float, u_range: Array | None,
-                frames: int, n_candidates: int = 16) -> Array:
-    """Algorithm 2 step 2: a random move, or the most informative of n candidates."""
+                frames: int, n_candidates: int = 16, late_amplitude: float = 0.0) -> Array:
+    """Algorithm 2 step 2: a random move, or the most informative of n candidates.
+
+    Args:
+        late_amplitude: > amplitude to allow the larger moves of the module doc once
+            the particles agree (0: never). They stay inside ``u_range``; the window
+            around u0 widens to twice the late amplitude for them.
+    Returns:
+        du: (F,) finger-motor move, rad.
+    """
     from handcli.sim.twiddle import random_twiddle
 
     if strategy == "random":
@@ -110,7 +136,17 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
     score = np.where(fail > 0.5, np.inf, score)
     if not np.any(np.isfinite(score)):
         return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
-    return moves[int(np.argmin(score))]
+    best = int(np.argmin(score))
+    worst_var = float(np.max(pf.std())) ** 2
+    if late_amplitude > amplitude and worst_var < LATE_STD ** 2 and \
+            score[best] > LATE_NEED * worst_var:
+        big = candidate_moves(rng, u0, u_now, late_amplitude,
+                              max(window, 2.0 * late_amplitude), u_range, n_candidates)
+        s_big, f_big = expected_max_variance(pf, big, frames)
+        s_big = np.where(f_big > 0.0, np.inf, s_big)   # every particle: the grasp holds
+        if np.any(np.isfinite(s_big)):
+            return big[int(np.argmin(s_big))]
+    return moves[best]
 
 
 def observation_of(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
@@ -140,7 +176,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     refine_estimate: bool = True,
                     on_iteration: Callable[[IterationRecord], None] | None = None,
                     max_tries: int = 20, stop_at_convergence: bool = True,
-                    refine_model: bool = False, point: str = "model") -> EstimateResult:
+                    refine_model: bool = False, point: str = "model",
+                    late_amplitude: float | None = None) -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -152,6 +189,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
             ``max_steps``, e.g. to record a log for tracking.
         point, refine_model: the estimate's point and convergence std; see
             :class:`~handcli.estimation.session.Estimation`.
+        late_amplitude: active moves' larger amplitude once the estimate is sharp
+            (module doc), rad; None: twice ``amplitude``; 0: off.
     """
     from handcli.sim.twiddle import TwiddleSummary, write_frames
 
@@ -161,6 +200,9 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                          "(calibrate extrinsics, or a palm tag)")
     cam = np.asarray(world.camera_in_hand, dtype=float)
     win = 2.0 * amplitude if window is None else window
+    late = 2.0 * amplitude if late_amplitude is None else float(late_amplitude)
+    if not (np.isfinite(late) and late >= 0.0):
+        raise InputError(f"late amplitude: expected a value >= 0 rad, found {late}")
     summary = TwiddleSummary(max_steps)
     first = world.initial_frames()
     t0 = first.frames[0].t_ns if first.frames else first.t_command_ns
@@ -182,7 +224,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         for _ in range(max_tries):
             how = "random" if est.converged else strategy
             du = choose_move(how, est.pf, rng, world.u0, world.u_command, amplitude,
-                             win, u_range, n_frames if frames == "all" else 1)
+                             win, u_range, n_frames if frames == "all" else 1,
+                             late_amplitude=late)
             timeline = world.step_frames(du)
             if timeline.ok:
                 break

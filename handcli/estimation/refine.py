@@ -50,19 +50,40 @@ class History:
         return len(self.du)
 
 
+FIT_GATE = 10.0
+"""Largest cost per residual (the whitened residuals' mean square) at which a
+refinement is believed. Its noise model gives about 1; with the default mismatch the
+fits of Table 1 (T42, 20 seeds per object, 518 refinements) reach 2.6 at most, while
+the fits that had left the particles' mode (0.14-0.88 rad away, a history the fixed-psi
+model of eq. 6 cannot explain) cost 4,000-20,000 per residual."""
+
+
 @dataclass
 class Refined:
-    """Result of :func:`refine`: c_T (2F,), its covariance (2F, 2F), c_0, the cost."""
+    """Result of :func:`refine`: c_T (2F,), its covariance (2F, 2F), c_0, the cost
+    (sum of squared whitened residuals) and the number of residuals."""
 
     c: Array
     cov: Array
     c0: Array
     cost: float
     ok: bool
+    n_residuals: int = 0
 
     @property
     def std(self) -> Array:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+
+    @property
+    def cost_per_residual(self) -> float:
+        """The residuals' mean square (about 1 when the model explains the data)."""
+        return self.cost / self.n_residuals if self.n_residuals > 0 else float("inf")
+
+    @property
+    def fits(self) -> bool:
+        """ok, and the cost is one the noise model can explain (:data:`FIT_GATE`)."""
+        return self.ok and bool(np.isfinite(self.cost)) and \
+            self.cost_per_residual <= FIT_GATE
 
 
 def replay_backward(hand: HandModel, c_T: Array, du: list[Array]) -> tuple[Array, bool]:
@@ -220,4 +241,5 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         cov_c0 = np.linalg.inv(J.T @ J)[:d, :d]    # psi marginalised
     except np.linalg.LinAlgError:
         cov_c0 = np.full((d, d), np.inf)
-    return Refined(cT, A @ cov_c0 @ A.T, x[:d], cost, bool(np.all(np.isfinite(cov_c0))))
+    return Refined(cT, A @ cov_c0 @ A.T, x[:d], cost, bool(np.all(np.isfinite(cov_c0))),
+                   n_residuals=len(r))

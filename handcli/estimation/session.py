@@ -253,6 +253,7 @@ class Estimation:
         self._anchor = initial
         self.records: list[IterationRecord] = []
         self.notes: list[str] = []
+        self._unfit_said = False
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
         self.truth = truth0
@@ -284,11 +285,19 @@ class Estimation:
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
         self.std_model = None
+        unfit = ""
         if self.refine_estimate and float(np.max(self.std)) < self.refine_below:
             r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                        self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
                        with_model=self.refine_model)
-            if r.ok and np.all(np.isfinite(r.std)):
+            if r.ok and not r.fits:
+                # the whole-history fit (POM fixed in the grasp frame, eq. 6) explains
+                # the observations far worse than its noise model allows: it has left
+                # the particles' mode, so the particles' own estimate stands
+                unfit = (f"the refinement did not fit the observations "
+                         f"({r.cost_per_residual:.3g} per residual); the particles' "
+                         "estimate is reported")
+            elif r.ok and np.all(np.isfinite(r.std)):
                 guess = self.mean
                 self.mean, self.std, self.refined = r.c, r.std, True
                 if self.refine_model:
@@ -300,15 +309,18 @@ class Estimation:
                     rm = refine(self.hand, self.hist, guess, self.settings.sigma_p,
                                 self.settings.sigma_r, self.prior_u,
                                 self.settings.tendon_slack, with_model=True)
-                    if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
+                    if rm.fits and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
                         self.mean, self.std_model = rm.c, rm.std
         if st.truth is not None:
             self.truth = st.truth
         self.error = None if st.truth is None else float(np.max(np.abs(self.mean - st.truth)))
         k = len(self.records) + 1
         note = rep.recovered or ("observation rejected by the gate" if rep.rejected else "")
-        if note:
-            self.notes.append(f"iteration {k}: {note}")
+        said = "; ".join(x for x in (note, "" if self._unfit_said else unfit) if x)
+        note = "; ".join(x for x in (note, unfit) if x)
+        self._unfit_said |= bool(unfit)
+        if said:                      # an unfit history is said once, when it starts
+            self.notes.append(f"iteration {k}: {said}")
         rec = IterationRecord(k, rep.ess, float(np.max(self.std)), self.error, rep.max_std,
                               rep.stages, rep.failed, rep.observed, rep.rejected, note,
                               self.mean.copy(), self.std.copy(),
