@@ -91,15 +91,17 @@ def test_noise_free_refine_recovers_the_truth(hand_name, perturb):
 
 def test_cost_per_residual_tells_a_fit_from_a_slipped_pom(model_o):
     """Under the declared noise the residuals' mean square is about 1 (fits); when the
-    POM slips 2 cm and turns 0.3 rad in the grasp frame halfway (eq. 6 broken), no c_0 and psi explain
-    the history, and the cost per residual exceeds the gate by far."""
+    POM slips 2 cm and turns 0.3 rad in the grasp frame halfway (eq. 6 broken), no c_0
+    and psi explain the history, and the cost per residual exceeds the gate by far
+    (a 5 mm slip alone is absorbed: 4.5 per residual)."""
     cs, du, psi, z = _run(model_o, seed=5, T=10)
     zn = _noisy(z, np.random.default_rng(6))
     r = refine(model_o, _history(zn, du), cs[-1], SP, SR)
     assert r.ok and r.fits
     assert r.n_residuals == 6 * 11
     assert 0.3 < r.cost_per_residual < 2.0, r.cost_per_residual
-    slip = make_pose(matrix_from_rotvec(np.array([0.0, 0.3, 0.0])), np.array([0.02, 0.0, 0.0]))
+    slip = make_pose(matrix_from_rotvec(np.array([0.0, 0.3, 0.0])),
+                     np.array([0.02, 0.0, 0.0]))
     zs = zn.copy()
     zs[6:] = grasp_frames_of(model_o, cs[6:]) @ (psi @ slip)
     zs[6:] = _noisy(zs[6:], np.random.default_rng(7))
