@@ -22,22 +22,31 @@ import types
 import numpy as np
 from numba import njit, prange
 
+_I6, _I12, _I20, _I30, _I42, _I56, _I72, _I90 = (1.0 / 6.0, 1.0 / 12.0, 1.0 / 20.0,
+                                                 1.0 / 30.0, 1.0 / 42.0, 1.0 / 56.0,
+                                                 1.0 / 72.0, 1.0 / 90.0)
+_I110, _I132, _I156, _I182, _I210, _I240, _I272 = (1.0 / 110.0, 1.0 / 132.0, 1.0 / 156.0,
+                                                   1.0 / 182.0, 1.0 / 210.0, 1.0 / 240.0,
+                                                   1.0 / 272.0)
+
 
 @njit(cache=True, inline="always")
 def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
     """(cos(a + d), sin(a + d)) from c = cos a, s = sin a (Taylor in d, |d| small)."""
     ad = abs(d)
     y = d * d
+    # Horner in y, multiplying by the reciprocals of (2k-1)(2k) and (2k)(2k+1): a
+    # division costs about 14 cycles of latency on the dependency chain, a product 4
     if ad <= 0.01:
         # the first omitted terms, d^10/10! and d^11/11!, are below 1e-26
-        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0)))
-        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0))))
+        cd = 1.0 - y * 0.5 * (1.0 - y * _I12 * (1.0 - y * _I30 * (1.0 - y * _I56)))
+        sd = d * (1.0 - y * _I6 * (1.0 - y * _I20 * (1.0 - y * _I42 * (1.0 - y * _I72))))
     elif ad <= 0.3:
         # the first omitted terms, d^18/18! and d^19/19!, are below 1e-25
-        cd = 1.0 - y / 2.0 * (1.0 - y / 12.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0 * (
-            1.0 - y / 90.0 * (1.0 - y / 132.0 * (1.0 - y / 182.0 * (1.0 - y / 240.0)))))))
-        sd = d * (1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0 * (
-            1.0 - y / 110.0 * (1.0 - y / 156.0 * (1.0 - y / 210.0 * (1.0 - y / 272.0))))))))
+        cd = 1.0 - y * 0.5 * (1.0 - y * _I12 * (1.0 - y * _I30 * (1.0 - y * _I56 * (
+            1.0 - y * _I90 * (1.0 - y * _I132 * (1.0 - y * _I182 * (1.0 - y * _I240)))))))
+        sd = d * (1.0 - y * _I6 * (1.0 - y * _I20 * (1.0 - y * _I42 * (1.0 - y * _I72 * (
+            1.0 - y * _I110 * (1.0 - y * _I156 * (1.0 - y * _I210 * (1.0 - y * _I272))))))))
     else:
         cd = math.cos(d)
         sd = math.sin(d)
@@ -200,8 +209,9 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
             r2, a2, b2 = _pair(p1, p2, D2)
             # J = [[a0, b0, 0], [a1, 0, b1], [0, a2, b2]]; Cramer's rule for J dx = -h
             det = -a0 * b1 * a2 - b0 * a1 * b2
-            scale = math.hypot(a0, b0) * math.hypot(a1, b1) * math.hypot(a2, b2)
-            if not abs(det) > min_pivot * scale:
+            # |det| > min_pivot |row 0| |row 1| |row 2|, squared (no hypot, no sqrt)
+            scale2 = (a0 * a0 + b0 * b0) * (a1 * a1 + b1 * b1) * (a2 * a2 + b2 * b2)
+            if not det * det > min_pivot * min_pivot * scale2:
                 break
             inv = 1.0 / det
             dx0 = (-r0 * b1 * a2 - b0 * r1 * b2 + b0 * b1 * r2) * inv
