@@ -140,7 +140,7 @@ def copy_filter(pf: ParticleFilter, seed: int) -> ParticleFilter:
 def numpy_reference_paths():
     """Patch the filter's two entry points with their numpy references."""
     saved = filter_mod.grasp_frames_of, filter_mod.predict_log_likelihood
-    filter_mod.grasp_frames_of = grasp_frames_of_numpy
+    filter_mod.grasp_frames_of = lambda hand, c, cs=None: grasp_frames_of_numpy(hand, c)
     filter_mod.predict_log_likelihood = predict_log_likelihood_numpy
     try:
         yield
@@ -329,7 +329,7 @@ def bench_components(pf: ParticleFilter, du: np.ndarray, obs: Observation, repea
 
     fk_args = (np.ascontiguousarray(new), hand.contact_finger.astype(np.int64),
                hand.contact_lateral, hand.base, hand.up, hand.inward, hand.axis,
-               hand.contact_st, float(hand.link_proximal))
+               hand.contact_st, float(hand.link_proximal), False)
     out["grasp_frames_parallel_ms"] = med(lambda: _frame_kernels.grasp_frames_parallel(
         *fk_args))
     out["loglik_parallel_ms"] = med(lambda: _lik_kernels.predict_ll_parallel(

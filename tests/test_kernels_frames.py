@@ -35,9 +35,31 @@ def test_matches_numpy_reference(hand, rng, n):
 def test_both_drivers_agree(hand, rng):
     c = _configs(hand, rng, 500)
     args = (c, hand.contact_finger.astype(np.int64), hand.contact_lateral, hand.base,
-            hand.up, hand.inward, hand.axis, hand.contact_st, hand.link_proximal)
+            hand.up, hand.inward, hand.axis, hand.contact_st, hand.link_proximal, False)
     np.testing.assert_array_equal(_frame_kernels.grasp_frames_parallel(*args),
                                   _frame_kernels.grasp_frames_serial(*args))
+
+
+def test_frames_from_given_cos_and_sin(hand, rng):
+    """grasp_frames_of(c, cs=trig_of(c)) is the frame of c (only the trigonometry is
+    skipped); cos and sin carried by the Gamma kernel give the same frames to 1e-14."""
+    from handcli.model.motion import gamma, trig_of
+
+    c = _configs(hand, rng, 3000)
+    np.testing.assert_allclose(grasp_frames_of(hand, c, cs=trig_of(c)),
+                               grasp_frames_of(hand, c), rtol=0, atol=1e-15)
+    du = rng.uniform(-0.1, 0.1, (len(c), hand.n_fingers))
+    new, failed, cs = gamma(hand, c, du, with_cs=True)
+    if hand.n_fingers == 3:
+        assert cs.shape == (len(c), 12)
+        np.testing.assert_allclose(cs, trig_of(new), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(grasp_frames_of(hand, new, cs=cs),
+                                   grasp_frames_of(hand, new), rtol=0, atol=1e-14)
+    else:
+        assert cs is None
+    new2, failed2 = gamma(hand, c, du)
+    np.testing.assert_array_equal(new2, new)
+    np.testing.assert_array_equal(failed2, failed)
 
 
 def test_frames_are_rigid_and_follow_eq5(hand, rng):

@@ -189,8 +189,8 @@ class ParticleFilter:
         s = self.settings
         self.iteration += 1
         prev = self.particles
-        new, failed = gamma(self.hand, prev, du)                       # eq. 7
-        G_new = grasp_frames_of(self.hand, new)
+        new, failed, cs = gamma(self.hand, prev, du, with_cs=True)     # eq. 7
+        G_new = grasp_frames_of(self.hand, new, cs=cs)                  # eq. 5
         report = StepReport(self.iteration, 0.0, 0.0, 0, int(failed.sum()), obs is not None)
         log_w = np.where(failed, -np.inf, self.log_w)
         if failed.all():
@@ -312,9 +312,9 @@ class ParticleFilter:
         # Gamma warm-started at each ancestor's solution, shifted by its kernel move
         # (the ancestors' proximal motion carried over): fewer Newton iterations
         post = parts[1][idx]
-        new, failed = gamma(self.hand, moved, du,
-                            x_init=(post + (moved - prev[idx]))[:, 0::2])
-        G_new = grasp_frames_of(self.hand, new)
+        new, failed, cs = gamma(self.hand, moved, du, with_cs=True,
+                                x_init=(post + (moved - prev[idx]))[:, 0::2])
+        G_new = grasp_frames_of(self.hand, new, cs=cs)
         sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
         ll = predict_log_likelihood(anchor_G, G_new, self.anchor.pose, obs.pose, sp, sr)
         ll = np.where(failed, -np.inf, ll)

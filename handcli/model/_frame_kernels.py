@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from handcli.model._kernels import _named_copy
+
 # The parallel driver from this many particles on (as the Gamma kernels). Measured on
 # the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
 # waiting): at 10,000 particles the serial loop takes 1.22 ms (frames) / 0.47 ms
@@ -39,17 +41,26 @@ PARALLEL_MIN = 2_000
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _contact(c: np.ndarray, m: int, n: int, finger: np.ndarray, lateral: np.ndarray,
-             base: np.ndarray, up: np.ndarray, inward: np.ndarray, axis: np.ndarray,
-             st: np.ndarray, L: float) -> tuple[float, float, float]:
-    """Contact n of particle m in the hand frame (3 floats, m)."""
-    f = finger[n]
+def _cs_from_angles(c: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
+    """(cos th_p, sin th_p, cos phi, sin phi) of finger f of particle m, evaluated."""
     th_p = c[m, 2 * f]
     phi = th_p + c[m, 2 * f + 1]
-    cp = math.cos(th_p)
-    sp = math.sin(th_p)
-    cf = math.cos(phi)
-    sf = math.sin(phi)
+    return math.cos(th_p), math.sin(th_p), math.cos(phi), math.sin(phi)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _cs_given(cs: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
+    """The same four values, given (cs (M, 4F), e.g. from the Gamma kernel)."""
+    return cs[m, 4 * f], cs[m, 4 * f + 1], cs[m, 4 * f + 2], cs[m, 4 * f + 3]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact(trig: tuple, f: int, n: int, lateral: np.ndarray, base: np.ndarray,
+             up: np.ndarray, inward: np.ndarray, axis: np.ndarray, st: np.ndarray,
+             L: float) -> tuple[float, float, float]:
+    """Contact n (on finger f) in the hand frame (3 floats, m), from its finger's
+    (cos th_p, sin th_p, cos phi, sin phi)."""
+    cp, sp, cf, sf = trig
     s = st[f, 0]
     t = st[f, 1]
     qu = L * cp + (s * cf - t * sf)
@@ -63,11 +74,18 @@ def _contact(c: np.ndarray, m: int, n: int, finger: np.ndarray, lateral: np.ndar
 @njit(cache=True, inline="always", error_model="numpy")
 def _frame_one(c: np.ndarray, m: int, out: np.ndarray, finger: np.ndarray,
                lateral: np.ndarray, base: np.ndarray, up: np.ndarray, inward: np.ndarray,
-               axis: np.ndarray, st: np.ndarray, L: float) -> None:
-    """Eq. 5 for particle m, written into out[m] (4, 4)."""
-    p1 = _contact(c, m, 0, finger, lateral, base, up, inward, axis, st, L)
-    p2 = _contact(c, m, 1, finger, lateral, base, up, inward, axis, st, L)
-    p3 = _contact(c, m, 2, finger, lateral, base, up, inward, axis, st, L)
+               axis: np.ndarray, st: np.ndarray, L: float, given: bool) -> None:
+    """Eq. 5 for particle m, written into out[m] (4, 4). c: (M, 2F) angles, or with
+    ``given`` (M, 4F) cos and sin per finger (see :func:`grasp_frames_cs`)."""
+    f1, f2, f3 = finger[0], finger[1], finger[2]
+    if given:
+        t1, t2, t3 = _cs_given(c, m, f1), _cs_given(c, m, f2), _cs_given(c, m, f3)
+    else:
+        t1, t2, t3 = (_cs_from_angles(c, m, f1), _cs_from_angles(c, m, f2),
+                      _cs_from_angles(c, m, f3))
+    p1 = _contact(t1, f1, 0, lateral, base, up, inward, axis, st, L)
+    p2 = _contact(t2, f2, 1, lateral, base, up, inward, axis, st, L)
+    p3 = _contact(t3, f3, 2, lateral, base, up, inward, axis, st, L)
     # rho_x = unit(p2 - p1)
     x0 = p2[0] - p1[0]
     x1 = p2[1] - p1[1]
@@ -109,14 +127,14 @@ def _frame_one(c: np.ndarray, m: int, out: np.ndarray, finger: np.ndarray,
     out[m, 3, 3] = 1.0
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def grasp_frames_parallel(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray,
-                          base: np.ndarray, up: np.ndarray, inward: np.ndarray,
-                          axis: np.ndarray, st: np.ndarray, L: float) -> np.ndarray:
-    """Grasp frames (M, 4, 4) of configurations c (M, 2F), particles in parallel.
+def _frames(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray, base: np.ndarray,
+            up: np.ndarray, inward: np.ndarray, axis: np.ndarray, st: np.ndarray,
+            L: float, given: bool) -> np.ndarray:
+    """Grasp frames (M, 4, 4) of configurations c (M, 2F), one particle per iteration.
 
     Args:
-        c: (M, 2F) joint angles [th_p1, th_d1, ...], rad (C-contiguous float64).
+        c: (M, 2F) joint angles [th_p1, th_d1, ...], rad (C-contiguous float64); with
+            ``given``, (M, 4F) [cos th_p, sin th_p, cos phi, sin phi] per finger.
         finger: (N,) int64 finger of each contact (N >= 3; only the first 3 are used).
         lateral: (N,) offset of each contact along its finger's flexion axis, m.
         base, up, inward, axis: (F, 3) finger geometry, m and unit vectors.
@@ -128,20 +146,15 @@ def grasp_frames_parallel(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray
     M = c.shape[0]
     out = np.empty((M, 4, 4))
     for m in prange(M):
-        _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L)
+        _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L, given)
     return out
 
 
-@njit(cache=True, error_model="numpy")
-def grasp_frames_serial(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray,
-                        base: np.ndarray, up: np.ndarray, inward: np.ndarray,
-                        axis: np.ndarray, st: np.ndarray, L: float) -> np.ndarray:
-    """As :func:`grasp_frames_parallel`, on one thread (small M)."""
-    M = c.shape[0]
-    out = np.empty((M, 4, 4))
-    for m in range(M):
-        _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L)
-    return out
+grasp_frames_parallel = njit(cache=True, parallel=True, error_model="numpy")(
+    _named_copy(_frames, "_parallel"))
+""":func:`_frames` with particles spread over all cores (``prange``)."""
+grasp_frames_serial = njit(cache=True, error_model="numpy")(_named_copy(_frames, "_serial"))
+"""The same on one thread (small M)."""
 
 
 def grasp_frames(hand, c: np.ndarray) -> np.ndarray:
@@ -153,6 +166,16 @@ def grasp_frames(hand, c: np.ndarray) -> np.ndarray:
     Returns:
         (M, 4, 4) grasp_in_hand poses.
     """
+    return _dispatch(hand, c, False)
+
+
+def grasp_frames_cs(hand, cs: np.ndarray) -> np.ndarray:
+    """As :func:`grasp_frames`, from (M, 4F) [cos th_p, sin th_p, cos phi, sin phi]
+    per finger (what the Gamma kernel returns): no trigonometry evaluated."""
+    return _dispatch(hand, cs, True)
+
+
+def _dispatch(hand, c: np.ndarray, given: bool) -> np.ndarray:
     fn = grasp_frames_parallel if c.shape[0] >= PARALLEL_MIN else grasp_frames_serial
     return fn(np.ascontiguousarray(c, dtype=np.float64),
               np.ascontiguousarray(hand.contact_finger, dtype=np.int64),
@@ -162,4 +185,4 @@ def grasp_frames(hand, c: np.ndarray) -> np.ndarray:
               np.ascontiguousarray(hand.inward, dtype=np.float64),
               np.ascontiguousarray(hand.axis, dtype=np.float64),
               np.ascontiguousarray(hand.contact_st, dtype=np.float64),
-              float(hand.link_proximal))
+              float(hand.link_proximal), given)

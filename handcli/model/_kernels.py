@@ -139,7 +139,7 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
            r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
            limits: np.ndarray, limit_slack: float, max_joint_step: float,
            max_newton_step: float, x_init: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for three fingers, one particle per loop iteration, all in registers.
 
     Args:
@@ -154,20 +154,25 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         c_new (M, 6), failed (M,), and curvature (M,): how far the solution lies from
         the first Newton step's tangent prediction, or from the warm start (rad), a
         measure of how nonlinear the step was (the caller re-solves large ones by
-        continuation from c_prev). Failed rows
+        continuation from c_prev), and cs (M, 12): [cos th_p, sin th_p, cos phi,
+        sin phi] of each finger at c_new (phi = th_p + th_d), the values Newton carried,
+        for the grasp frames (:func:`handcli.model._frame_kernels.grasp_frames_cs`)
+        without evaluating the trigonometry again. Failed rows
         (singular, not converged, beyond the limits, jumped more than max_joint_step,
         or non-finite input) hold c_prev
-        (zeros where c_prev itself was not finite).
+        (zeros where c_prev itself was not finite), and cs of what they hold.
     """
     M = c_prev.shape[0]
     rho = r_p / r_d
     out = np.empty((M, 6))
     failed = np.ones(M, dtype=np.bool_)
     curv = np.zeros(M)
+    cs = np.empty((M, 12))
     st = contact_st
     for m in prange(M):
         if _bad_input(c_prev, du, m, out):
             curv[m] = np.inf
+            _cs_of(out, m, cs)
             continue
         x0, x1, x2 = c_prev[m, 0], c_prev[m, 2], c_prev[m, 4]
         f0, f1, f2 = x0 + c_prev[m, 1], x1 + c_prev[m, 3], x2 + c_prev[m, 5]   # phi
@@ -239,7 +244,25 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         out[m, 4], out[m, 5] = x2, f2 - x2
         curv[m] = max(abs(x0 - lx0), abs(x1 - lx1), abs(x2 - lx2))
         failed[m] = _accept(c_prev, m, out, converged, limits, limit_slack, max_joint_step)
-    return out, failed, curv
+        if failed[m]:
+            _cs_of(out, m, cs)       # c_prev is back: its own cos and sin
+        else:
+            cs[m, 0], cs[m, 1], cs[m, 2], cs[m, 3] = cx0, sx0, cf0, sf0
+            cs[m, 4], cs[m, 5], cs[m, 6], cs[m, 7] = cx1, sx1, cf1, sf1
+            cs[m, 8], cs[m, 9], cs[m, 10], cs[m, 11] = cx2, sx2, cf2, sf2
+    return out, failed, curv, cs
+
+
+@njit(cache=True, inline="always")
+def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
+    """cs[m] = [cos th_p, sin th_p, cos phi, sin phi] per finger of c[m], evaluated."""
+    for f in range(c.shape[1] // 2):
+        x = c[m, 2 * f]
+        phi = x + c[m, 2 * f + 1]
+        cs[m, 4 * f] = math.cos(x)
+        cs[m, 4 * f + 1] = math.sin(x)
+        cs[m, 4 * f + 2] = math.cos(phi)
+        cs[m, 4 * f + 3] = math.sin(phi)
 
 
 def _named_copy(fn, suffix: str):

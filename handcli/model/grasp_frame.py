@@ -44,7 +44,7 @@ def grasp_frame_is_degenerate(p: Array, tol: float = 1e-6) -> bool | Array:
     return (area2 / scale < tol) | (np.linalg.norm(a, axis=-1) < 1e-9)
 
 
-def grasp_frames_of(hand, c: Array) -> Array:
+def grasp_frames_of(hand, c: Array, cs: Array | None = None) -> Array:
     """Grasp frames (M, 4, 4) of configurations c (M, 2F): eq. 5 on the hand's contacts.
 
     The one entry point the estimator uses. Runs the compiled kernel of
@@ -56,6 +56,9 @@ def grasp_frames_of(hand, c: Array) -> Array:
     Args:
         hand: the :class:`~handcli.model.hand.HandModel`.
         c: (M, 2F) joint angles [th_p1, th_d1, ...], rad.
+        cs: optional (M, 4F) [cos th_p, sin th_p, cos phi, sin phi] per finger of c
+            (``gamma(..., with_cs=True)``), which saves evaluating them (10-20 % of a
+            filter iteration's time at 10,000 particles went to that trigonometry).
     Returns:
         (M, 4, 4) grasp_in_hand poses (NaN for a degenerate grasp, as the reference).
     """
@@ -63,6 +66,8 @@ def grasp_frames_of(hand, c: Array) -> Array:
     kernels = _frame_kernels_module()
     if kernels is None or c.ndim != 2 or c.shape[1] != hand.d_c or hand.n_contacts < 3:
         return grasp_frames_of_numpy(hand, c)
+    if cs is not None and np.shape(cs) == (len(c), 2 * hand.d_c):
+        return kernels.grasp_frames_cs(hand, cs)
     return kernels.grasp_frames(hand, c)
 
 

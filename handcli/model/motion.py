@@ -271,7 +271,7 @@ def _gamma_three_fingers(hand: HandModel, c_prev: Array, du: Array, options: Gam
 
 def gamma(hand: HandModel, c_prev: Array, du: Array,
           options: GammaOptions = DEFAULT_OPTIONS, compiled: bool = True,
-          x_init: Array | None = None) -> tuple[Array, NDArray[np.bool_]]:
+          x_init: Array | None = None, with_cs: bool = False) -> tuple:
     """Gamma (eq. 7): the energy-minimising configurations after a finger-motor move.
 
     Args:
@@ -290,27 +290,45 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             particle gets its previous configuration back).
         failed: (M,) True where the step was singular, did not converge, jumped
             branch, or left the joint limits: give those particles zero weight.
+        cs: only with ``with_cs``: (M, 4F) [cos th_p, sin th_p, cos phi, sin phi] per
+            finger at c_new, from the compiled three-finger kernel (what its Newton
+            carried, equal to evaluated trigonometry to about 1e-15), for
+            :func:`~handcli.model.grasp_frame.grasp_frames_of`; None on other paths.
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
-    c_new, failed, curv = _gamma_once(hand, c_prev, du, options, compiled, x_init)
+    c_new, failed, curv, cs = _gamma_once(hand, c_prev, du, options, compiled, x_init)
+
+    def done() -> tuple:
+        return (c_new, failed, cs) if with_cs else (c_new, failed)
+
     if options.substeps <= 1:
-        return c_new, failed
+        return done()
     # rows with non-finite input come back failed with curvature inf: not retried
     hard = (failed | (curv > options.continuation_curvature)) & np.isfinite(curv)
     if not hard.any():
-        return c_new, failed
+        return done()
     idx = np.flatnonzero(hard)
     c = c_prev[idx]
     part = du[idx] / options.substeps
     bad = np.zeros(len(idx), dtype=bool)
     for _ in range(options.substeps):
-        c, f, _ = _gamma_once(hand, c, part, options, compiled)
+        c, f, _, _ = _gamma_once(hand, c, part, options, compiled)
         bad |= f
     bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
     c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
     failed[idx] = bad
-    return c_new, failed
+    if cs is not None:               # the re-solved rows: evaluated
+        cs[idx] = trig_of(c_new[idx])
+    return done()
+
+
+def trig_of(c: Array) -> Array:
+    """(M, 4F) [cos th_p, sin th_p, cos phi, sin phi] per finger of c (M, 2F)."""
+    c = np.asarray(c, dtype=float)
+    x, phi = c[:, 0::2], c[:, 0::2] + c[:, 1::2]
+    return np.stack([np.cos(x), np.sin(x), np.cos(phi), np.sin(phi)], axis=2).reshape(
+        len(c), -1)
 
 
 def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
@@ -318,9 +336,11 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
                 ) -> tuple[Array, NDArray[np.bool_], Array]:
     """One solve of Gamma without continuation; see :func:`gamma`.
 
-    Returns (c_new, failed, curvature): curvature (M,) is the distance of the solution
-    from the first Newton step's tangent prediction, or from the warm start x_init when
-    one is given (compiled three-finger kernel), rad; inf for non-finite input.
+    Returns (c_new, failed, curvature, cs): curvature (M,) is the distance of the
+    solution from the first Newton step's tangent prediction, or from the warm start
+    x_init when one is given (compiled three-finger kernel), rad; inf for non-finite
+    input. cs: the compiled three-finger kernel's (M, 12) cos and sin at c_new (see
+    :func:`gamma`), None on the other paths.
     """
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
@@ -335,12 +355,12 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             options.limit_slack, options.max_joint_step, options.max_newton_step,
             _NO_INIT if x_init is None else np.ascontiguousarray(x_init, dtype=float))
     if F == 2 and compiled and _kernels is not None:
-        return _kernels.gamma2(
+        return *_kernels.gamma2(
             np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
             hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
             hand.k_p, hand.k_d, options.max_iter, options.tol_h, options.tol_x,
             options.min_pivot, hand.limits, options.limit_slack, options.max_joint_step,
-            options.max_newton_step)
+            options.max_newton_step), None
     bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
     c_safe = np.where(bad[:, None], 0.3, c_prev)      # flagged below; keeps NaN out
     du_safe = np.where(bad[:, None], 0.0, du)
@@ -350,7 +370,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
         c_new[:, 0::2] = x
         c_new[:, 1::2] = phi - x
         return (*_flag_failures(hand, c_prev, c_new, ok & ~bad, options),
-                np.where(bad, np.inf, curv))      # as the kernels: inf for bad input
+                np.where(bad, np.inf, curv), None)   # as the kernels: inf for bad input
     xp = c_safe[:, 0::2]
     dp_prev = c_safe[:, 1::2]
     # eq. 18 solved for the distal angle: th_d = base_d - rho * x
@@ -444,7 +464,8 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     h_final = np.linalg.norm(cen[:, fi] - cen[:, gi], axis=-1) - D
     ok = converged & ~singular & ~bad & (np.max(np.abs(h_final), axis=1) <= 1e-9)
     curv = np.max(np.abs(x - tangent), axis=1) if tangent is not None else np.zeros(M)
-    return (*_flag_failures(hand, c_prev, c_new, ok, options), np.where(bad, np.inf, curv))
+    return (*_flag_failures(hand, c_prev, c_new, ok, options), np.where(bad, np.inf, curv),
+            None)
 
 
 def _flag_failures(hand: HandModel, c_prev: Array, c_new: Array, ok: NDArray[np.bool_],
