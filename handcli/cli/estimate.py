@@ -125,7 +125,8 @@ def estimate(
                                 "when small ones would teach little, always inside the "
                                 "calibrated range)."),
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: largest move per motor "
-                                    "and step, rad."),
+                                    "and step, rad (active twiddles: up to twice this "
+                                    "once the estimate is sharp, see --twiddle)."),
     max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "
                                   "the log; with --sim, give up after this many (default "
                                   "30)."),

@@ -57,7 +57,9 @@ def track(
     object_name: str = typer.Option(None, "--object", help="--sim: object preset."),
     steps: int = typer.Option(30, "--steps", help="--sim: twiddles to track after "
                               "convergence."),
-    amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, rad."),
+    amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, "
+                                    "rad (the first estimate's active twiddles may move up "
+                                    "to twice this once the estimate is sharp)."),
     port: str = live_options.PORT,
     camera: str = live_options.CAMERA,
     setup: Path = live_options.SETUP,
