@@ -166,6 +166,31 @@ def test_estimate_online_sim(workdir):
     assert len(read_log(log).steps()) == js["iterations"]
 
 
+def _moves(log: Path) -> np.ndarray:
+    """(T, F) finger-motor moves between consecutive commands of an online log, rad."""
+    steps = read_log(log).steps()
+    u = np.array([st.u for st in steps if st.u is not None])
+    return np.diff(u, axis=0)
+
+
+def test_estimate_late_amplitude(workdir):
+    """Active twiddles on the T42 with the large cuboid: with --late-amplitude 0 no move
+    exceeds --amplitude; by default some reach up to twice it, once the particles agree,
+    and the log records the setting. (Seed 0: 6 against 14 iterations, measured.)"""
+    out = {}
+    for name, extra in (("default", []), ("off", ["--late-amplitude", "0"])):
+        log = workdir / f"late_{name}.mcap"
+        res = run("estimate", "--sim", "--hand", "t42", "--object", "LC", "--seed", 0,
+                  "--log", log, "--json", "-q", *extra)
+        assert res.exit_code in (0, 3), res.stderr
+        big = float(np.max(np.abs(_moves(log))))
+        meta = read_log(log).metadata["run"]["late_amplitude_rad"]
+        out[name] = (json.loads(res.stdout)["iterations"], big, float(meta))
+    assert out["off"][1] <= 0.3 + 1e-6 and out["off"][2] == 0.0
+    assert 0.3 + 1e-6 < out["default"][1] <= 0.6 + 1e-6 and out["default"][2] == 0.6
+    assert out["default"][0] < out["off"][0], out
+
+
 # --------------------------------------------------------------------------- bad input
 
 
@@ -212,6 +237,8 @@ def test_estimate_not_an_mcap_file(tmp_path):
     (["--object", "bogus"], "bogus"),
     (["--twiddle", "bogus"], "--twiddle"),
     (["--amplitude", "0"], "--amplitude"),
+    (["--late-amplitude", "-0.1"], "--late-amplitude"),
+    (["--late-amplitude", "1.5"], "--late-amplitude"),
     (["--hand", "t42", "--object", "C"], "t42"),
 ])
 def test_estimate_sim_bad_options_exit_2(args, word):

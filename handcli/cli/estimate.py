@@ -127,6 +127,10 @@ def estimate(
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: largest move per motor "
                                     "and step, rad (active twiddles: up to twice this "
                                     "once the estimate is sharp, see --twiddle)."),
+    late_amplitude: float = typer.Option(None, "--late-amplitude", help="--sim/live, active "
+                                         "twiddles: the larger moves' amplitude once the "
+                                         "estimate is sharp, rad (default twice "
+                                         "--amplitude, at most 1.0; 0 turns them off)."),
     max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "
                                   "the log; with --sim, give up after this many (default "
                                   "30)."),
@@ -183,6 +187,9 @@ def estimate(
                              "--port/--camera (or a setup file) for live hardware")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
+    if late_amplitude is not None and not (0.0 <= late_amplitude <= 1.0):
+        raise InputError("--late-amplitude: expected a move in [0, 1.0] rad (0: off), "
+                         f"found {late_amplitude}")
     if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     rng = np.random.default_rng(seed)
@@ -190,13 +197,14 @@ def estimate(
     if live_setup is not None:
         result = _online_live(live_setup, object_name, particles, prior, frames, resampling,
                               sigma_p, sigma_r, not no_refine, seed, twiddle, amplitude,
-                              max_steps or 30, no_mismatch, log_out, overwrite, quiet, rng)
+                              max_steps or 30, no_mismatch, log_out, overwrite, quiet, rng,
+                              late_amplitude=late_amplitude)
     elif sim:
         result = _online(hand_name or "model_o", object_name, particles, prior, frames,
                          resampling, sigma_p, sigma_r, not no_refine, refine_model, seed,
                          twiddle,
                          amplitude, max_steps or 30, no_mismatch, log_out, overwrite, json_out,
-                         quiet, rng)
+                         quiet, rng, late_amplitude=late_amplitude)
     else:
         result = _offline(log_path, hand_name, particles, prior, frames, resampling, sigma_p,
                           sigma_r, not no_refine, refine_model, all_steps, max_steps, json_out,
@@ -256,12 +264,17 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
     return result
 
 
+def _late(amplitude: float, late_amplitude: float | None) -> float:
+    """The active twiddles' larger amplitude as estimate_online takes it (rad)."""
+    return 2.0 * amplitude if late_amplitude is None else float(late_amplitude)
+
+
 def _online(hand_name: str, object_name: str | None, particles: int | None, prior: str,
             frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
             refine_model: bool, seed: int, twiddle: str, amplitude: float, max_steps: int,
             no_mismatch: bool,
             log_out: Path | None, overwrite: bool, json_out: bool, quiet: bool,
-            rng):
+            rng, late_amplitude: float | None = None):
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.errors import InputError
     from handcli.estimation.online import estimate_online
@@ -282,9 +295,11 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                 sim_model=world.sim_model(),
                 metadata={"twiddle": twiddle, "amplitude_rad": str(amplitude),
+                          "late_amplitude_rad": str(_late(amplitude, late_amplitude)),
                           "seed": str(seed)}) as writer:
         result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
                                  amplitude=amplitude, strategy=twiddle, frames=frames,
+                                 late_amplitude=late_amplitude,
                                  refine_estimate=refine, refine_model=refine_model,
                                  on_iteration=_table_printer(True, quiet))
     result.source = str(log_out) if log_out is not None else "simulator"
@@ -294,7 +309,8 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
 def _online_live(setup, object_name: str | None, particles: int | None, prior: str,
                  frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
                  seed: int, twiddle: str, amplitude: float, max_steps: int,
-                 no_mismatch: bool, log_out: Path | None, overwrite: bool, quiet: bool, rng):
+                 no_mismatch: bool, log_out: Path | None, overwrite: bool, quiet: bool, rng,
+                 late_amplitude: float | None = None):
     """Algorithm 2 online on live hardware (or the virtual bus + camera), logged."""
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.devices.live import live_log_writer, open_live
@@ -312,12 +328,14 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, no_mismatch=no_mismatch,
                 window=2.0 * amplitude) as run:
-        meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude), "seed": str(seed)}
+        meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude),
+                "late_amplitude_rad": str(_late(amplitude, late_amplitude)), "seed": str(seed)}
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 result = estimate_online(
                     run.backend, settings, rng, writer, max_steps=max_steps,
                     amplitude=amplitude, u_range=run.backend.u_range, strategy=twiddle,
+                    late_amplitude=late_amplitude,
                     frames=frames, refine_estimate=refine,
                     on_iteration=_table_printer(run.backend.has_truth, quiet))
             finally:
