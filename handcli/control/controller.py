@@ -45,10 +45,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.control.jacobian import n_rows, pom_jacobian_batch
+from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import DEFAULT_OPTIONS, GammaOptions, gamma
 from handcli.model.pom import lambda_pom
-from handcli.model.se3 import geodesic_angle, rotvec_from_matrix
+from handcli.model.se3 import geodesic_angle, inv, rotvec_from_matrix
 
 Array = NDArray[np.float64]
 
@@ -171,34 +172,49 @@ def _weighted_norm(goal: Array, pom: Array, rows: str, rot_weight: float) -> flo
     return float(np.linalg.norm(pose_error_vector(goal, pom, rows, rot_weight)))
 
 
-def _line_search(hand: HandModel, c: Array, pom0: Array, goal: Array, total: Array, d: Array,
+def _line_search(hand: HandModel, c: Array, psi: Array, goal: Array, total: Array, d: Array,
                  u: Array, lo: Array, hi: Array, e_k: float, rows: str, rot_weight: float,
                  max_step: float, halvings: int, options: GammaOptions
                  ) -> tuple[bool, Array, Array, Array, Array] | None:
     """The move total + d, or the largest of its ``halvings`` halvings of d, that the
-    model (Gamma from c, Lambda from pom0) predicts brings the weighted error below e_k.
+    model (Gamma from c, then the POM fixed in the grasp frame at psi = inv(G(c)) pom0,
+    which is eq. 8's Lambda) predicts brings the weighted error below e_k.
 
     The full move is tried alone (it usually passes); the halvings are then predicted
-    in one batch (one Gamma and one Lambda call instead of one each).
+    in one batch (one Gamma and one grasp-frame call instead of one each). The
+    candidates are built and scored as arrays.
     Returns:
         (halved, move (F,), c_new (2F,), pom_new (4, 4), err_new) or None.
     """
-    for scales in ([1.0], [0.5 ** h for h in range(1, halvings + 1)]):
-        if not scales:
+    for scales in (np.ones(1), 0.5 ** np.arange(1, halvings + 1)):
+        if not scales.size:
             break
-        cands = np.array([clip_to_window(clip_step(total + d * f, max_step), u, lo, hi)[0]
-                          for f in scales])
-        reps = np.repeat(c[None], len(cands), axis=0)
-        c_b, failed = gamma(hand, reps, cands, options)
+        moves = total[None] + scales[:, None] * d[None]                  # (K, F)
+        big = np.max(np.abs(moves), axis=1, keepdims=True)
+        moves = moves * np.where(big > max_step, max_step / np.maximum(big, 1e-300), 1.0)
+        cands = np.clip(u[None] + moves, lo, hi) - u[None]               # clip_to_window
+        c_b, failed = gamma(hand, np.repeat(c[None], len(cands), axis=0), cands, options)
         ok = np.flatnonzero(~failed)
         if not ok.size:
             continue
-        pom_b = lambda_pom(hand, reps[ok], c_b[ok], pom0)
-        for j, k in enumerate(ok):
-            e_new = pose_error_vector(goal, pom_b[j], rows, rot_weight)
-            if float(np.linalg.norm(e_new)) < e_k:
-                return scales[k] < 1.0, cands[k], c_b[k], pom_b[j], e_new
+        pom_b = grasp_frames_of(hand, c_b[ok]) @ psi                     # eq. 8
+        e_b = _error_vectors(goal, pom_b, rows, rot_weight)
+        better = np.flatnonzero(np.linalg.norm(e_b, axis=1) < e_k)
+        if better.size:
+            j = int(better[0])
+            k = int(ok[j])
+            return bool(scales[k] < 1.0), cands[k], c_b[k], pom_b[j], e_b[j]
     return None
+
+
+def _error_vectors(goal: Array, poms: Array, rows: str, rot_weight: float) -> Array:
+    """:func:`pose_error_vector` for a batch of POM poses (K, 4, 4) -> (K, 3 or 6)."""
+    p_goal = goal[:3, 3] if goal.shape == (4, 4) else goal
+    e = p_goal[None] - poms[:, :3, 3]
+    if rows == "translation":
+        return e
+    rv = rotvec_from_matrix(goal[None, :3, :3] @ np.swapaxes(poms[:, :3, :3], -1, -2))
+    return np.concatenate([e, rot_weight * rv], axis=1)
 
 
 def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array, u: Array,
@@ -253,6 +269,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
                                  "(singular grasp or joint limit)")
         jacobian = J[0]
     Jw = _weighted(jacobian, rows, rot_weight)
+    psi = inv(grasp_frames_of(hand, c[None])[0]) @ pom0   # the POM in the grasp frame
     err = pose_error_vector(goal, pom0, rows, rot_weight)
     e_k = float(np.linalg.norm(err))
     c_k = c
@@ -262,7 +279,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         d = _step(controller, Jw, err, damping, gain, max_step)
         # the line search: the full step, then its halvings (predicted in one batch);
         # the largest that the model predicts improves the error is taken
-        found = _line_search(hand, c, pom0, goal, total, d, u, lo, hi, e_k, rows, rot_weight,
+        found = _line_search(hand, c, psi, goal, total, d, u, lo, hi, e_k, rows, rot_weight,
                              max_step, halvings, options)
         if found is None:
             break
