@@ -19,8 +19,9 @@ So once the particles agree to within :data:`LATE_STD` and the best candidate is
 predicted to leave more than :data:`LATE_NEED` of the largest variance, candidates of
 ``late_amplitude`` (default twice the amplitude) are scored too, within the same
 safe range, and the best of those is taken when every sampled particle predicts the
-grasp to hold. Measured over 20 T42 seeds (10 Model O), medians of iterations to
-convergence went LC 12 -> 5, MC 6 -> 5, TC 4 -> 4, with mean errors within 0.003 rad;
+grasp to hold. Measured over 20 T42 seeds, the medians of iterations to convergence
+went LC 12 -> 5, MC 6 -> 5, TC 4 -> 4; over 15 held-out Model O seeds they stayed
+the same (C 6, SC 6, TTP 4, TP 5, DC 5); mean errors moved by at most 0.002 rad.
 docs/estimator.md has the table. Large moves from the start were tried and broke TC
 (mode confusion while the particles are still spread).
 """
