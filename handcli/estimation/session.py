@@ -207,6 +207,9 @@ class Estimation:
     particles agree to within ``refine_below`` rad, the estimate and its standard
     deviation are those of the least-squares refinement over all observations
     (:mod:`handcli.estimation.refine`); otherwise the particles' weighted mean and std.
+    A refinement whose cost the noise model cannot explain (``Refined.fits`` false:
+    more than ``refine.FIT_GATE`` per residual) is discarded for that step, and the
+    run's notes say so once.
 
     Args:
         bound: True to accumulate the Cramer-Rao bound (:mod:`handcli.estimation.crlb`)
