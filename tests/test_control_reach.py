@@ -81,6 +81,14 @@ def test_clip_step_keeps_direction_and_window_clip_is_exact():
     d, clipped = clip_to_window(du, u, np.array([-0.1, -0.5, -1]), np.array([0.3, 1, 1]))
     assert clipped
     np.testing.assert_allclose(d, [0.3, -0.5, 0.2])
+    # a batch (K, F) is the rows one by one
+    batch = np.array([du, 0.1 * du, [0.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(clip_step(batch, 0.5), [clip_step(r, 0.5) for r in batch])
+    lo, hi = np.array([-0.1, -0.5, -1]), np.array([0.3, 1, 1])
+    d_b, clipped_b = clip_to_window(batch, u, lo, hi)
+    rows = [clip_to_window(r, u, lo, hi) for r in batch]
+    np.testing.assert_array_equal(d_b, [r[0] for r in rows])
+    assert clipped_b.tolist() == [r[1] for r in rows] == [True, False, False]
 
 
 def test_se3_error_vector_weights_rotation():
@@ -88,6 +96,12 @@ def test_se3_error_vector_weights_rotation():
     goal = make_pose(R, [0.001, 0.0, 0.0])
     e = pose_error_vector(goal, np.eye(4), rows="se3", rot_weight=0.02)
     np.testing.assert_allclose(e, [0.001, 0, 0, 0, 0, 0.002], atol=1e-15)
+    # a batch of POM poses is the poses one by one
+    poms = np.stack([np.eye(4), make_pose(matrix_from_rotvec([0.2, -0.1, 0.0]),
+                                          [0.0, 0.002, -0.001])])
+    for rows in ("se3", "translation"):
+        np.testing.assert_array_equal(pose_error_vector(goal, poms, rows=rows),
+                                      [pose_error_vector(goal, p, rows=rows) for p in poms])
 
 
 # --------------------------------------------------------------------------- true model

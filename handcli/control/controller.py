@@ -64,10 +64,16 @@ CONTROLLERS = ("dls", "transpose")
 
 
 def clip_step(du: Array, max_step: float) -> Array:
-    """Scale du (F,) uniformly so that no motor moves more than max_step rad (keeps direction)."""
+    """Scale du (F,) uniformly so that no motor moves more than max_step rad (keeps
+    direction); a batch (K, F) row by row."""
     du = np.asarray(du, dtype=float)
-    big = float(np.max(np.abs(du))) if du.size else 0.0
-    return du * (max_step / big) if big > max_step else du
+    if not du.size:
+        return du
+    if du.ndim == 1:      # the per-move path (dls_step, transpose_step): scalar work only
+        big = float(np.max(np.abs(du)))
+        return du * (max_step / big) if big > max_step else du
+    big = np.max(np.abs(du), axis=-1, keepdims=True)
+    return du * np.where(big > max_step, max_step / np.maximum(big, 1e-300), 1.0)
 
 
 def transpose_step(J: Array, err: Array, gain: float | None = None,
@@ -110,17 +116,21 @@ def dls_step(J: Array, err: Array, damping: float = DEFAULT_DAMPING,
     return clip_step(J.T @ np.linalg.solve(A, err), max_step)
 
 
-def clip_to_window(du: Array, u: Array, lo: Array, hi: Array) -> tuple[Array, bool]:
+def clip_to_window(du: Array, u: Array, lo: Array, hi: Array) -> tuple[Array, Any]:
     """Clip a move so the absolute motor positions u + du stay in [lo, hi].
 
     Args:
-        du, u, lo, hi: (F,) rad. u must itself be inside the window.
+        du: (F,) or a batch (K, F) of moves, rad.  u, lo, hi: (F,) rad; u must itself
+            be inside the window.
     Returns:
-        (du clipped (F,), whether any motor was clipped).
+        (du clipped, same shape; whether any motor was clipped: a bool, or (K,) for a
+        batch).
     """
-    target = np.clip(np.asarray(u, float) + np.asarray(du, float), lo, hi)
+    du = np.asarray(du, float)
+    target = np.clip(np.asarray(u, float) + du, lo, hi)
     out = target - u
-    return out, bool(np.any(np.abs(out - du) > 1e-15))
+    clipped = np.any(np.abs(out - du) > 1e-15, axis=-1)
+    return out, bool(clipped) if du.ndim == 1 else clipped
 
 
 # --------------------------------------------------------------------------- errors
@@ -132,17 +142,19 @@ def pose_error_vector(goal_in_hand: Array, pom_in_hand: Array, rows: str = "tran
 
     Args:
         goal_in_hand: (4, 4) goal pose, or (3,) goal position (translation only).
-        pom_in_hand: (4, 4) current POM pose.
+        pom_in_hand: (4, 4) current POM pose, or a batch (K, 4, 4).
     Returns:
-        (3,) ``p_goal - p`` in m, or (6,) with ``rot_weight * log(R_goal R^T)`` appended.
+        (3,) ``p_goal - p`` in m, or (6,) with ``rot_weight * log(R_goal R^T)`` appended;
+        (K, 3) or (K, 6) for a batch.
     """
     goal = np.asarray(goal_in_hand, dtype=float)
+    pom = np.asarray(pom_in_hand, dtype=float)
     p_goal = goal[:3, 3] if goal.shape == (4, 4) else goal
-    e = p_goal - pom_in_hand[:3, 3]
+    e = p_goal - pom[..., :3, 3]
     if rows == "translation":
         return e
-    rv = rotvec_from_matrix(goal[:3, :3] @ pom_in_hand[:3, :3].T)
-    return np.concatenate([e, rot_weight * rv])
+    rv = rotvec_from_matrix(goal[:3, :3] @ np.swapaxes(pom[..., :3, :3], -1, -2))
+    return np.concatenate([e, rot_weight * rv], axis=-1)
 
 
 def _errors(goal: Array, pom: Array, rows: str) -> tuple[float, float | None]:
@@ -189,32 +201,20 @@ def _line_search(hand: HandModel, c: Array, psi: Array, goal: Array, total: Arra
     for scales in (np.ones(1), 0.5 ** np.arange(1, halvings + 1)):
         if not scales.size:
             break
-        moves = total[None] + scales[:, None] * d[None]                  # (K, F)
-        big = np.max(np.abs(moves), axis=1, keepdims=True)
-        moves = moves * np.where(big > max_step, max_step / np.maximum(big, 1e-300), 1.0)
-        cands = np.clip(u[None] + moves, lo, hi) - u[None]               # clip_to_window
+        moves = clip_step(total[None] + scales[:, None] * d[None], max_step)  # (K, F)
+        cands, _ = clip_to_window(moves, u, lo, hi)
         c_b, failed = gamma(hand, np.repeat(c[None], len(cands), axis=0), cands, options)
         ok = np.flatnonzero(~failed)
         if not ok.size:
             continue
         pom_b = grasp_frames_of(hand, c_b[ok]) @ psi                     # eq. 8
-        e_b = _error_vectors(goal, pom_b, rows, rot_weight)
+        e_b = pose_error_vector(goal, pom_b, rows, rot_weight)
         better = np.flatnonzero(np.linalg.norm(e_b, axis=1) < e_k)
         if better.size:
             j = int(better[0])
             k = int(ok[j])
             return bool(scales[k] < 1.0), cands[k], c_b[k], pom_b[j], e_b[j]
     return None
-
-
-def _error_vectors(goal: Array, poms: Array, rows: str, rot_weight: float) -> Array:
-    """:func:`pose_error_vector` for a batch of POM poses (K, 4, 4) -> (K, 3 or 6)."""
-    p_goal = goal[:3, 3] if goal.shape == (4, 4) else goal
-    e = p_goal[None] - poms[:, :3, 3]
-    if rows == "translation":
-        return e
-    rv = rotvec_from_matrix(goal[None, :3, :3] @ np.swapaxes(poms[:, :3, :3], -1, -2))
-    return np.concatenate([e, rot_weight * rv], axis=1)
 
 
 def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array, u: Array,
