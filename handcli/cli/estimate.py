@@ -264,11 +264,6 @@ def _offline(log_path: Path, hand_name: str | None, particles: int | None, prior
     return result
 
 
-def _late(amplitude: float, late_amplitude: float | None) -> float:
-    """The active twiddles' larger amplitude as estimate_online takes it (rad)."""
-    return 2.0 * amplitude if late_amplitude is None else float(late_amplitude)
-
-
 def _online(hand_name: str, object_name: str | None, particles: int | None, prior: str,
             frames: str, resampling: str, sigma_p: float, sigma_r: float, refine: bool,
             refine_model: bool, seed: int, twiddle: str, amplitude: float, max_steps: int,
@@ -277,7 +272,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
             rng, late_amplitude: float | None = None):
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.errors import InputError
-    from handcli.estimation.online import estimate_online
+    from handcli.estimation.online import estimate_online, late_amplitude_of
     from handcli.logs.writer import LogWriter
     from handcli.model.hand import load_hand
     from handcli.sim.world import Mismatch, SimWorld
@@ -295,7 +290,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                 sim_model=world.sim_model(),
                 metadata={"twiddle": twiddle, "amplitude_rad": str(amplitude),
-                          "late_amplitude_rad": str(_late(amplitude, late_amplitude)),
+                          "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude)),
                           "seed": str(seed)}) as writer:
         result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
                                  amplitude=amplitude, strategy=twiddle, frames=frames,
@@ -315,7 +310,7 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
-    from handcli.estimation.online import estimate_online
+    from handcli.estimation.online import estimate_online, late_amplitude_of
     from handcli.model.hand import load_hand
 
     if twiddle not in ("random", "active"):
@@ -329,7 +324,8 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
                 setup, hand, seed=seed, object_name=object_name, no_mismatch=no_mismatch,
                 window=2.0 * amplitude) as run:
         meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude),
-                "late_amplitude_rad": str(_late(amplitude, late_amplitude)), "seed": str(seed)}
+                "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude)),
+                "seed": str(seed)}
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 result = estimate_online(

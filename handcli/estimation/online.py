@@ -53,6 +53,15 @@ LATE_NEED = 0.6
 leave more than this fraction of the largest joint variance."""
 
 
+def late_amplitude_of(amplitude: float, late_amplitude: float | None) -> float:
+    """The larger moves' amplitude (rad) as :func:`estimate_online` uses it: twice
+    ``amplitude`` when None, else ``late_amplitude`` (0: off)."""
+    late = 2.0 * amplitude if late_amplitude is None else float(late_amplitude)
+    if not (np.isfinite(late) and late >= 0.0):
+        raise InputError(f"late amplitude: expected a value >= 0 rad, found {late}")
+    return late
+
+
 def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude: float,
                     window: float, u_range: Array | None, n: int) -> Array:
     """n candidate moves (n, F): random directions pushed to full amplitude, each kept
@@ -201,9 +210,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                          "(calibrate extrinsics, or a palm tag)")
     cam = np.asarray(world.camera_in_hand, dtype=float)
     win = 2.0 * amplitude if window is None else window
-    late = 2.0 * amplitude if late_amplitude is None else float(late_amplitude)
-    if not (np.isfinite(late) and late >= 0.0):
-        raise InputError(f"late amplitude: expected a value >= 0 rad, found {late}")
+    late = late_amplitude_of(amplitude, late_amplitude)
     summary = TwiddleSummary(max_steps)
     first = world.initial_frames()
     t0 = first.frames[0].t_ns if first.frames else first.t_command_ns
