@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from handcli.model._kernels import _named_copy
+from handcli.model._kernels import _cs_from_angles, _named_copy
 
 # The parallel driver from this many particles on (as the Gamma kernels). Measured on
 # the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
@@ -38,14 +38,6 @@ from handcli.model._kernels import _named_copy
 # 21.0 to 19.2 ms (p90 19.6). With the work-queue layer the parallel launches had
 # 3-10x slower outliers, which is why this was once serial up to 200,000.
 PARALLEL_MIN = 2_000
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _cs_from_angles(c: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
-    """(cos th_p, sin th_p, cos phi, sin phi) of finger f of particle m, evaluated."""
-    th_p = c[m, 2 * f]
-    phi = th_p + c[m, 2 * f + 1]
-    return math.cos(th_p), math.sin(th_p), math.cos(phi), math.sin(phi)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -253,16 +253,21 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     return out, failed, curv, cs
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _cs_from_angles(c: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
+    """(cos th_p, sin th_p, cos phi, sin phi) of finger f of particle m, evaluated
+    (phi = th_p + th_d)."""
+    th_p = c[m, 2 * f]
+    phi = th_p + c[m, 2 * f + 1]
+    return math.cos(th_p), math.sin(th_p), math.cos(phi), math.sin(phi)
+
+
 @njit(cache=True, inline="always")
 def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
     """cs[m] = [cos th_p, sin th_p, cos phi, sin phi] per finger of c[m], evaluated."""
     for f in range(c.shape[1] // 2):
-        x = c[m, 2 * f]
-        phi = x + c[m, 2 * f + 1]
-        cs[m, 4 * f] = math.cos(x)
-        cs[m, 4 * f + 1] = math.sin(x)
-        cs[m, 4 * f + 2] = math.cos(phi)
-        cs[m, 4 * f + 3] = math.sin(phi)
+        cs[m, 4 * f], cs[m, 4 * f + 1], cs[m, 4 * f + 2], cs[m, 4 * f + 3] = \
+            _cs_from_angles(c, m, f)
 
 
 def _named_copy(fn, suffix: str):

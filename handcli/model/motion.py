@@ -333,7 +333,7 @@ def trig_of(c: Array) -> Array:
 
 def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
                 compiled: bool, x_init: Array | None = None
-                ) -> tuple[Array, NDArray[np.bool_], Array]:
+                ) -> tuple[Array, NDArray[np.bool_], Array, Array | None]:
     """One solve of Gamma without continuation; see :func:`gamma`.
 
     Returns (c_new, failed, curvature, cs): curvature (M,) is the distance of the
