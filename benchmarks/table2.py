@@ -11,13 +11,15 @@ The real loop, as ``handcli write --sim`` runs it (:mod:`handcli.control.writing
   plus N(0, 0.002^2)), readings quantised to 4096 ticks/turn; the true hand differs
   from the controller's nominal one: pulley radii 2 %, spring constants 10 %,
   contact points 0.5 mm (random per trial);
-* estimate: Algorithm 2 online (active twiddles of 0.15 rad, ``--particles`` particles,
-  tendon prior) to convergence, fresh per trial; then the 100-particle tracker,
-  stepped after every move with the measured motor delta and the observation;
-* control: Algorithm 3 (maxIter 10), tolerance ``--tol`` (0.4 mm; the perceived POM
-  is ~0.3 mm noisy), translation rows for letters, SE(3) rows (w = 0.02 m/rad,
-  tol_rot 0.01 rad) for the pose test; safe window u_start +- ``--window`` rad; both
-  controllers (dls, transpose) start from the same world and estimate (deep copies);
+* estimate: Algorithm 2 online (active twiddles of 0.3 rad, 0.6 rad once sharp,
+  ``--particles`` particles, tendon prior) to convergence, fresh per trial; then the
+  100-particle tracker, stepped after every move with the measured motor delta and
+  the observation;
+* control: Algorithm 3 (maxIter 10), tolerance ``--tol`` (0.3 mm on the fused POM; one
+  step's perception is ~0.27 mm noisy in norm), translation rows for letters, SE(3)
+  rows (w = 0.02 m/rad, tol_rot 0.01 rad) for the pose test; safe window u_start +-
+  ``--window`` rad; both controllers (dls, transpose) start from the same world and
+  estimate (deep copies);
 * letters: ``--height`` (12 mm default: the Model O's in-plane workspace around this
   grasp is small; the paper's letters look about 18 mm), 6 mm spacing (12 mm on the
   long edge of the "J"), in the plane through the POM normal to the hand's z axis, at
@@ -49,6 +51,7 @@ import time
 
 import numpy as np
 
+from handcli.control.controller import WRITE_TOL
 from handcli.control.letters import lay_in_plane, letter_waypoints
 from handcli.control.writing import ControlSettings, start_session
 from handcli.estimation.filter import FilterSettings
@@ -281,12 +284,22 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
 
 
 def _compute(letter_res: dict, se3_res: dict, c: str) -> dict:
-    v = [x for L in "IJR" for x in letter_res["by_controller"][c][L].pop("compute_ms")]
+    """Compute per iteration over every move of controller c: in all, and by part
+    (the letters, the paper-style and the reachable SE(3) goals)."""
+    def figures(v: list[float]) -> dict:
+        v = np.array(v)
+        if not len(v):
+            return {"iterations": 0, "median_ms": None, "mean_ms": None, "p95_ms": None}
+        return {"iterations": len(v), "median_ms": float(np.median(v)),
+                "mean_ms": float(v.mean()), "p95_ms": float(np.percentile(v, 95))}
+
+    parts = {"letters": [x for L in "IJR"
+                         for x in letter_res["by_controller"][c][L].pop("compute_ms")]}
     for mode in ("paper", "reachable"):
-        v += se3_res[mode][c].pop("compute_ms")
-    v = np.array(v)
-    return {"iterations": len(v), "median_ms": float(np.median(v)),
-            "mean_ms": float(v.mean()), "p95_ms": float(np.percentile(v, 95))}
+        parts[f"se3_{mode}"] = se3_res[mode][c].pop("compute_ms")
+    out = figures([x for v in parts.values() for x in v])
+    out["by_part"] = {k: figures(v) for k, v in parts.items()}
+    return out
 
 
 def main() -> None:
@@ -296,7 +309,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--height", type=float, default=0.012)
     ap.add_argument("--window", type=float, default=1.0)
-    ap.add_argument("--tol", type=float, default=4e-4)
+    ap.add_argument("--tol", type=float, default=WRITE_TOL)
     ap.add_argument("--particles", type=int, default=10_000)
     ap.add_argument("--object", default="C")
     ap.add_argument("--controllers", default="dls,transpose")
@@ -373,6 +386,10 @@ def main() -> None:
         print(f"  compute per iteration (Jacobian + step + tracking): median "
               f"{cp['median_ms']:.2f} ms, mean {cp['mean_ms']:.2f}, p95 {cp['p95_ms']:.2f} "
               f"({cp['iterations']} iterations)")
+        for part, f in cp["by_part"].items():
+            if f["iterations"]:
+                print(f"    {part}: median {f['median_ms']:.2f} ms, mean {f['mean_ms']:.2f}, "
+                      f"p95 {f['p95_ms']:.2f} ({f['iterations']} iterations)")
     print(f"\n{res['seconds']:.1f} s")
 
 

@@ -45,12 +45,14 @@ def test_without_motion_the_filter_is_the_running_mean(rng):
 def test_a_large_move_hands_the_estimate_to_perception(rng):
     truth = _truth()
     f = PomFilter(truth, SP**2, SR**2)
-    move = make_pose(matrix_from_rotvec([0.0, 0.0, 0.05]), [0.012, 0.0, 0.0])
+    move = make_pose(matrix_from_rotvec([0.0, 0.0, 0.05]), [0.08, 0.0, 0.0])
     f.predict(move)
-    # kappa * 12 mm = 1.2 mm of prediction std against 0.2 mm of observation noise
+    # kappa * ~80 mm = 2 mm of prediction std against 0.2 mm of observation noise
     s = PomFilterSettings()
-    assert f.var_p == pytest.approx(SP**2 + (s.kappa * np.linalg.norm(
-        (move @ truth)[:3, 3] - truth[:3, 3]))**2 + s.q_p)
+    moved = np.linalg.norm((move @ truth)[:3, 3] - truth[:3, 3])
+    assert s.kappa * moved > 7 * SP
+    assert f.var_p == pytest.approx(SP**2 + (s.kappa * moved)**2 + s.q_p)
+    assert f.var_r == pytest.approx(SR**2 + (s.kappa_r * 0.05)**2 + s.q_r)
     pred = f.pose.copy()
     z = _noisy(rng, move @ truth)
     f.update(z, SP**2, SR**2)

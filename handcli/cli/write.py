@@ -115,9 +115,10 @@ def write(
     window: float = typer.Option(1.0, "--window", help="Safe motor window: half-width "
                                  "around each finger motor's position at the start of "
                                  "writing, rad (live: also cut to the calibrated range)."),
-    tol: float = typer.Option(0.0004, "--tol", help="A waypoint is reached when the "
-                              "perceived POM is this close, m (0.4 mm: a 0.2 mm tolerance "
-                              "only chases the simulated camera's ~0.3 mm noise)."),
+    tol: float | None = typer.Option(None, "--tol", help="A waypoint is reached when the "
+                                     "fused POM is this close, m (default 0.3 mm: one "
+                                     "step's perception in the simulator is ~0.27 mm off, "
+                                     "the fused POM ~0.17 mm)."),
     font: str = typer.Option("futural", "--font", help="Hershey font for text."),
     place: str = typer.Option("auto", "--place", help="auto: shift the text in its plane "
                               "(up to 6 mm each way) to where the model predicts the "
@@ -152,7 +153,7 @@ def write(
         raise InputError(f"--max-iter: expected an integer >= 1, found {max_iter}")
     for name, v in (("--spacing", spacing), ("--height", height), ("--window", window),
                     ("--tol", tol)):
-        if not (math.isfinite(v) and v > 0):
+        if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, found {v}")
     if spacing > height * 2:
         raise InputError(f"--spacing: expected at most twice --height ({height}), found "
@@ -220,9 +221,12 @@ def _settings(n: int | None, hand):  # -> FilterSettings
     return estimate_settings(n, hand.name, "tendon", "systematic", 0.0005, 0.01)
 
 
-def _control(controller: str, max_iter: int, tol: float):  # -> ControlSettings
+def _control(controller: str, max_iter: int, tol: float | None):  # -> ControlSettings
+    """Algorithm 3's settings; ``tol`` None keeps ControlSettings' default."""
     from handcli.control.writing import ControlSettings
 
+    if tol is None:
+        return ControlSettings(controller=controller, max_iter=max_iter)
     return ControlSettings(controller=controller, max_iter=max_iter, tol=tol)
 
 

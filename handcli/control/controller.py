@@ -57,6 +57,7 @@ ROT_WEIGHT = 0.02          # m/rad: 1 rad of orientation error counts as 20 mm
 DEFAULT_DAMPING = 5e-4     # m/rad: lambda of the damped least-squares step
 DEFAULT_MAX_STEP = 0.5     # rad of motor shaft, largest move of any motor per iteration
 MIN_GAIN = 0.01            # model_step stops refining when a step gains less than 1 %
+WRITE_TOL = 3e-4           # m: a waypoint of `write` is reached when the fused POM is this close
 CONTROLLERS = ("dls", "transpose")
 
 

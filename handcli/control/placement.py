@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.control.controller import predict_reach
+from handcli.control.controller import WRITE_TOL, predict_reach
 from handcli.model.hand import HandModel
 
 Array = NDArray[np.float64]
@@ -82,7 +82,7 @@ def limit_margin(hand: HandModel, c: Array) -> float:
 
 
 def predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array, u: Array,
-                 safe_window: tuple[Array, Array], tol: float = 4e-4,
+                 safe_window: tuple[Array, Array], tol: float = WRITE_TOL,
                  unreachable_factor: float = 5.0
                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], float]:
     """Predictions for translation waypoints (n, 3) visited in order.
@@ -124,7 +124,7 @@ def _predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Arra
 
 def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
                        safe_window: tuple[Array, Array], lay: Callable[[Array], Array],
-                       offsets: Array | None = None, tol: float = 4e-4,
+                       offsets: Array | None = None, tol: float = WRITE_TOL,
                        unreachable_factor: float = 5.0,
                        enough_margin: float = DEFAULT_MARGIN) -> Placement:
     """Choose the in-plane offset of a path with the most predicted-reachable waypoints.

@@ -13,7 +13,8 @@ variances, rotation errors as rotation vectors in the hand frame):
     update:   phi   = phi^- (+) k (z (-) phi^-),   k = P^- / (P^- + R_z),   P = (1 - k) P^-
 
 where M = G_t inv(G_{t-1}) is the model's rigid motion of the move, |motion| its
-translation (m) or angle (rad) at the POM, kappa the model's relative error, q a
+translation (m) or angle (rad) at the POM, kappa the model's relative error (kappa
+for the translation, kappa_r for the rotation), q a
 floor (unmodelled drift), z the perceived pose with its variance R_z (sigma^2 / K for
 K averaged frames). A large move (kappa |motion| >> sigma) hands the estimate back to
 perception; a run of small ones averages the observations. An observation whose
@@ -36,18 +37,23 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class PomFilterSettings:
-    """kappa: relative error of the model's predicted motion.  q_p (m^2), q_r (rad^2):
-    variance added per move regardless of its size.  gate_chi2: reset when the
-    innovation's squared Mahalanobis distance (3 dof) exceeds this (16: p ~ 0.001).
+    """kappa: relative error of the model's predicted translation of the POM, and
+    kappa_r of its rotation.  q_p (m^2), q_r (rad^2): variance added per move regardless
+    of its size.  gate_chi2: reset when the innovation's squared Mahalanobis distance
+    (3 dof) exceeds this (16: p ~ 0.001).
 
-    Measured in the simulator's write loop (72 moves of 7 letters, the declared
-    mismatch, the tracked estimate): the predicted POM move misses the true one by a
-    median of 0.04-0.06 mm on moves under 1 mm and 0.09-0.12 mm on moves of 1-10 mm,
-    about 0.03 mm plus 5 % of the move per axis. kappa = 0.1 and q_p = (0.03 mm)^2 are
-    that model with the relative part doubled (it varies with the grasp)."""
+    Measured in the simulator's write loop (table2's letters, 5 trials each on two seed
+    sets, 347 moves, the declared mismatch, the tracked estimate), as a robust per-axis
+    std (1.4826 x the median absolute deviation) of the predicted POM move against the
+    true one: 0.03-0.04 mm on moves under 0.5 mm, 0.03-0.05 mm at 0.5-1.5 mm,
+    0.07 mm at 1.5-4 mm, 0.09-0.15 mm at 4-8 mm (a 6 mm waypoint step) and 0.14-0.21
+    mm at 8-20 mm: a floor of 0.04 mm plus 2.5 % of the move covers both seed sets.
+    4-11 % of the moves miss by more than 4 of those stds (heavy tails): the gate
+    resets the filter on them. The rotation's kappa_r stays at the earlier 10 %."""
 
-    kappa: float = 0.1
-    q_p: float = (3e-5) ** 2
+    kappa: float = 0.025
+    kappa_r: float = 0.1
+    q_p: float = (4e-5) ** 2
     q_r: float = (4e-4) ** 2
     gate_chi2: float = 16.0
 
@@ -81,7 +87,7 @@ class PomFilter:
         moved_p = float(np.linalg.norm(new[:3, 3] - self.pose[:3, 3]))
         moved_r = float(np.linalg.norm(rotvec_from_matrix(new[:3, :3] @ self.pose[:3, :3].T)))
         self.var_p += (s.kappa * moved_p) ** 2 + s.q_p
-        self.var_r += (s.kappa * moved_r) ** 2 + s.q_r
+        self.var_r += (s.kappa_r * moved_r) ** 2 + s.q_r
         self.pose = new
 
     def update(self, z: Array, var_p: float, var_r: float) -> None:

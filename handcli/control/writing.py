@@ -46,6 +46,7 @@ from handcli.control.controller import (
     DEFAULT_DAMPING,
     DEFAULT_MAX_STEP,
     ROT_WEIGHT,
+    WRITE_TOL,
     ReachResult,
     _errors,
     predict_reach,
@@ -61,8 +62,9 @@ class ControlSettings:
     """Algorithm 3 settings for a session.
 
     controller: "dls" or "transpose".  max_iter: moves per waypoint at most (paper: 10).
-    tol: position tolerance, m (0.4 mm: the simulated camera's POM, 9 frames of 0.5 mm
-        noise averaged, is ~0.3 mm off; a tighter tolerance only chases that noise).
+    tol: position tolerance, m, on the fused POM (0.3 mm: one step's perception, 9
+        frames of 0.5 mm noise averaged, is ~0.27 mm off in norm; the POM filter's fused
+        pose ~0.17 mm near a waypoint, docs/control.md).
     tol_rot: angle tolerance (SE(3) goals), rad.
     check_reachable: predict reachability with the model before moving.
     fuse_pom: act on the perceived POM fused with the model's prediction of each move
@@ -71,7 +73,7 @@ class ControlSettings:
 
     controller: str = "dls"
     max_iter: int = 10
-    tol: float = 4e-4
+    tol: float = WRITE_TOL
     tol_rot: float = 0.01
     rot_weight: float = ROT_WEIGHT
     damping: float = DEFAULT_DAMPING
