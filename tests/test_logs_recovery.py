@@ -198,6 +198,42 @@ def test_sigkill_leaves_every_flushed_chunk(tmp_path: Path) -> None:
     assert log.hand_name == "t42"
 
 
+def test_ctrl_c_inside_a_record_lands_after_it(tmp_path: Path) -> None:
+    """mcap's Writer counts a message before it writes it: a SIGINT between the two
+    once left a summary counting a message the data did not hold. The writer holds the
+    signal off for the record: the interrupted message is in the file, and the file
+    reads back whole (the interrupt is raised by the same call, after the record)."""
+    path = tmp_path / "interrupted.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal
+        import numpy as np
+        from handcli.logs.writer import LogWriter
+        w = LogWriter({str(path)!r}, hand_yaml="name: t42\\n")
+        w.motor_command(0, ["a", "b"], [0, 0])
+        w.pom_tag(1, np.eye(4))
+        cb = w._writer._Writer__chunk_builder
+        real = cb.add_message
+        def interrupted(message):   # the signal arrives after the count, mid-record
+            os.kill(os.getpid(), signal.SIGINT)
+            return real(message)
+        cb.add_message = interrupted
+        try:
+            w.pom_tag(2, np.eye(4))
+            print("no interrupt", flush=True)
+        except KeyboardInterrupt:
+            print("interrupted", w.message_count, flush=True)
+        cb.add_message = real
+        w.close()
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["interrupted", "3"]
+    log = read_log(path)
+    assert not log.recovered and log.message_count == 3
+    assert log.pom_t.tolist() == [1, 2]
+
+
 # --- files that are not handcli logs --------------------------------------------------------
 
 

@@ -309,7 +309,8 @@ def test_sigint_exits_130_and_finishes_the_mcap(tmp_path: Path) -> None:
         assert summary is not None and summary.statistics is not None, cmd
         assert summary.statistics.message_count > 0, cmd
         log = read_log(path)
-        assert not log.recovered and log.message_count == summary.statistics.message_count
+        assert not log.recovered, (cmd, log.recovery_note)
+        assert log.message_count == summary.statistics.message_count, cmd
 
 
 def _registered() -> set[str]:

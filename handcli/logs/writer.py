@@ -21,9 +21,12 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -42,6 +45,32 @@ ATTACHMENT_SIM_MODEL = "sim_model.json"
 METADATA_HANDCLI = "handcli"
 METADATA_RUN = "run"
 METADATA_SIM_MODEL = "sim_model"
+
+
+@contextmanager
+def _whole_record() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) off while one record goes into the MCAP writer.
+
+    mcap's Writer counts a message in its statistics before it writes the message: an
+    interrupt between the two left a summary counting a message the data section did
+    not hold (the SIGINT test of tests/test_reliability_crash.py, about 1 run in 10),
+    and read_log rightly refuses such a file. A SIGINT that arrives meanwhile is
+    remembered and raised again as soon as the record is whole, through the handler
+    that was in place (KeyboardInterrupt by default). Python runs signal handlers in
+    the main thread only (a signal mask would not do: numpy's and numba's threads
+    take the signal), so the writer does this there; elsewhere records go unguarded.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held:
+            signal.raise_signal(signal.SIGINT)
 
 
 class _OsFile:
@@ -251,10 +280,11 @@ class LogWriter:
         return t
 
     def _write(self, topic: str, t: int, data: bytes) -> None:
-        self._writer.add_message(self._channels[topic], log_time=t, data=data,
-                                 publish_time=t, sequence=self._seq & 0xFFFFFFFF)
-        self._seq += 1
-        self.message_count += 1
+        with _whole_record():
+            self._writer.add_message(self._channels[topic], log_time=t, data=data,
+                                     publish_time=t, sequence=self._seq & 0xFFFFFFFF)
+            self._seq += 1
+            self.message_count += 1
 
     def _pose(self, topic: str, pose: ArrayLike) -> tuple[list[float], list[float]]:
         T = np.asarray(pose, dtype=float)
@@ -364,12 +394,15 @@ class LogWriter:
     def attach(self, name: str, data: bytes, media_type: str) -> None:
         """Store a file (e.g. a calibration or an image) as an MCAP attachment."""
         self._check_open()
-        self._writer.add_attachment(time.time_ns(), 0, str(name), str(media_type), bytes(data))
+        with _whole_record():
+            self._writer.add_attachment(time.time_ns(), 0, str(name), str(media_type),
+                                        bytes(data))
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Store a named str -> str record as MCAP metadata."""
         self._check_open()
-        self._writer.add_metadata(str(name), _str_dict(name, data))
+        with _whole_record():
+            self._writer.add_metadata(str(name), _str_dict(name, data))
 
     def flush(self, fsync: bool = False) -> None:
         """End the current chunk now so that everything written so far survives a crash.
@@ -379,7 +412,8 @@ class LogWriter:
         """
         self._check_open()
         # mcap's Writer has no public "end chunk" call; its private one is stable in 1.x.
-        self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+        with _whole_record():
+            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
         if fsync:
             self._file.fsync()
 
@@ -394,6 +428,7 @@ class LogWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            with _whole_record():
+                self._writer.finish()
         finally:
             self._file.close()
