@@ -317,3 +317,28 @@ def test_track_garbage_estimate_file(tmp_path):
     junk.write_text("hello")
     line = one_error_line(run("track", MODEL_O_LOG, "--estimate", junk))
     assert "not a handcli estimate file" in line
+
+
+@pytest.mark.parametrize("cmd", [
+    ["track", "--sim", "--hand", "t42", "--object", "MC", "--steps", "2"],
+    ["write", "I", "--sim", "--hand", "t42", "--object", "MC"],
+])
+def test_track_and_write_hand_late_amplitude_to_the_estimation(monkeypatch, cmd):
+    """`track` and `write` estimate online first: their --late-amplitude reaches it (0
+    turns the larger moves off), and without it the default (None: twice the
+    amplitude) does."""
+    import handcli.estimation.online as online
+
+    seen = []
+    real = online.estimate_online
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("late_amplitude"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(online, "estimate_online", spy)
+    for extra, want in ((["--late-amplitude", "0"], 0.0), ([], None)):
+        res = run(*cmd, "--json", "-q", *extra)
+        assert res.exit_code == 0, res.stderr
+        assert seen[-1] == want, seen
+    assert len(seen) == 2

@@ -308,7 +308,8 @@ def _cases() -> list[Case]:
                       group="option range"))
     ess = ("estimate", "--sim", "--particles", "20")
     for opt, val in [("--amplitude", "-0.1"), ("--amplitude", "3"), ("--twiddle", "wild"),
-                     ("--object", "banana"), ("--max-steps", "0")]:
+                     ("--object", "banana"), ("--max-steps", "0"),
+                     ("--late-amplitude", "-0.1"), ("--late-amplitude", "1.5")]:
         c.append(Case(f"estimate-sim{opt}={val}", (*ess, opt, val),
                       opt if opt != "--object" else "object", group="option range"))
     c.append(Case("estimate-log-and-sim", ("estimate", "{good.mcap}", "--sim"), "not both",
@@ -322,11 +323,13 @@ def _cases() -> list[Case]:
                   group="option range"))
     c.append(Case("track-sim-steps", ("track", "--sim", "--steps", "0"), "--steps",
                   group="option range"))
+    c.append(Case("track-sim-late-amplitude", ("track", "--sim", "--late-amplitude", "2"),
+                  "--late-amplitude", group="option range"))
     wr = ("write", "I", "--sim", "-o", out)
     for opt, val in [("--max-iter", "0"), ("--max-iter", "-2"), ("--spacing", "0"),
                      ("--spacing", "-0.006"), ("--height", "0"), ("--height", "-0.01"),
                      ("--window", "-1"), ("--window", "0"), ("--tol", "0"), ("--tol", "-1"),
-                     ("--controller", "pid"),
+                     ("--controller", "pid"), ("--late-amplitude", "-1"),
                      ("--object", "banana"), ("--estimate", "{good.npz}")]:
         c.append(Case(f"write{opt}={val}", (*wr, opt, val),
                       {"--font": "font", "--object": "object"}.get(opt, opt),

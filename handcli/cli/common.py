@@ -202,3 +202,20 @@ def note_first_compile(quiet: bool, model_dir: Any = None) -> bool:
     print("handcli: first run of this install: compiling the numerical kernels (about "
           "30-40 s, once)", file=sys.stderr, flush=True)
     return True
+
+
+def late_amplitude_option() -> Any:
+    """``--late-amplitude``, as every command that estimates online takes it."""
+    return typer.Option(None, "--late-amplitude", help="Active twiddles: the larger moves' "
+                        "amplitude once the estimate is sharp, rad (default twice the "
+                        "twiddle amplitude: 0.6 for the default 0.3; at most 1.0; 0 turns "
+                        "them off). Every move stays inside the calibrated range.")
+
+
+def check_late_amplitude(late: float | None) -> None:
+    """Raise InputError unless ``--late-amplitude`` is None or in [0, 1.0] rad."""
+    from handcli.errors import InputError
+
+    if late is not None and not (0.0 <= late <= 1.0):
+        raise InputError("--late-amplitude: expected a move in [0, 1.0] rad (0: off), "
+                         f"found {late}")

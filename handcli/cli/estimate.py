@@ -17,7 +17,14 @@ from pathlib import Path
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, note_first_compile, print_json
+from handcli.cli.common import (
+    check_late_amplitude,
+    cli_errors,
+    err_console,
+    late_amplitude_option,
+    note_first_compile,
+    print_json,
+)
 
 
 def _table_printer(has_truth: bool, quiet: bool):  # -> Callable[[IterationRecord], None]
@@ -127,10 +134,7 @@ def estimate(
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: largest move per motor "
                                     "and step, rad (active twiddles: up to twice this "
                                     "once the estimate is sharp, see --twiddle)."),
-    late_amplitude: float = typer.Option(None, "--late-amplitude", help="--sim/live, active "
-                                         "twiddles: the larger moves' amplitude once the "
-                                         "estimate is sharp, rad (default twice "
-                                         "--amplitude, at most 1.0; 0 turns them off)."),
+    late_amplitude: float = late_amplitude_option(),
     max_steps: int = typer.Option(None, "--max-steps", help="Use at most this many steps of "
                                   "the log; with --sim, give up after this many (default "
                                   "30)."),
@@ -187,9 +191,7 @@ def estimate(
                              "--port/--camera (or a setup file) for live hardware")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
-    if late_amplitude is not None and not (0.0 <= late_amplitude <= 1.0):
-        raise InputError("--late-amplitude: expected a move in [0, 1.0] rad (0: off), "
-                         f"found {late_amplitude}")
+    check_late_amplitude(late_amplitude)
     if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     rng = np.random.default_rng(seed)

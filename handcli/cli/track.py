@@ -16,8 +16,10 @@ import typer
 
 from handcli.cli import live_options
 from handcli.cli.common import (
+    check_late_amplitude,
     cli_errors,
     err_console,
+    late_amplitude_option,
     note_first_compile,
     print_json,
     recording_path,
@@ -60,6 +62,7 @@ def track(
     amplitude: float = typer.Option(0.3, "--amplitude", help="--sim: twiddle amplitude, "
                                     "rad (the first estimate's active twiddles may move up "
                                     "to twice this once the estimate is sharp)."),
+    late_amplitude: float = late_amplitude_option(),
     port: str = live_options.PORT,
     camera: str = live_options.CAMERA,
     setup: Path = live_options.SETUP,
@@ -87,6 +90,7 @@ def track(
         raise InputError(f"--particles: expected an integer >= 2, found {particles}")
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
+    check_late_amplitude(late_amplitude)
     live_setup = None
     if not sim and log_path is None:
         from handcli.devices.setup import resolve_setup
@@ -117,10 +121,10 @@ def track(
 
     if live_setup is not None:
         summary = _track_live(live_setup, object_name, particles, seed, steps, amplitude,
-                              frames, log_out, overwrite, rng, show)
+                              frames, log_out, overwrite, rng, show, late_amplitude)
     elif sim:
         summary = _track_sim(hand_name or "model_o", object_name, particles, seed, steps,
-                             amplitude, frames, rng, show)
+                             amplitude, frames, rng, show, late_amplitude)
     else:
         if estimate_path is None:
             raise InputError("--estimate: expected an estimate file (handcli estimate -o)")
@@ -171,7 +175,8 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
 
 
 def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: int,
-               steps: int, amplitude: float, frames: str, rng, show) -> dict:
+               steps: int, amplitude: float, frames: str, rng, show,
+               late_amplitude: float | None = None) -> dict:
 
     import numpy as np
 
@@ -194,7 +199,8 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
     with recording_path(None, "handcli-track-") as tmp, LogWriter(
             tmp, hand_yaml=Path(hand.source).read_text(encoding="utf-8")) as wr:
         res = estimate_online(world, settings, rng, wr, amplitude=amplitude,
-                              strategy="active", frames=frames)
+                              strategy="active", frames=frames,
+                              late_amplitude=late_amplitude)
     if not res.converged:
         err_console().print(f"handcli: the estimate did not converge in {res.iterations} "
                             "iterations; tracking from it anyway")
@@ -220,7 +226,7 @@ def _track_sim(hand_name: str, object_name: str | None, particles: int, seed: in
 
 def _track_live(setup, object_name: str | None, particles: int, seed: int, steps: int,
                 amplitude: float, frames: str, log_out: Path | None, overwrite: bool, rng,
-                show) -> dict:
+                show, late_amplitude: float | None = None) -> dict:
     """Estimate online on live hardware (or virtual), then track ``steps`` twiddles;
     everything recorded to one log; the motors end in the safe state."""
 
@@ -230,7 +236,7 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
-    from handcli.estimation.online import estimate_online, observation_of
+    from handcli.estimation.online import estimate_online, late_amplitude_of, observation_of
     from handcli.estimation.session import StepData
     from handcli.estimation.tracking import Tracker
     from handcli.model.hand import load_hand
@@ -245,12 +251,13 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, window=win) as run:
         b = run.backend
-        with live_log_writer(run, path, hand, {"command": "track", "seed": str(seed)},
-                             overwrite) as writer:
+        meta = {"command": "track", "seed": str(seed), "amplitude_rad": str(amplitude),
+                "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude))}
+        with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 res = estimate_online(b, settings, rng, writer, amplitude=amplitude,
                                       u_range=b.u_range, strategy="active",
-                                      frames=frames)
+                                      frames=frames, late_amplitude=late_amplitude)
                 if not res.converged:
                     err_console().print(f"handcli: the estimate did not converge in "
                                         f"{res.iterations} iterations; tracking from it "

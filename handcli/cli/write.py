@@ -24,8 +24,10 @@ import typer
 
 from handcli.cli import live_options
 from handcli.cli.common import (
+    check_late_amplitude,
     cli_errors,
     err_console,
+    late_amplitude_option,
     note_first_compile,
     print_json,
     recording_path,
@@ -126,6 +128,7 @@ def write(
     object_name: str = typer.Option(None, "--object", help="Object preset (default C / "
                                     "MC: the tag 50 / 40 mm above the grasp)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated world and filter."),
+    late_amplitude: float = late_amplitude_option(),
     particles: int = typer.Option(None, "--particles", hidden=True,
                                   help="Estimation particles (default 10000 / 1000)."),
     output: Path = typer.Option(None, "-o", "--output", help="Write the MCAP log here "
@@ -160,6 +163,7 @@ def write(
                          f"{spacing}")
     if place not in ("auto", "centre"):
         raise InputError(f"--place: expected 'auto' or 'centre', found {place!r}")
+    check_late_amplitude(late_amplitude)
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     if particles is not None and particles < 2:
@@ -189,7 +193,7 @@ def write(
     opts = dict(text=text, controller=controller, max_iter=max_iter, tol=tol,
                 window=window, seed=seed, particles=particles, output=output,
                 overwrite=overwrite, quiet=quiet, path2d=path2d, object_name=object_name,
-                place=place)
+                place=place, late_amplitude=late_amplitude)
     if live:
         summary, result = _run_live(live_setup, estimate_path, **opts)
     else:
@@ -230,7 +234,8 @@ def _control(controller: str, max_iter: int, tol: float | None):  # -> ControlSe
     return ControlSettings(controller=controller, max_iter=max_iter, tol=tol)
 
 
-def _estimate(backend, settings, rng, writer, u_range, quiet: bool):  # -> EstimateResult
+def _estimate(backend, settings, rng, writer, u_range, quiet: bool,
+              late_amplitude: float | None):  # -> EstimateResult
     from handcli.estimation.online import estimate_online
 
     console = err_console()
@@ -241,7 +246,7 @@ def _estimate(backend, settings, rng, writer, u_range, quiet: bool):  # -> Estim
                           f"{rec.max_std:.4f} rad")
 
     res = estimate_online(backend, settings, rng, writer, strategy="active",
-                          u_range=u_range, on_iteration=show)
+                          u_range=u_range, on_iteration=show, late_amplitude=late_amplitude)
     if not res.converged:
         console.print(f"handcli: warning: the estimate did not converge in "
                       f"{res.iterations} iterations (largest std "
@@ -306,8 +311,16 @@ def _finish(result, est_info: dict, extra: dict) -> dict:
     return s
 
 
+def _late_meta(late_amplitude: float | None) -> str:
+    """The log's record of the estimation's larger moves, rad (write's estimation
+    twiddles at the default amplitude)."""
+    from handcli.estimation.online import DEFAULT_AMPLITUDE, late_amplitude_of
+
+    return str(late_amplitude_of(DEFAULT_AMPLITUDE, late_amplitude))
+
+
 def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, particles,
-             output, overwrite, quiet, path2d, object_name, place):
+             output, overwrite, quiet, path2d, object_name, place, late_amplitude):
     import numpy as np
 
     from handcli.cli.common import sigint_as_keyboard_interrupt
@@ -327,9 +340,10 @@ def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, p
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
             sim_model=world.sim_model(),
             metadata={"command": "write", "text": text, "controller": controller,
-                      "window_rad": repr(window), "seed": str(seed)})
+                      "window_rad": repr(window), "seed": str(seed),
+                      "late_amplitude_rad": _late_meta(late_amplitude)})
         try:
-            res = _estimate(world, settings, rng, writer, None, quiet)
+            res = _estimate(world, settings, rng, writer, None, quiet, late_amplitude)
             session = start_session(world, res.particles, settings, rng, window, writer,
                                     settings=_control(controller, max_iter, tol),
                                     true_pom=lambda: world.pom_in_hand,
@@ -347,7 +361,8 @@ def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, p
 
 
 def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, seed,
-              particles, output, overwrite, quiet, path2d, object_name, place):
+              particles, output, overwrite, quiet, path2d, object_name, place,
+              late_amplitude):
     import contextlib
 
     import numpy as np
@@ -372,10 +387,13 @@ def _run_live(setup, estimate_path, *, text, controller, max_iter, tol, window, 
         log_path = stack.enter_context(recording_path(output, "handcli-write-"))
         writer = stack.enter_context(live_log_writer(
             run, log_path, hand, {"command": "write", "text": text, "controller": controller,
-                                  "window_rad": repr(window)}, overwrite))
+                                  "window_rad": repr(window),
+                                  "late_amplitude_rad": _late_meta(late_amplitude)},
+            overwrite))
         try:
             if saved is None:
-                res = _estimate(backend, settings, rng, writer, backend.u_range, quiet)
+                res = _estimate(backend, settings, rng, writer, backend.u_range, quiet,
+                                late_amplitude)
                 parts, est = res.particles, {"converged": res.converged,
                                              "iterations": res.iterations,
                                              "max_abs_error_rad": res.max_abs_error_rad,

@@ -53,6 +53,11 @@ LATE_NEED = 0.6
 leave more than this fraction of the largest joint variance."""
 
 
+DEFAULT_AMPLITUDE = 0.3
+"""Online twiddles' move per motor and step by default, rad (docs/estimator.md: 0.3
+converges sooner than the paper-like 0.15)."""
+
+
 def late_amplitude_of(amplitude: float, late_amplitude: float | None) -> float:
     """The larger moves' amplitude (rad) as :func:`estimate_online` uses it: twice
     ``amplitude`` when None, else ``late_amplitude`` (0: off)."""
@@ -180,7 +185,8 @@ def observation_of(frames: list[Any], camera_in_hand: Array, settings: FilterSet
 
 
 def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generator,
-                    writer: Any, *, max_steps: int = 30, amplitude: float = 0.3,
+                    writer: Any, *, max_steps: int = 30,
+                    amplitude: float = DEFAULT_AMPLITUDE,
                     window: float | None = None, u_range: Array | None = None,
                     strategy: str = "random", frames: str = "all",
                     refine_estimate: bool = True,
