@@ -14,13 +14,13 @@ variances, rotation errors as rotation vectors in the hand frame):
 
 where M = G_t inv(G_{t-1}) is the model's rigid motion of the move, |motion| its
 translation (m) or angle (rad) at the POM, kappa the model's relative error (kappa
-for the translation, kappa_r for the rotation), q a
-floor (unmodelled drift), z the perceived pose with its variance R_z (sigma^2 / K for
-K averaged frames). A large move (kappa |motion| >> sigma) hands the estimate back to
-perception; a run of small ones averages the observations. An observation whose
-innovation has a squared Mahalanobis distance above ``gate_chi2`` (3 dof, position or
-orientation) resets the filter to it (the object slipped, or the model is wrong
-there): the filter never holds on to a belief the camera contradicts.
+for the translation, kappa_r for the rotation), q a floor (unmodelled drift), z the
+perceived pose with its variance R_z (sigma^2 / K for K averaged frames). A large
+move (kappa |motion| >> sigma) hands the estimate back to perception; a run of small
+ones averages the observations. An observation whose innovation has a squared
+Mahalanobis distance above ``gate_chi2`` (3 dof, position or orientation) resets the
+filter to it (the object slipped, or the model is wrong there): the filter never
+holds on to a belief the camera contradicts.
 """
 
 from __future__ import annotations

@@ -60,7 +60,8 @@ def _whole_record() -> Iterator[None]:
     the main thread only (a signal mask would not do: numpy's and numba's threads
     take the signal), so the writer does this there; elsewhere records go unguarded.
     """
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is None:    # not Python's handler: left alone
         yield
         return
     held: list[int] = []
