@@ -53,7 +53,7 @@ def _whole_record() -> Iterator[None]:
 
     mcap's Writer counts a message in its statistics before it writes the message: an
     interrupt between the two left a summary counting a message the data section did
-    not hold (the SIGINT test of tests/test_reliability_crash.py, about 1 run in 10),
+    not hold (the SIGINT test of tests/test_reliability_crash.py, 2 runs in 9),
     and read_log rightly refuses such a file. A SIGINT that arrives meanwhile is
     remembered and raised again as soon as the record is whole, through the handler
     that was in place (KeyboardInterrupt by default). Python runs signal handlers in
