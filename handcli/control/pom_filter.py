@@ -49,7 +49,8 @@ class PomFilterSettings:
     0.07 mm at 1.5-4 mm, 0.09-0.15 mm at 4-8 mm (a 6 mm waypoint step) and 0.14-0.21
     mm at 8-20 mm: a floor of 0.04 mm plus 2.5 % of the move covers both seed sets.
     4-11 % of the moves miss by more than 4 of those stds (heavy tails): the gate
-    resets the filter on them. The rotation's kappa_r stays at the earlier 10 %."""
+    resets the filter on them. The rotation's kappa_r stays at the earlier 10 %.
+    ``benchmarks/pom_filter_model.py`` repeats the measurement."""
 
     kappa: float = 0.025
     kappa_r: float = 0.1
