@@ -90,10 +90,19 @@ def _child_run(argv: list[str]) -> None:
     """In a forked child: run the CLI with stdout/stderr to /dev/null, never return."""
     code = 1
     try:
+        # numba takes a process-shared lock (a multiprocessing RLock, inherited across
+        # fork) on every get/set_num_threads call. A child SIGKILLed while holding it
+        # left it held for good: the other children then stuck after fork, and the
+        # parent waited forever at its next call (seen in session 5, stack dumped by
+        # pytest-timeout). The child gets a lock of its own (numba's private attribute).
+        import threading
+
+        import numba
+        from numba.np.ufunc import parallel
+
+        parallel._backend_init_process_lock = threading.RLock()
         # one numba thread: the parent's OpenMP thread pool does not survive fork(), and
         # a parallel region in the child would wait for it forever
-        import numba
-
         numba.set_num_threads(1)
         null = os.open(os.devnull, os.O_WRONLY)
         os.dup2(null, 1)
