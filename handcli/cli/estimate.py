@@ -274,7 +274,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
             rng, late_amplitude: float | None = None):
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.errors import InputError
-    from handcli.estimation.online import estimate_online, late_amplitude_of
+    from handcli.estimation.online import estimate_online, twiddle_metadata
     from handcli.logs.writer import LogWriter
     from handcli.model.hand import load_hand
     from handcli.sim.world import Mismatch, SimWorld
@@ -291,8 +291,7 @@ def _online(hand_name: str, object_name: str | None, particles: int | None, prio
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                 sim_model=world.sim_model(),
-                metadata={"twiddle": twiddle, "amplitude_rad": str(amplitude),
-                          "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude)),
+                metadata={"twiddle": twiddle, **twiddle_metadata(amplitude, late_amplitude),
                           "seed": str(seed)}) as writer:
         result = estimate_online(world, settings, rng, writer, max_steps=max_steps,
                                  amplitude=amplitude, strategy=twiddle, frames=frames,
@@ -312,7 +311,7 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
     from handcli.cli.common import recording_path, sigint_as_keyboard_interrupt
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
-    from handcli.estimation.online import estimate_online, late_amplitude_of
+    from handcli.estimation.online import estimate_online, twiddle_metadata
     from handcli.model.hand import load_hand
 
     if twiddle not in ("random", "active"):
@@ -325,8 +324,7 @@ def _online_live(setup, object_name: str | None, particles: int | None, prior: s
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, no_mismatch=no_mismatch,
                 window=2.0 * amplitude) as run:
-        meta = {"twiddle": twiddle, "amplitude_rad": str(amplitude),
-                "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude)),
+        meta = {"twiddle": twiddle, **twiddle_metadata(amplitude, late_amplitude),
                 "seed": str(seed)}
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:

@@ -236,7 +236,7 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
     from handcli.devices.live import live_log_writer, open_live
     from handcli.errors import InputError
     from handcli.estimation.filter import FilterSettings
-    from handcli.estimation.online import estimate_online, late_amplitude_of, observation_of
+    from handcli.estimation.online import estimate_online, observation_of, twiddle_metadata
     from handcli.estimation.session import StepData
     from handcli.estimation.tracking import Tracker
     from handcli.model.hand import load_hand
@@ -251,8 +251,8 @@ def _track_live(setup, object_name: str | None, particles: int, seed: int, steps
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=object_name, window=win) as run:
         b = run.backend
-        meta = {"command": "track", "seed": str(seed), "amplitude_rad": str(amplitude),
-                "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude))}
+        meta = {"command": "track", "seed": str(seed),
+                **twiddle_metadata(amplitude, late_amplitude)}
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 res = estimate_online(b, settings, rng, writer, amplitude=amplitude,

@@ -314,9 +314,9 @@ def _finish(result, est_info: dict, extra: dict) -> dict:
 def _late_meta(late_amplitude: float | None) -> str:
     """The log's record of the estimation's larger moves, rad (write's estimation
     twiddles at the default amplitude)."""
-    from handcli.estimation.online import DEFAULT_AMPLITUDE, late_amplitude_of
+    from handcli.estimation.online import DEFAULT_AMPLITUDE, twiddle_metadata
 
-    return str(late_amplitude_of(DEFAULT_AMPLITUDE, late_amplitude))
+    return twiddle_metadata(DEFAULT_AMPLITUDE, late_amplitude)["late_amplitude_rad"]
 
 
 def _run_sim(hand_name: str, *, text, controller, max_iter, tol, window, seed, particles,

@@ -67,6 +67,12 @@ def late_amplitude_of(amplitude: float, late_amplitude: float | None) -> float:
     return late
 
 
+def twiddle_metadata(amplitude: float, late_amplitude: float | None) -> dict[str, str]:
+    """The run metadata a log keeps of the twiddles' sizes (rad, as strings)."""
+    return {"amplitude_rad": str(amplitude),
+            "late_amplitude_rad": str(late_amplitude_of(amplitude, late_amplitude))}
+
+
 def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude: float,
                     window: float, u_range: Array | None, n: int) -> Array:
     """n candidate moves (n, F): random directions pushed to full amplitude, each kept
@@ -152,9 +158,10 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
     if not np.any(np.isfinite(score)):
         return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
     best = int(np.argmin(score))
+    if late_amplitude <= amplitude:      # larger moves off: no need for the particles' std
+        return moves[best]
     worst_var = float(np.max(pf.std())) ** 2
-    if late_amplitude > amplitude and worst_var < LATE_STD ** 2 and \
-            score[best] > LATE_NEED * worst_var:
+    if worst_var < LATE_STD ** 2 and score[best] > LATE_NEED * worst_var:
         big = candidate_moves(rng, u0, u_now, late_amplitude,
                               max(window, 2.0 * late_amplitude), u_range, n_candidates)
         s_big, f_big = expected_max_variance(pf, big, frames)
