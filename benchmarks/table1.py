@@ -9,8 +9,11 @@ motor noise 0.002 rad, pulley radii 2 %, springs 10 %, contact points 0.5 mm off
 the paper's (real hardware). Configurations compared side by side, same seeds:
 
 - ``active``: informative moves, every frame (the default of ``handcli estimate --sim``),
-  with larger moves once the estimate is sharp (``handcli.estimation.online``);
+  with larger moves once the estimate is sharp and, from then on, scored by the
+  refinement's predicted variance (lookahead; ``handcli.estimation.online``);
 - ``active-fixed``: the same without the larger moves;
+- ``active-ensemble``: ``active`` without the lookahead (every move scored by the
+  particle ensemble, as up to session 5);
 - ``random``: the paper's random moves, every frame;
 - ``random-small``: random moves of half the amplitude (0.15 rad), every frame;
 - ``random-1frame``: random moves, one frame per step (the paper's data).
@@ -39,12 +42,14 @@ PAPER = {  # Table 1: iterations mean, std; max joint error (rad) mean, std
 }
 HAND = {"C": "model_o", "SC": "model_o", "TTP": "model_o", "TP": "model_o", "DC": "model_o",
         "TC": "t42", "MC": "t42", "LC": "t42"}
-CONFIGS = {  # strategy, frames, amplitude (None: --amplitude), late amplitude (None: 2x)
-    "active": ("active", "all", None, None),
-    "active-fixed": ("active", "all", None, 0.0),
-    "random": ("random", "all", None, None),
-    "random-small": ("random", "all", 0.15, None),
-    "random-1frame": ("random", "first", None, None),
+CONFIGS = {  # strategy, frames, amplitude (None: --amplitude), late amplitude (None: 2x),
+    # lookahead
+    "active": ("active", "all", None, None, True),
+    "active-fixed": ("active", "all", None, 0.0, True),
+    "active-ensemble": ("active", "all", None, None, False),
+    "random": ("random", "all", None, None, True),
+    "random-small": ("random", "all", 0.15, None, True),
+    "random-1frame": ("random", "first", None, None, True),
 }
 
 
@@ -55,7 +60,7 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
     from handcli.model.hand import load_hand
     from handcli.sim.world import SimWorld
 
-    strategy, frames, amp, late = CONFIGS[config]
+    strategy, frames, amp, late, lookahead = CONFIGS[config]
     amplitude = amplitude if amp is None else amp
     hand = load_hand(HAND[obj])
     n = 10_000 if hand.n_fingers == 3 else 1_000
@@ -69,7 +74,8 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
             res = estimate_online(world, FilterSettings(n_particles=n),
                                   np.random.default_rng(1000 + seed), wr,
                                   max_steps=max_steps, amplitude=amplitude,
-                                  strategy=strategy, frames=frames, late_amplitude=late)
+                                  strategy=strategy, frames=frames, late_amplitude=late,
+                                  lookahead=lookahead)
     finally:
         Path(tmp).unlink(missing_ok=True)
     out = {"object": obj, "hand": hand.name, "seed": seed, "config": config,

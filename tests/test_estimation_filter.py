@@ -298,3 +298,32 @@ def test_settings_validate(change, word):
 def test_tendon_prior_needs_motor_positions(hand):
     with pytest.raises(InputError, match="--prior box"):
         ParticleFilter(hand, FilterSettings(n_particles=10), np.random.default_rng(0))
+
+
+def test_two_refused_observations_in_a_row_reanchor_the_filter(hand):
+    """A camera that is right while the prediction is wrong (here: the tag now sits 5 cm
+    from where it was on the object, as after a slip) must not lock the gate: the
+    first refusal may be a wrong detection, the second re-anchors the filter on the
+    camera, and the later observations are judged from there and used."""
+    from handcli.model.se3 import make_pose
+
+    run = Run(hand, seed=2)
+    for _ in range(6):
+        run.pf.step(*run.move())
+    slip = make_pose(np.eye(3), [0.05, 0.0, 0.0])   # the tag 5 cm along its own x
+
+    def shifted():
+        du, obs = run.move()
+        return du, Observation(obs.pose @ slip, obs.frames)
+
+    rep = run.pf.step(*shifted())
+    assert rep.rejected and not rep.recovered
+    du, obs = shifted()
+    rep = run.pf.step(du, obs)
+    assert not rep.rejected and "re-anchored" in rep.recovered
+    assert run.pf.anchor is obs
+    assert np.all(np.isfinite(run.pf.mean())) and np.max(run.pf.std()) >= 0.01
+    for _ in range(3):                      # consistent with the new anchor: used
+        rep = run.pf.step(*shifted())
+        assert not rep.rejected and not rep.recovered and rep.stages >= 1
+    assert run.error() < 0.06

@@ -225,3 +225,46 @@ def test_fitting_the_hand_reduces_the_bias_of_a_mis_described_one(model_o):
         assert np.all(fitted.std >= plain.std - 1e-12)
         assert np.all(np.abs(fitted.c - cs[-1]) < 3 * fitted.std)
     assert np.mean(e_fit) < 0.85 * np.mean(e_plain), (e_fit, e_plain)
+
+
+@pytest.mark.parametrize("hand_name", ["model_o", "t42"])
+def test_variance_after_a_move_is_the_refit_with_that_observation(hand_name):
+    """Oracle: refine the history with the move's noise-free observation appended (the
+    optimum stays put, so its Laplace covariance is the prediction's, up to the finite
+    differences); the prediction must match it, per candidate."""
+    from handcli.estimation.refine import max_variance_after
+
+    hand = load_hand(hand_name)
+    cs, du, psi, z = _run(hand, seed=3, T=5)
+    hist = _history(z, du)
+    fit = refine(hand, hist, cs[-1], SP, SR)
+    assert fit.ok and fit.info is not None
+    np.testing.assert_allclose(fit.psi, psi, atol=1e-6)
+    rng = np.random.default_rng(1)
+    moves = feasible_twiddles(hand, cs[-1], 4, 0.2, rng)
+    pred = max_variance_after(hand, fit, moves, SP, SR, frames=4)
+    for k, d in enumerate(moves):
+        c_new, failed = gamma(hand, cs[-1][None], d)
+        assert not failed[0]
+        z_new = grasp_frames_of(hand, c_new)[0] @ psi
+        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
+        ref = refine(hand, h2, c_new[0], SP, SR)
+        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+
+
+def test_variance_after_counts_the_model_error_of_large_moves(model_o):
+    """kappa > 0 only ever removes information, more for the larger moves; a move that
+    Gamma cannot follow scores inf."""
+    from handcli.estimation.refine import max_variance_after
+
+    cs, du, _, z = _run(model_o, seed=4, T=4)
+    fit = refine(model_o, _history(z, du), cs[-1], SP, SR)
+    rng = np.random.default_rng(2)
+    small = feasible_twiddles(model_o, cs[-1], 1, 0.05, rng)[0]
+    moves = np.array([small, 4.0 * small, [40.0, 40.0, 40.0]])
+    plain = max_variance_after(model_o, fit, moves, SP, SR, frames=9)
+    worse = max_variance_after(model_o, fit, moves, SP, SR, frames=9, kappa=0.05,
+                               kappa_r=0.2)
+    assert np.isinf(plain[2]) and np.isinf(worse[2])
+    assert np.all(worse[:2] >= plain[:2])
+    assert worse[1] / plain[1] > worse[0] / plain[0]

@@ -151,6 +151,7 @@ class ParticleFilter:
         self.anchor_G = grasp_frames_of(hand, c)
         self.anchor: Observation | None = None
         self._anchor_current = True
+        self._rejected_in_row = 0
         self.iteration = 0
 
     # ------------------------------------------------------------------ state
@@ -206,8 +207,15 @@ class ParticleFilter:
             ll = np.where(failed, -np.inf, ll)
             if -2.0 * np.max(ll) > s.gate_chi2 and self._outside_prediction(
                     new, failed, obs, sp, sr):
+                if self._rejected_in_row >= 1:
+                    # twice in a row: the filter has lost the hand, not the camera
+                    self._reanchor(new, failed, log_w, obs, report)
+                    return report
                 report.rejected = True       # nothing explains it: a wrong detection
+                self._rejected_in_row += 1
                 ll = None
+            else:
+                self._rejected_in_row = 0
         else:
             ll = None
 
@@ -360,6 +368,29 @@ class ParticleFilter:
             self._set_particles(self.particles + self.rng.normal(
                 0.0, self.settings.motion_noise, self.particles.shape), None)
 
+    def _reanchor(self, new: Array, failed: NDArray[np.bool_], log_w: Array,
+                  obs: Observation, report: StepReport) -> None:
+        """Recovery from a lost filter: the gate has refused two observations in a row.
+
+        One refused observation may be a wrong detection; two in a row say the
+        particles' prediction is what is wrong (a large move on a mis-described hand,
+        or a set collapsed onto the wrong configuration), and a gate that keeps the old
+        anchor would refuse every later observation as well. So the moved particles
+        are re-drawn by weight, re-inflated (:meth:`_reinflate`), and the observation
+        becomes the new anchor without weighting: the next step is judged from it.
+        """
+        w = np.where(failed, 0.0, np.exp(log_w - np.max(log_w)))
+        w = w / w.sum() if np.isfinite(w.sum()) and w.sum() > 0 else \
+            np.full(len(w), 1.0 / len(w))
+        idx = resampling.systematic(w, self.rng, len(w))
+        self._reinflate(new[idx])
+        self.anchor = obs
+        self._anchor_current = True
+        self._rejected_in_row = 0
+        report.recovered = ("two observations in a row outside every particle's "
+                            "prediction; re-anchored on the camera and re-inflated the set")
+        self._finish(report)
+
     def _reinflate(self, around: Array) -> None:
         """Recovery: uniform weights and a wide kernel around the given particles."""
         n = len(around)
@@ -381,5 +412,6 @@ class ParticleFilter:
         out.anchor_G = self.anchor_G[idx].copy()
         out.anchor = self.anchor
         out._anchor_current = self._anchor_current
+        out._rejected_in_row = self._rejected_in_row
         out.iteration = self.iteration
         return out

@@ -24,6 +24,22 @@ went LC 12 -> 5, MC 6 -> 5, TC 4 -> 4; over 15 held-out Model O seeds they staye
 the same (C 6, SC 6, TTP 4, TP 5, DC 5); mean errors moved by at most 0.002 rad.
 docs/estimator.md has the table. Large moves from the start were tried and broke TC
 (mode confusion while the particles are still spread).
+
+Lookahead on the refinement (beyond the paper, session 6). Convergence is judged on
+the refinement's std (:mod:`handcli.estimation.refine`), not the particles'. So once
+the particles agree to within :data:`LATE_STD` and a refinement gives the estimate,
+the candidates (of both sizes when larger moves are on) are scored by the largest
+joint variance the refinement will have after them: its information J^T J plus the
+predicted observation's, linearised at the fit
+(:func:`~handcli.estimation.refine.max_variance_after`). The predicted observation's
+noise adds :data:`KAPPA` of the POM's predicted translation and :data:`KAPPA_R` of its
+rotation, for the error of the hand model itself: without it the lookahead chose
+large moves on the T42 with the small cuboid whose 20 mm POM motion the
+mis-described hand predicted worse than the gate allows. The particles still judge
+which moves are safe (half of them for a move of the first amplitude, all for a
+larger one). Over 20 T42 seeds the medians of iterations to convergence went TC 4 ->
+4 (mean 4.9 -> 4.05), MC 5 -> 4, LC 5 -> 4 (mean 5.85 -> 4.75, worst error 0.071 ->
+0.037 rad); docs/estimator.md has the Model O figures.
 """
 
 from __future__ import annotations
@@ -38,6 +54,7 @@ from handcli.errors import InputError
 from handcli.estimation import resampling
 from handcli.estimation.filter import FilterSettings, ParticleFilter
 from handcli.estimation.likelihood import Observation, average_frames, effective_sigmas
+from handcli.estimation.refine import Refined
 from handcli.estimation.session import EstimateResult, Estimation, IterationRecord, StepData
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
@@ -51,6 +68,10 @@ LATE_STD = 0.04
 LATE_NEED = 0.6
 """Larger moves are scored when the best move of the first amplitude is predicted to
 leave more than this fraction of the largest joint variance."""
+KAPPA = 0.0125
+"""Lookahead: the model's error taken on a predicted POM translation, relative."""
+KAPPA_R = 0.05
+"""Lookahead: the model's error taken on a predicted POM rotation, relative."""
 
 
 DEFAULT_AMPLITUDE = 0.3
@@ -91,11 +112,10 @@ def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude
     return np.array(out)
 
 
-def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: int = 256
-                          ) -> tuple[Array, Array]:
-    """Predicted largest joint variance after each candidate move (K,), and the fraction
-    of particles whose step fails (K,)."""
-    s = pf.settings
+def _predicted_poms(pf: ParticleFilter, moves: Array, n_sub: int
+                    ) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """A weighted subsample of the particles (n, 2F), its POM poses predicted after each
+    candidate move (eq. 9) (K, n, 4, 4), and which steps fail (K, n)."""
     w = pf.weights
     idx = resampling.systematic(w, pf.rng, min(n_sub, len(w)))
     sub = pf.particles[idx]
@@ -108,9 +128,22 @@ def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: 
     G1 = grasp_frames_of(pf.hand, new)
     anchor = pf.anchor.pose if pf.anchor is not None else np.eye(4)
     pred = G1 @ np.linalg.inv(G0) @ anchor
+    return sub, pred.reshape(K, n, 4, 4), failed.reshape(K, n)
+
+
+def failure_fraction(pf: ParticleFilter, moves: Array, n_sub: int = 256) -> Array:
+    """The fraction of a weighted particle subsample whose step fails, per move (K,)."""
+    return _predicted_poms(pf, moves, n_sub)[2].mean(axis=1)
+
+
+def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: int = 256
+                          ) -> tuple[Array, Array]:
+    """Predicted largest joint variance after each candidate move (K,), and the fraction
+    of particles whose step fails (K,)."""
+    s = pf.settings
+    sub, pred, failed = _predicted_poms(pf, moves, n_sub)
+    K, n = failed.shape
     sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, frames, frames)
-    pred = pred.reshape(K, n, 4, 4)
-    failed = failed.reshape(K, n)
     out = np.full(K, np.inf)
     fail_frac = failed.mean(axis=1)
     for k in range(K):
@@ -136,13 +169,18 @@ def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: 
 
 def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0: Array,
                 u_now: Array, amplitude: float, window: float, u_range: Array | None,
-                frames: int, n_candidates: int = 16, late_amplitude: float = 0.0) -> Array:
+                frames: int, n_candidates: int = 16, late_amplitude: float = 0.0,
+                fit: Refined | None = None) -> Array:
     """Algorithm 2 step 2: a random move, or the most informative of n candidates.
 
     Args:
         late_amplitude: > amplitude to allow the larger moves of the module doc once
             the particles agree (0: never). They stay inside ``u_range``; the window
             around u0 widens to twice the late amplitude for them.
+        fit: the refinement that gives the estimate now (fixed hand), or None. Given,
+            and once the particles agree to within :data:`LATE_STD`, the candidates are
+            scored by the refinement's own predicted variance (:func:`lookahead_move`)
+            instead of the particle ensemble's.
     Returns:
         du: (F,) finger-motor move, rad.
     """
@@ -153,6 +191,9 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
     if strategy != "active":
         raise InputError(f"--twiddle: expected 'random' or 'active', found {strategy!r}")
     moves = candidate_moves(rng, u0, u_now, amplitude, window, u_range, n_candidates)
+    if fit is not None and fit.info is not None and float(np.max(pf.std())) < LATE_STD:
+        return lookahead_move(pf, rng, u0, u_now, amplitude, window, u_range, frames,
+                              late_amplitude, fit, moves)
     score, fail = expected_max_variance(pf, moves, frames)
     score = np.where(fail > 0.5, np.inf, score)
     if not np.any(np.isfinite(score)):
@@ -169,6 +210,43 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
         if np.any(np.isfinite(s_big)):
             return big[int(np.argmin(s_big))]
     return moves[best]
+
+
+def lookahead_move(pf: ParticleFilter, rng: np.random.Generator, u0: Array, u_now: Array,
+                   amplitude: float, window: float, u_range: Array | None, frames: int,
+                   late_amplitude: float, fit: Refined, moves: Array) -> Array:
+    """The candidate after which the refinement's largest joint variance is predicted
+    smallest (module doc: lookahead), with the model-error discount of :data:`KAPPA`.
+
+    Args:
+        moves: (K, F) candidates of ``amplitude``; with ``late_amplitude`` > amplitude,
+            as many of that size are drawn and scored with them.
+        fit: the fixed-hand refinement giving the estimate now.
+    Returns:
+        du: (F,) rad. A candidate of ``amplitude`` is eligible when at most half of a
+        weighted particle subsample predicts the grasp to break, a larger one when none
+        does; a random move when none is eligible.
+    """
+    from handcli.estimation.refine import max_variance_after
+    from handcli.sim.twiddle import random_twiddle
+
+    sets = [(moves, 0.5)]
+    if late_amplitude > amplitude:
+        sets.append((candidate_moves(rng, u0, u_now, late_amplitude,
+                                     max(window, 2.0 * late_amplitude), u_range,
+                                     len(moves)), 0.0))
+    s = pf.settings
+    best, best_score = None, np.inf
+    for cand, max_fail in sets:
+        score = max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames,
+                                   KAPPA, KAPPA_R)
+        score = np.where(failure_fraction(pf, cand) > max_fail, np.inf, score)
+        k = int(np.argmin(score))
+        if score[k] < best_score:
+            best, best_score = cand[k], float(score[k])
+    if best is None:
+        return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
+    return best
 
 
 def observation_of(frames: list[Any], camera_in_hand: Array, settings: FilterSettings,
@@ -200,7 +278,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     on_iteration: Callable[[IterationRecord], None] | None = None,
                     max_tries: int = 20, stop_at_convergence: bool = True,
                     refine_model: bool = False, point: str = "model",
-                    late_amplitude: float | None = None) -> EstimateResult:
+                    late_amplitude: float | None = None,
+                    lookahead: bool = True) -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -214,6 +293,8 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
             :class:`~handcli.estimation.session.Estimation`.
         late_amplitude: active moves' larger amplitude once the estimate is sharp
             (module doc), rad; None: twice ``amplitude``; 0: off.
+        lookahead: active moves scored by the refinement's predicted variance once the
+            particles agree (module doc); False keeps the ensemble's score throughout.
     """
     from handcli.sim.twiddle import TwiddleSummary, write_frames
 
@@ -246,7 +327,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
             how = "random" if est.converged else strategy
             du = choose_move(how, est.pf, rng, world.u0, world.u_command, amplitude,
                              win, u_range, n_frames if frames == "all" else 1,
-                             late_amplitude=late)
+                             late_amplitude=late, fit=est.fit if lookahead else None)
             timeline = world.step_frames(du)
             if timeline.ok:
                 break

@@ -69,6 +69,9 @@ class Refined:
     cost: float
     ok: bool
     n_residuals: int = 0
+    info: Array | None = None   # (2F+6+P, 2F+6+P) J^T J at the optimum, (c_0, dpsi, theta)
+    dcT_dc0: Array | None = None  # (2F, 2F) dc_T / dc_0 at the optimum
+    psi: Array | None = None    # (4, 4) the fitted POM pose in the grasp frame
 
     @property
     def std(self) -> Array:
@@ -237,9 +240,87 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             lam *= 10
             if lam > 1e8:
                 break
+    from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+    info = J.T @ J
     try:
-        cov_c0 = np.linalg.inv(J.T @ J)[:d, :d]    # psi marginalised
+        cov_c0 = np.linalg.inv(info)[:d, :d]    # psi marginalised
     except np.linalg.LinAlgError:
         cov_c0 = np.full((d, d), np.inf)
+    psi = psi0 @ make_pose(matrix_from_rotvec(x[d + 3 : n]), x[d : d + 3])
     return Refined(cT, A @ cov_c0 @ A.T, x[:d], cost, bool(np.all(np.isfinite(cov_c0))),
-                   n_residuals=len(r))
+                   n_residuals=len(r), info=info, dcT_dc0=A, psi=psi)
+
+
+def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
+                       sigma_r: float, frames: float, kappa: float = 0.0,
+                       kappa_r: float = 0.0, eps: float = 1e-6) -> Array:
+    """The refinement's largest joint variance after one more move, predicted (K,), rad^2.
+
+    The fit's information J^T J (over c_0 and psi, from :func:`refine`) gains the
+    predicted observation after each candidate move, linearised at the fit: c_T ->
+    c_new = Gamma(c_T, du) (eq. 7), z_new = G(c_new) psi (eq. 5-6) with ``frames``
+    averaged frames. The new residual's Jacobian on c_0 is dr/dc_new dc_new/dc_T
+    dc_T/dc_0, on psi dr/dpsi; the covariance of c_new is then
+    (dc_new/dc_0) [(J^T J + j^T j)^-1]_cc (dc_new/dc_0)^T, as :func:`refine` reports it
+    once the observation is in (to first order). inf where Gamma fails.
+
+    ``kappa`` and ``kappa_r`` add the model's own error to the new observation's noise:
+    std kappa |t| in position and kappa_r |angle| in rotation for the POM's predicted
+    move (t, angle) from c_T, so that a move whose prediction would be dominated by the
+    hand's mis-description scores as carrying less.
+
+    Args:
+        fit: a fixed-hand :class:`Refined` with ``info``, ``dcT_dc0`` and ``psi``.
+        moves: (K, F) candidate finger-motor moves, rad.
+    """
+    from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+    d = hand.d_c
+    n = d + 6
+    K = len(moves)
+    E = np.eye(d) * eps
+    rows = np.concatenate([fit.c[None], fit.c + E, fit.c - E])          # (2d+1, d)
+    batch = np.tile(rows, (K, 1))
+    du = np.repeat(np.asarray(moves, dtype=float), len(rows), axis=0)
+    new, failed = gamma(hand, batch, du)
+    new = new.reshape(K, len(rows), d)
+    failed = failed.reshape(K, len(rows)).any(axis=1)
+    B = np.swapaxes((new[:, 1 : d + 1] - new[:, d + 1 :]) / (2 * eps), 1, 2)  # (K, d, d)
+    c_new = new[:, 0]
+    # the residual's Jacobians at the predicted pose (residual 0 there), as _residuals
+    cp = np.concatenate([c_new[:, None] + E[None], c_new[:, None] - E[None]], axis=1)
+    G = grasp_frames_of(hand, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    z = G[:K] @ fit.psi                                                   # (K, 4, 4)
+    Gp = G[K:].reshape(K, 2 * d, 4, 4)
+    D = np.eye(6) * eps
+    dpsi = np.concatenate([D, -D])
+    Tpsi = fit.psi[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])  # (12,4,4)
+    z_T = grasp_frames_of(hand, fit.c[None])[0] @ fit.psi
+    moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
+    moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
+    f = max(frames, 1.0)
+    wp = 1.0 / np.sqrt(sigma_p**2 / f + (kappa * moved_p) ** 2)          # (K,) 1/m
+    wr = 1.0 / np.sqrt(sigma_r**2 / f + (kappa_r * moved_r) ** 2)        # (K,) 1/rad
+    Rz_T = np.swapaxes(z[:, :3, :3], -1, -2)
+
+    def resid(pred: Array) -> Array:          # pred (K, m, 4, 4) -> (K, m, 6)
+        dp = (pred[..., :3, 3] - z[:, None, :3, 3]) * wp[:, None, None]
+        dr = rotvec_from_matrix((Rz_T[:, None] @ pred[..., :3, :3]).reshape(-1, 3, 3))
+        return np.concatenate([dp, dr.reshape(K, -1, 3) * wr[:, None, None]], axis=2)
+
+    rc = resid(Gp @ fit.psi)                                            # (K, 2d, 6)
+    Hc = np.swapaxes((rc[:, :d] - rc[:, d:]) / (2 * eps), 1, 2)          # (K, 6, d)
+    rpsi = resid(G[:K, None] @ Tpsi[None])                              # (K, 12, 6)
+    Hpsi = np.swapaxes((rpsi[:, :6] - rpsi[:, 6:]) / (2 * eps), 1, 2)    # (K, 6, 6)
+    info = fit.info[:n, :n]
+    out = np.full(K, np.inf)
+    for i in np.flatnonzero(~failed):
+        Phi = B[i] @ fit.dcT_dc0                                          # dc_new / dc_0
+        j = np.concatenate([Hc[i] @ Phi, Hpsi[i]], axis=1)               # (6, n)
+        try:
+            cov_c0 = np.linalg.inv(info + j.T @ j)[:d, :d]
+        except np.linalg.LinAlgError:
+            continue
+        out[i] = float(np.max(np.diag(Phi @ cov_c0 @ Phi.T)))
+    return out

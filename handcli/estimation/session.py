@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from handcli.errors import InputError, LogFormatError
 from handcli.estimation.filter import FilterSettings, ParticleFilter, StepReport
 from handcli.estimation.likelihood import Observation, average_frames
-from handcli.estimation.refine import History, refine
+from handcli.estimation.refine import History, Refined, refine
 from handcli.model.hand import HandModel
 from handcli.model.se3 import inv
 
@@ -259,6 +259,7 @@ class Estimation:
         self._unfit_said = False
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
+        self.fit: Refined | None = None
         self.truth = truth0
         self.error: float | None = None
 
@@ -287,6 +288,7 @@ class Estimation:
         self.hist.obs.append(None if rep.rejected else st.obs)
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
+        self.fit = None
         self.std_model = None
         unfit = ""
         if self.refine_estimate and float(np.max(self.std)) < self.refine_below:
@@ -303,6 +305,7 @@ class Estimation:
             elif r.ok and np.all(np.isfinite(r.std)):
                 guess = self.mean
                 self.mean, self.std, self.refined = r.c, r.std, True
+                self.fit = r
                 if self.refine_model:
                     self.std_model = r.std
                 elif self.point == "model" and float(np.max(r.std)) < MODEL_POINT_BELOW:
