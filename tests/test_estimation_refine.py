@@ -229,27 +229,26 @@ def test_fitting_the_hand_reduces_the_bias_of_a_mis_described_one(model_o):
 
 @pytest.mark.parametrize("hand_name", ["model_o", "t42"])
 def test_variance_after_a_move_is_the_refit_with_that_observation(hand_name):
-    """Oracle: refine the history with the move's noise-free observation appended (the
-    optimum stays put, so its Laplace covariance is the prediction's, up to the finite
-    differences); the prediction must match it, per candidate."""
+    """Oracle: refine the (noisy) history with the observation the fit predicts after
+    the move appended; the optimum stays put, so the refit's Laplace covariance is the
+    prediction's, up to the finite differences (both take psi in the fit's own
+    coordinates, which a noisy fit moves away from zero)."""
     from handcli.estimation.refine import max_variance_after
 
     hand = load_hand(hand_name)
-    cs, du, psi, z = _run(hand, seed=3, T=5)
-    hist = _history(z, du)
+    cs, du, _, z = _run(hand, seed=3, T=5)
+    hist = _history(_noisy(z, np.random.default_rng(4)), du)
     fit = refine(hand, hist, cs[-1], SP, SR)
-    assert fit.ok and fit.info is not None
-    np.testing.assert_allclose(fit.psi, psi, atol=1e-6)
-    rng = np.random.default_rng(1)
-    moves = feasible_twiddles(hand, cs[-1], 4, 0.2, rng)
+    assert fit.ok and fit.info is not None and np.max(np.abs(fit.dpsi)) > 1e-5
+    moves = feasible_twiddles(hand, fit.c, 4, 0.2, np.random.default_rng(1))
     pred = max_variance_after(hand, fit, moves, SP, SR, frames=4)
     for k, d in enumerate(moves):
-        c_new, failed = gamma(hand, cs[-1][None], d)
+        c_new, failed = gamma(hand, fit.c[None], d)
         assert not failed[0]
-        z_new = grasp_frames_of(hand, c_new)[0] @ psi
+        z_new = grasp_frames_of(hand, c_new)[0] @ fit.psi
         h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
         ref = refine(hand, h2, c_new[0], SP, SR)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=1e-4)
 
 
 def test_variance_after_counts_the_model_error_of_large_moves(model_o):
@@ -268,3 +267,54 @@ def test_variance_after_counts_the_model_error_of_large_moves(model_o):
     assert np.isinf(plain[2]) and np.isinf(worse[2])
     assert np.all(worse[:2] >= plain[:2])
     assert worse[1] / plain[1] > worse[0] / plain[0]
+
+
+def test_variance_after_with_the_hand_fitted_is_the_refit_with_that_observation(model_o):
+    """The same oracle for a fit that also estimates the hand's parameters: after the
+    observation the fitted model predicts exactly, the refit stays at the optimum and
+    its covariance L (J^T J)^-1 L^T (L = dc_T/d(c_0, psi, theta)) is the prediction."""
+    from handcli.estimation.refine import hand_with, max_variance_after
+
+    cs, du, _, z = _run(model_o, seed=5, T=5)
+    hist = _history(_noisy(z, np.random.default_rng(7)), du)
+    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
+    assert fit.ok and len(fit.theta) > 0 and np.any(fit.theta != 0)
+    moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(3))
+    pred = max_variance_after(model_o, fit, moves, SP, SR, frames=9)
+    fitted = hand_with(model_o, fit.theta)
+    for k, d in enumerate(moves):
+        c_new, failed = gamma(fitted, fit.c[None], d)
+        assert not failed[0]
+        z_new = grasp_frames_of(fitted, c_new)[0] @ fit.psi
+        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 9)])
+        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True)
+        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=1e-4)
+
+
+def test_the_fitted_hand_std_carries_the_parameters_effect_on_the_motion(model_o):
+    """With the hand fitted, c_T depends on theta through every Gamma step: the
+    reported covariance must be L (J^T J)^-1 L^T with dc_T/dtheta in L (checked by
+    finite differences of the whole replay), not the c_0 block carried alone."""
+    from handcli.estimation.refine import _residuals, hand_with
+
+    cs, du, _, z = _run(model_o, seed=6, T=6)
+    hist = _history(_noisy(z, np.random.default_rng(8)), du)
+    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
+    x = np.concatenate([fit.c0, fit.dpsi])[None]
+    eps = 1e-6
+    for j in range(len(fit.theta)):
+        e = np.zeros(len(fit.theta))
+        e[j] = eps
+        _, cp, _ = _residuals(hand_with(model_o, fit.theta + e), hist, x, fit.psi0, SP, SR,
+                              None, 0.05)
+        _, cm, _ = _residuals(hand_with(model_o, fit.theta - e), hist, x, fit.psi0, SP, SR,
+                              None, 0.05)
+        np.testing.assert_allclose(fit.dcT_dtheta[:, j], (cp[0] - cm[0]) / (2 * eps),
+                                   atol=1e-6)
+    d = model_o.d_c
+    L = np.concatenate([fit.dcT_dc0, np.zeros((d, 6)), fit.dcT_dtheta], axis=1)
+    np.testing.assert_allclose(fit.cov, L @ np.linalg.inv(fit.info) @ L.T, rtol=1e-9,
+                               atol=1e-15)
+    # the theta path matters: the c_0-only carry (before session 6) differs from it
+    c0_only = fit.dcT_dc0 @ np.linalg.inv(fit.info)[:d, :d] @ fit.dcT_dc0.T
+    assert np.max(np.abs(np.diag(fit.cov) / np.diag(c0_only) - 1)) > 0.01

@@ -26,20 +26,19 @@ docs/estimator.md has the table. Large moves from the start were tried and broke
 (mode confusion while the particles are still spread).
 
 Lookahead on the refinement (beyond the paper, session 6). Convergence is judged on
-the refinement's std (:mod:`handcli.estimation.refine`), not the particles'. So once
-the particles agree to within :data:`LATE_STD` and a refinement gives the estimate,
-the candidates (of both sizes when larger moves are on) are scored by the largest
-joint variance the refinement will have after them: its information J^T J plus the
-predicted observation's, linearised at the fit
-(:func:`~handcli.estimation.refine.max_variance_after`). The predicted observation's
-noise adds :data:`KAPPA` of the POM's predicted translation and :data:`KAPPA_R` of its
-rotation, for the error of the hand model itself: without it the lookahead chose
-large moves on the T42 with the small cuboid whose 20 mm POM motion the
-mis-described hand predicted worse than the gate allows. The particles still judge
+the refinement's std (:mod:`handcli.estimation.refine`), not the particles'. So when
+the larger moves would be considered (the particles agree, the small moves teach
+little) and a refinement gives the estimate, the candidates of both sizes are scored
+by the largest joint variance the refinement itself will have after them: its
+information J^T J plus the predicted observation's, linearised at the fit
+(:func:`~handcli.estimation.refine.max_variance_after`). The particles still judge
 which moves are safe (half of them for a move of the first amplitude, all for a
-larger one). Over 20 T42 seeds the medians of iterations to convergence went TC 4 ->
-4 (mean 4.9 -> 4.05), MC 5 -> 4, LC 5 -> 4 (mean 5.85 -> 4.75, worst error 0.071 ->
-0.037 rad); docs/estimator.md has the Model O figures.
+larger one). Over 20 T42 seeds the medians of iterations to convergence went LC 5 -> 5
+(mean 5.85 -> 4.80), MC 5 -> 4, TC 4 -> 4, and over 20 Model O seeds SC 6 -> 5, DC
+5 -> 4, with the mean errors within 0.004 rad; docs/estimator.md has the table and
+the variants that were not adopted (the lookahead on every move once the particles
+agree, a model-error discount of large moves, the lookahead on the fit that also
+estimates the hand).
 """
 
 from __future__ import annotations
@@ -68,10 +67,6 @@ LATE_STD = 0.04
 LATE_NEED = 0.6
 """Larger moves are scored when the best move of the first amplitude is predicted to
 leave more than this fraction of the largest joint variance."""
-KAPPA = 0.0125
-"""Lookahead: the model's error taken on a predicted POM translation, relative."""
-KAPPA_R = 0.05
-"""Lookahead: the model's error taken on a predicted POM rotation, relative."""
 
 
 DEFAULT_AMPLITUDE = 0.3
@@ -177,10 +172,11 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
         late_amplitude: > amplitude to allow the larger moves of the module doc once
             the particles agree (0: never). They stay inside ``u_range``; the window
             around u0 widens to twice the late amplitude for them.
-        fit: the refinement that gives the estimate now (fixed hand), or None. Given,
-            and once the particles agree to within :data:`LATE_STD`, the candidates are
-            scored by the refinement's own predicted variance (:func:`lookahead_move`)
-            instead of the particle ensemble's.
+        fit: the fixed-hand refinement that gives the estimate now, or None. Given,
+            the moves that the larger-move rule would consider (the particles agree to
+            within :data:`LATE_STD`, the best small move leaves more than
+            :data:`LATE_NEED` of the variance) are chosen by :func:`lookahead_move`
+            instead, among both sizes (the small ones only when late moves are off).
     Returns:
         du: (F,) finger-motor move, rad.
     """
@@ -191,24 +187,26 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
     if strategy != "active":
         raise InputError(f"--twiddle: expected 'random' or 'active', found {strategy!r}")
     moves = candidate_moves(rng, u0, u_now, amplitude, window, u_range, n_candidates)
-    if fit is not None and fit.info is not None and float(np.max(pf.std())) < LATE_STD:
-        return lookahead_move(pf, rng, u0, u_now, amplitude, window, u_range, frames,
-                              late_amplitude, fit, moves)
     score, fail = expected_max_variance(pf, moves, frames)
     score = np.where(fail > 0.5, np.inf, score)
     if not np.any(np.isfinite(score)):
         return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
     best = int(np.argmin(score))
-    if late_amplitude <= amplitude:      # larger moves off: no need for the particles' std
+    if late_amplitude <= amplitude and fit is None:   # nothing below needs the std
         return moves[best]
     worst_var = float(np.max(pf.std())) ** 2
     if worst_var < LATE_STD ** 2 and score[best] > LATE_NEED * worst_var:
-        big = candidate_moves(rng, u0, u_now, late_amplitude,
-                              max(window, 2.0 * late_amplitude), u_range, n_candidates)
-        s_big, f_big = expected_max_variance(pf, big, frames)
-        s_big = np.where(f_big > 0.0, np.inf, s_big)   # every particle: the grasp holds
-        if np.any(np.isfinite(s_big)):
-            return big[int(np.argmin(s_big))]
+        # the particles agree and the best move of the first amplitude teaches little
+        if fit is not None and fit.info is not None:
+            return lookahead_move(pf, rng, u0, u_now, amplitude, window, u_range, frames,
+                                  late_amplitude, fit, moves)
+        if late_amplitude > amplitude:
+            big = candidate_moves(rng, u0, u_now, late_amplitude,
+                                  max(window, 2.0 * late_amplitude), u_range, n_candidates)
+            s_big, f_big = expected_max_variance(pf, big, frames)
+            s_big = np.where(f_big > 0.0, np.inf, s_big)   # every particle: the grasp holds
+            if np.any(np.isfinite(s_big)):
+                return big[int(np.argmin(s_big))]
     return moves[best]
 
 
@@ -216,7 +214,7 @@ def lookahead_move(pf: ParticleFilter, rng: np.random.Generator, u0: Array, u_no
                    amplitude: float, window: float, u_range: Array | None, frames: int,
                    late_amplitude: float, fit: Refined, moves: Array) -> Array:
     """The candidate after which the refinement's largest joint variance is predicted
-    smallest (module doc: lookahead), with the model-error discount of :data:`KAPPA`.
+    smallest (module doc: lookahead).
 
     Args:
         moves: (K, F) candidates of ``amplitude``; with ``late_amplitude`` > amplitude,
@@ -238,8 +236,7 @@ def lookahead_move(pf: ParticleFilter, rng: np.random.Generator, u0: Array, u_no
     s = pf.settings
     best, best_score = None, np.inf
     for cand, max_fail in sets:
-        score = max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames,
-                                   KAPPA, KAPPA_R)
+        score = max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames)
         score = np.where(failure_fraction(pf, cand) > max_fail, np.inf, score)
         k = int(np.argmin(score))
         if score[k] < best_score:

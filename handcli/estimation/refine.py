@@ -14,8 +14,9 @@ observation and psi (6); every observation, the first included, contributes
 with s = sigma / sqrt(K_t) for K_t averaged frames, and the tendon prior adds
 (r_p th_p + r_d th_d - r_m u_0) / (r_d slack) per finger. Unlike eq. 9 from the
 perceived previous pose, each frame's noise enters once, so no information is lost
-to the anchor's noise. The Laplace approximation (J^T J)^-1 at the optimum, its c_0
-block (psi marginalised) carried to c_T by dc_T/dc_0, is the estimate's covariance.
+to the anchor's noise. The Laplace approximation (J^T J)^-1 at the optimum, carried
+to c_T by L = dc_T/d(c_0, psi, theta) (psi, and the hand's parameters theta when they
+are fitted, marginalised), L (J^T J)^-1 L^T, is the estimate's covariance.
 Jacobians are central finite differences through Gamma, batched (all perturbations
 in one Gamma call per step).
 """
@@ -71,11 +72,21 @@ class Refined:
     n_residuals: int = 0
     info: Array | None = None   # (2F+6+P, 2F+6+P) J^T J at the optimum, (c_0, dpsi, theta)
     dcT_dc0: Array | None = None  # (2F, 2F) dc_T / dc_0 at the optimum
-    psi: Array | None = None    # (4, 4) the fitted POM pose in the grasp frame
+    psi0: Array | None = None   # (4, 4) the POM in the grasp frame the fit started from
+    dpsi: Array | None = None   # (6,) the fitted offset: psi = psi0 [exp(dpsi[3:]), dpsi[:3]]
+    theta: Array | None = None  # (P,) fitted hand parameters (with_model), else (0,)
+    dcT_dtheta: Array | None = None  # (2F, P) dc_T / dtheta at the optimum
 
     @property
     def std(self) -> Array:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+
+    @property
+    def psi(self) -> Array | None:
+        """(4, 4) the fitted POM pose in the grasp frame (eq. 6)."""
+        if self.psi0 is None or self.dpsi is None:
+            return None
+        return _psi_of(self.psi0, self.dpsi[None])[0]
 
     @property
     def cost_per_residual(self) -> float:
@@ -99,18 +110,23 @@ def replay_backward(hand: HandModel, c_T: Array, du: list[Array]) -> tuple[Array
     return c[0], True
 
 
+def _psi_of(psi0: Array, dpsi: Array) -> Array:
+    """POM poses in the grasp frame (B, 4, 4) for offsets dpsi (B, 6) = [position (m),
+    rotation vector (rad)] applied on the right of psi0 (4, 4): the fit's parameters."""
+    from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+    return psi0[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])
+
+
 def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
                sigma_r: float, prior_u: Array | None, slack: float
                ) -> tuple[Array, Array, Array]:
     """Whitened residuals for a batch of parameters x = [c_0 (2F), dpsi (6)] (B, 2F+6)
     -> (B, R), plus c_T (B, 2F) and a failure mask (B,). psi = psi0 exp(dpsi), dpsi =
     [position offset (m), rotation vector (rad)] in the grasp frame."""
-    from handcli.model.se3 import make_pose, matrix_from_rotvec
-
     d = hand.d_c
     c = np.array(x[:, :d], dtype=float)
-    dpsi = x[:, d:]
-    psi = psi0[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])
+    psi = _psi_of(psi0, x[:, d:])
     B = len(c)
     failed = np.zeros(B, dtype=bool)
     res = []
@@ -190,24 +206,26 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     prior_std = model_parameters(hand)[1] if with_model else np.zeros(0)
     P = len(prior_std)
 
-    def evaluate(x: Array) -> tuple[Array, Array, Array, Array, bool]:
+    def evaluate(x: Array) -> tuple[Array, Array, Array, Array, Array, bool]:
         theta = x[n:]
         h = hand_with(hand, theta) if P else hand
         base = x[:n]
         batch = np.concatenate([base[None], base + E, base - E])
         r, cT, failed = _residuals(h, hist, batch, psi0, sigma_p, sigma_r, prior_u, slack)
         cols = [((r[1 : n + 1] - r[n + 1 :]) / (2 * eps)).T]            # (R, n)
+        Th = np.zeros((d, P))                                            # dc_T / dtheta
         for j in range(P):
             e = np.zeros(P)
             e[j] = eps
-            rp, _, fp = _residuals(hand_with(hand, theta + e), hist, base[None], psi0,
-                                   sigma_p, sigma_r, prior_u, slack)
-            rm, _, fm = _residuals(hand_with(hand, theta - e), hist, base[None], psi0,
-                                   sigma_p, sigma_r, prior_u, slack)
+            rp, cp, fp = _residuals(hand_with(hand, theta + e), hist, base[None], psi0,
+                                    sigma_p, sigma_r, prior_u, slack)
+            rm, cm, fm = _residuals(hand_with(hand, theta - e), hist, base[None], psi0,
+                                    sigma_p, sigma_r, prior_u, slack)
             failed = failed | fp[0] | fm[0]
             cols.append(((rp[0] - rm[0]) / (2 * eps))[:, None])
+            Th[:, j] = (cp[0] - cm[0]) / (2 * eps)
         if failed.any():
-            return np.zeros(1), np.zeros((1, n + P)), cT[0], np.zeros((d, d)), False
+            return np.zeros(1), np.zeros((1, n + P)), cT[0], np.zeros((d, d)), Th, False
         J = np.concatenate(cols, axis=1)
         r0 = r[0]
         if P:  # the parameters' Gaussian prior
@@ -215,10 +233,10 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             J = np.concatenate([J, np.concatenate([np.zeros((P, n)), np.diag(1 / prior_std)],
                                                   axis=1)])
         A = ((cT[1 : d + 1] - cT[n + 1 : n + 1 + d]) / (2 * eps)).T   # dc_T / dc_0
-        return r0, J, cT[0], A, True
+        return r0, J, cT[0], A, Th, True
 
     x = np.concatenate([c0, np.zeros(6 + P)])
-    r, J, cT, A, good = evaluate(x)
+    r, J, cT, A, Th, good = evaluate(x)
     if not good:
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf, False)
     cost = float(r @ r)
@@ -227,10 +245,10 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         H = J.T @ J
         g = J.T @ r
         step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
-        r2, J2, cT2, A2, good2 = evaluate(x + step)
+        r2, J2, cT2, A2, Th2, good2 = evaluate(x + step)
         cost2 = float(r2 @ r2) if good2 else np.inf
         if cost2 < cost:
-            x, r, J, cT, A = x + step, r2, J2, cT2, A2
+            x, r, J, cT, A, Th = x + step, r2, J2, cT2, A2, Th2
             done = cost - cost2 < 1e-10 * max(cost, 1.0) and np.max(np.abs(step)) < 1e-7
             cost = cost2
             lam = max(lam / 10, 1e-9)
@@ -240,16 +258,16 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             lam *= 10
             if lam > 1e8:
                 break
-    from handcli.model.se3 import make_pose, matrix_from_rotvec
-
     info = J.T @ J
+    # c_T = c_T(c_0, theta): L (J^T J)^-1 L^T with L = [dc_T/dc_0, 0, dc_T/dtheta]
+    L = np.concatenate([A, np.zeros((d, 6)), Th], axis=1)
     try:
-        cov_c0 = np.linalg.inv(info)[:d, :d]    # psi marginalised
+        cov_T = L @ np.linalg.solve(info, L.T)   # psi (and theta) marginalised
     except np.linalg.LinAlgError:
-        cov_c0 = np.full((d, d), np.inf)
-    psi = psi0 @ make_pose(matrix_from_rotvec(x[d + 3 : n]), x[d : d + 3])
-    return Refined(cT, A @ cov_c0 @ A.T, x[:d], cost, bool(np.all(np.isfinite(cov_c0))),
-                   n_residuals=len(r), info=info, dcT_dc0=A, psi=psi)
+        cov_T = np.full((d, d), np.inf)
+    return Refined(cT, cov_T, x[:d], cost, bool(np.all(np.isfinite(cov_T))),
+                   n_residuals=len(r), info=info, dcT_dc0=A, psi0=psi0,
+                   dpsi=x[d:n].copy(), theta=x[n:].copy(), dcT_dtheta=Th)
 
 
 def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
@@ -257,13 +275,15 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
                        kappa_r: float = 0.0, eps: float = 1e-6) -> Array:
     """The refinement's largest joint variance after one more move, predicted (K,), rad^2.
 
-    The fit's information J^T J (over c_0 and psi, from :func:`refine`) gains the
-    predicted observation after each candidate move, linearised at the fit: c_T ->
-    c_new = Gamma(c_T, du) (eq. 7), z_new = G(c_new) psi (eq. 5-6) with ``frames``
-    averaged frames. The new residual's Jacobian on c_0 is dr/dc_new dc_new/dc_T
-    dc_T/dc_0, on psi dr/dpsi; the covariance of c_new is then
-    (dc_new/dc_0) [(J^T J + j^T j)^-1]_cc (dc_new/dc_0)^T, as :func:`refine` reports it
-    once the observation is in (to first order). inf where Gamma fails.
+    The fit's information J^T J (over c_0, psi and, for a ``with_model`` fit, the hand
+    parameters theta, from :func:`refine`) gains the predicted observation after each
+    candidate move, linearised at the fit: c_T -> c_new = Gamma(c_T, du) (eq. 7) and
+    z_new = G(c_new) psi (eq. 5-6), on the fitted hand, with ``frames`` averaged frames.
+    The new residual's Jacobian is dr/dc_new dc_new/dc_T dc_T/dc_0 on c_0, dr/dpsi on
+    psi, and (with theta) the total derivative through the hand, dc_T/dtheta included.
+    The covariance of c_new is then L (J^T J + j^T j)^-1 L^T with
+    L = [dc_new/dc_0, 0, dc_new/dtheta] (to first order: what a refit with that
+    observation reports for a fixed-hand fit). inf where Gamma fails.
 
     ``kappa`` and ``kappa_r`` add the model's own error to the new observation's noise:
     std kappa |t| in position and kappa_r |angle| in rotation for the POM's predicted
@@ -271,32 +291,31 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     hand's mis-description scores as carrying less.
 
     Args:
-        fit: a fixed-hand :class:`Refined` with ``info``, ``dcT_dc0`` and ``psi``.
+        fit: a :class:`Refined` from :func:`refine` (``info``, ``dcT_dc0``, ``psi``, and
+            ``theta`` / ``dcT_dtheta``).
         moves: (K, F) candidate finger-motor moves, rad.
     """
-    from handcli.model.se3 import make_pose, matrix_from_rotvec
-
     d = hand.d_c
-    n = d + 6
+    theta = np.zeros(0) if fit.theta is None else fit.theta
+    P = len(theta)
+    h = hand_with(hand, theta) if P else hand
+    moves = np.asarray(moves, dtype=float)
     K = len(moves)
     E = np.eye(d) * eps
     rows = np.concatenate([fit.c[None], fit.c + E, fit.c - E])          # (2d+1, d)
-    batch = np.tile(rows, (K, 1))
-    du = np.repeat(np.asarray(moves, dtype=float), len(rows), axis=0)
-    new, failed = gamma(hand, batch, du)
+    new, failed = gamma(h, np.tile(rows, (K, 1)), np.repeat(moves, len(rows), axis=0))
     new = new.reshape(K, len(rows), d)
     failed = failed.reshape(K, len(rows)).any(axis=1)
     B = np.swapaxes((new[:, 1 : d + 1] - new[:, d + 1 :]) / (2 * eps), 1, 2)  # (K, d, d)
     c_new = new[:, 0]
     # the residual's Jacobians at the predicted pose (residual 0 there), as _residuals
     cp = np.concatenate([c_new[:, None] + E[None], c_new[:, None] - E[None]], axis=1)
-    G = grasp_frames_of(hand, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    G = grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
     z = G[:K] @ fit.psi                                                   # (K, 4, 4)
     Gp = G[K:].reshape(K, 2 * d, 4, 4)
-    D = np.eye(6) * eps
-    dpsi = np.concatenate([D, -D])
-    Tpsi = fit.psi[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])  # (12,4,4)
-    z_T = grasp_frames_of(hand, fit.c[None])[0] @ fit.psi
+    D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
+    Tpsi = _psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
+    z_T = grasp_frames_of(h, fit.c[None])[0] @ fit.psi
     moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
     moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
     f = max(frames, 1.0)
@@ -313,14 +332,30 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     Hc = np.swapaxes((rc[:, :d] - rc[:, d:]) / (2 * eps), 1, 2)          # (K, 6, d)
     rpsi = resid(G[:K, None] @ Tpsi[None])                              # (K, 12, 6)
     Hpsi = np.swapaxes((rpsi[:, :6] - rpsi[:, 6:]) / (2 * eps), 1, 2)    # (K, 6, 6)
+    Ht = np.zeros((K, 6, P))          # total d r_new / d theta (through c_T and the hand)
+    Ct = np.zeros((K, d, P))          # total d c_new / d theta
+    for j in range(P):
+        e = np.zeros(P)
+        e[j] = eps
+        ends = []
+        for sgn in (1.0, -1.0):
+            hj = hand_with(hand, theta + sgn * e)
+            cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
+            cj, fj = gamma(hj, np.tile(cTj, (K, 1)), moves)
+            failed |= fj
+            ends.append((cj, resid((grasp_frames_of(hj, cj) @ fit.psi)[:, None])[:, 0]))
+        Ct[:, :, j] = (ends[0][0] - ends[1][0]) / (2 * eps)
+        Ht[:, :, j] = (ends[0][1] - ends[1][1]) / (2 * eps)
+    n = d + 6 + P
     info = fit.info[:n, :n]
     out = np.full(K, np.inf)
     for i in np.flatnonzero(~failed):
         Phi = B[i] @ fit.dcT_dc0                                          # dc_new / dc_0
-        j = np.concatenate([Hc[i] @ Phi, Hpsi[i]], axis=1)               # (6, n)
+        j = np.concatenate([Hc[i] @ Phi, Hpsi[i], Ht[i]], axis=1)        # (6, n)
+        L = np.concatenate([Phi, np.zeros((d, 6)), Ct[i]], axis=1)      # (d, n)
         try:
-            cov_c0 = np.linalg.inv(info + j.T @ j)[:d, :d]
+            cov = L @ np.linalg.solve(info + j.T @ j, L.T)
         except np.linalg.LinAlgError:
             continue
-        out[i] = float(np.max(np.diag(Phi @ cov_c0 @ Phi.T)))
+        out[i] = float(np.max(np.diag(cov)))
     return out

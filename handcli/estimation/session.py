@@ -259,7 +259,7 @@ class Estimation:
         self._unfit_said = False
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
-        self.fit: Refined | None = None
+        self.fit: Refined | None = None     # the fixed-hand refinement behind the estimate
         self.truth = truth0
         self.error: float | None = None
 
