@@ -14,7 +14,7 @@ import pytest
 
 from handcli.errors import InputError
 from handcli.estimation.filter import FilterSettings, ParticleFilter
-from handcli.estimation.likelihood import Observation, average_frames
+from handcli.estimation.likelihood import Observation, average_frames, effective_sigmas
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import load_hand
 from handcli.model.motion import gamma
@@ -327,3 +327,34 @@ def test_two_refused_observations_in_a_row_reanchor_the_filter(hand):
         rep = run.pf.step(*shifted())
         assert not rep.rejected and not rep.recovered and rep.stages >= 1
     assert run.error() < 0.06
+
+
+def test_the_gate_allows_the_models_error_on_a_large_move_but_not_a_wrong_detection(hand):
+    """The gate normalises by the noise plus gate_kappa of the observed POM move: an
+    observation a few mm off after a large move (the size of a mis-described hand's
+    miss) is used, while the same filter without that term refuses it; a 5 cm jump is
+    refused either way."""
+    import dataclasses
+
+    from handcli.model.se3 import make_pose
+
+    run = Run(hand, seed=2)
+    for _ in range(6):
+        run.pf.step(*run.move())
+    du, obs = run.move(amplitude=0.3)
+    moved = float(np.linalg.norm(obs.pose[:3, 3] - run.pf.anchor.pose[:3, 3]))
+    sp, _ = effective_sigmas(run.settings.sigma_p, run.settings.sigma_r, obs.frames,
+                             run.pf.anchor.frames)
+    assert run.settings.gate_kappa * moved > sp          # the model's share dominates
+
+    def refused(offset_m: float, kappa: bool) -> bool:
+        pf = copy.deepcopy(run.pf)
+        if not kappa:
+            pf.settings = dataclasses.replace(pf.settings, gate_kappa=0.0, gate_kappa_r=0.0)
+        shifted = make_pose(np.eye(3), [offset_m, 0.0, 0.0]) @ obs.pose
+        return pf.step(du, Observation(shifted, obs.frames)).rejected
+
+    offsets = [0.5e-3, 1e-3, 1.5e-3, 2e-3, 3e-3]
+    assert any(refused(d, kappa=False) and not refused(d, kappa=True) for d in offsets)
+    assert not refused(0.0, kappa=True)
+    assert refused(0.05, kappa=True) and refused(0.05, kappa=False)

@@ -62,6 +62,12 @@ class FilterSettings:
     converge_std: converged when the largest per-joint std is below this, rad (Sec. 6.1).
     gate_chi2: reject an observation when even the best particle's squared normalised
         residual exceeds this (6 dof; 60 is far beyond any honest residual).
+    gate_kappa, gate_kappa_r: the hand model's own error on the POM's motion, relative
+        to the observed translation and rotation since the anchor; the gate's residual
+        is normalised by the noise plus this error (the weights are not), so that a
+        large move of a mis-described hand is not taken for a wrong detection. The
+        values are the write loop's measured ones (``PomFilterSettings``,
+        benchmarks/pom_filter_model.py: 2.5 % of the translation; the rotation's 10 %).
     tendon_slack: the tendon prior's band, rad.
     box: the prior box.
     """
@@ -77,6 +83,8 @@ class FilterSettings:
     shrinkage: float = 0.98
     converge_std: float = 0.01
     gate_chi2: float = 60.0
+    gate_kappa: float = 0.025
+    gate_kappa_r: float = 0.1
     tendon_slack: float = 0.05
     box: PriorBox = field(default_factory=PriorBox)
 
@@ -205,8 +213,8 @@ class ParticleFilter:
             ll = predict_log_likelihood(self.anchor_G, G_new, self.anchor.pose,  # eq. 9, 11
                                         obs.pose, sp, sr)
             ll = np.where(failed, -np.inf, ll)
-            if -2.0 * np.max(ll) > s.gate_chi2 and self._outside_prediction(
-                    new, failed, obs, sp, sr):
+            if -2.0 * np.max(ll) * self._model_share(obs, sp, sr) > s.gate_chi2 and \
+                    self._outside_prediction(new, failed, obs, sp, sr):
                 if self._rejected_in_row >= 1:
                     # twice in a row: the filter has lost the hand, not the camera
                     self._reanchor(new, failed, log_w, obs, report)
@@ -264,6 +272,19 @@ class ParticleFilter:
         report.max_std = float(np.sqrt(np.max(w @ (self.particles - mu) ** 2)))
 
     # ------------------------------------------------------------------ helpers
+    def _model_share(self, obs: Observation, sp: float, sr: float) -> float:
+        """The factor that turns the likelihood's squared residuals into the gate's: the
+        noise's share of noise plus model error, sigma^2 / (sigma^2 + (kappa |move|)^2),
+        the smaller of the translation's and the rotation's (1 for no motion)."""
+        from handcli.model.se3 import rotvec_from_matrix
+
+        s = self.settings
+        a = self.anchor.pose
+        moved_p = float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3]))
+        moved_r = float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3])))
+        return min(sp**2 / (sp**2 + (s.gate_kappa * moved_p) ** 2),
+                   sr**2 / (sr**2 + (s.gate_kappa_r * moved_r) ** 2))
+
     def _outside_prediction(self, new: Array, failed: NDArray[np.bool_], obs: Observation,
                             sp: float, sr: float, n_sub: int = 256) -> bool:
         """The gate's second test: is the observation outside the cloud of predictions?
