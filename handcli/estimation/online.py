@@ -33,12 +33,12 @@ by the largest joint variance the refinement itself will have after them: its
 information J^T J plus the predicted observation's, linearised at the fit
 (:func:`~handcli.estimation.refine.max_variance_after`). The particles still judge
 which moves are safe (half of them for a move of the first amplitude, all for a
-larger one). Over 20 T42 seeds the medians of iterations to convergence went LC 5 -> 5
-(mean 5.85 -> 4.80), MC 5 -> 4, TC 4 -> 4, and over 20 Model O seeds SC 6 -> 5, DC
-5 -> 4, with the mean errors within 0.004 rad; docs/estimator.md has the table and
-the variants that were not adopted (the lookahead on every move once the particles
-agree, a model-error discount of large moves, the lookahead on the fit that also
-estimates the hand).
+larger one). Over seeds 0-19 the medians of iterations to convergence went LC 5 ->
+4.5 (mean 5.85 -> 4.80), MC 4.5 -> 4, SC 6 -> 5, DC 5 -> 4, the others unchanged, and
+on seeds 20-39 (run after the choice) LC 6 -> 5 and C 5 -> 4, with the mean errors
+within 0.003 rad; docs/estimator.md has the table and the variants that were not
+adopted (the lookahead on every move once the particles agree, a model-error
+discount of large moves, the lookahead on the fit that also estimates the hand).
 """
 
 from __future__ import annotations
