@@ -440,3 +440,26 @@ def test_larger_moves_only_once_the_particles_agree(model_o, monkeypatch):
     assert np.max(np.abs(pick(sharp, 0.0))) <= 0.15 + 1e-12       # off
     monkeypatch.setattr(online, "LATE_NEED", 1e9)
     assert np.max(np.abs(pick(sharp, 0.3))) <= 0.15 + 1e-12
+
+
+@pytest.mark.parametrize("hand_name, obj, particles, seed",
+                         [("model_o", "C", 10_000, 1), ("t42", "MC", 1_000, 2)])
+def test_the_shipped_sample_logs_are_what_their_script_makes(tmp_path, monkeypatch,
+                                                            hand_name, obj, particles,
+                                                            seed):
+    """sample_logs/make_sample_logs.py, run now, records the same moves, motor states,
+    tag poses, ground truth and estimates as the shipped log (so a change of the
+    estimator that changes them must regenerate the logs, and the README's figures)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "make_sample_logs", REPO / "sample_logs" / "make_sample_logs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "HERE", tmp_path)
+    made = read_log(mod.online_log(hand_name, obj, particles, seed))
+    shipped = read_log(REPO / "sample_logs" / f"{hand_name}_{obj}.mcap")
+    for field in ("motor_command", "motor_state_position", "pom_in_camera", "truth",
+                  "estimate_mean", "estimate_std"):
+        a, b = getattr(made, field), getattr(shipped, field)
+        assert a.shape == b.shape and np.array_equal(a, b), field
