@@ -463,3 +463,35 @@ def test_the_shipped_sample_logs_are_what_their_script_makes(tmp_path, monkeypat
                   "estimate_mean", "estimate_std"):
         a, b = getattr(made, field), getattr(shipped, field)
         assert a.shape == b.shape and np.array_equal(a, b), field
+
+
+def test_refused_moves_shrink_once_half_the_tries_are_spent(model_o):
+    """A hand that refuses every move larger than 0.05 rad (the grasp would break):
+    the first half of a step's tries keep the amplitude, then each try shrinks by
+    REFUSED_SHRINK until one is taken; the run goes on instead of stopping."""
+    from handcli.estimation import online
+    from handcli.sim.world import StepTimeline
+
+    class _Null:
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+    world = SimWorld(model_o, "C", seed=3)
+    sizes: list[float] = []
+    step = world.step_frames
+
+    def picky(du):
+        sizes.append(float(np.max(np.abs(du))))
+        if sizes[-1] > 0.05:
+            return StepTimeline(False, du, world.u_command_all, 0, 0, 0, [], "too far")
+        return step(du)
+
+    world.step_frames = picky
+    res = estimate_online(world, FilterSettings(n_particles=500), np.random.default_rng(3),
+                          _Null(), max_steps=2, strategy="random", max_tries=20)
+    assert not any("refused" in n for n in res.notes), res.notes
+    assert res.iterations == 2
+    first = sizes[: sizes.index(next(s for s in sizes if s <= 0.05)) + 1]
+    assert 10 < len(first) <= 20
+    bound = 0.3 * online.REFUSED_SHRINK ** np.maximum(0, np.arange(len(first)) + 1 - 10)
+    assert np.all(np.array(first) <= bound + 1e-12)

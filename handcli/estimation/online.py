@@ -69,6 +69,10 @@ LATE_NEED = 0.6
 leave more than this fraction of the largest joint variance."""
 
 
+REFUSED_SHRINK = 0.7
+"""Once half of a step's tries were refused by the hand (the grasp would break), each
+further try's amplitudes are this fraction of the last's."""
+
 DEFAULT_AMPLITUDE = 0.3
 """Online twiddles' move per motor and step by default, rad (docs/estimator.md: 0.3
 converges sooner than the paper-like 0.15)."""
@@ -320,11 +324,14 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
     for k in range(max_steps):
         timeline = None
-        for _ in range(max_tries):
+        for tries in range(max_tries):
             how = "random" if est.converged else strategy
-            du = choose_move(how, est.pf, rng, world.u0, world.u_command, amplitude,
-                             win, u_range, n_frames if frames == "all" else 1,
-                             late_amplitude=late, fit=est.fit if lookahead else None)
+            shrink = REFUSED_SHRINK ** max(0, tries + 1 - max_tries // 2)
+            du = choose_move(how, est.pf, rng, world.u0, world.u_command,
+                             amplitude * shrink, win, u_range,
+                             n_frames if frames == "all" else 1,
+                             late_amplitude=late * shrink,
+                             fit=est.fit if lookahead else None)
             timeline = world.step_frames(du)
             if timeline.ok:
                 break
