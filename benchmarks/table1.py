@@ -79,7 +79,10 @@ def run_one(obj: str, seed: int, config: str, max_steps: int, amplitude: float) 
     finally:
         Path(tmp).unlink(missing_ok=True)
     out = {"object": obj, "hand": hand.name, "seed": seed, "config": config,
-           "converged": res.converged, "iterations": res.iterations,
+           "converged": res.converged,
+           # a run that stopped early without converging (the hand refused every try)
+           # counts as one that used every step
+           "iterations": res.iterations if res.converged else max(max_steps, res.iterations),
            "max_abs_error_rad": res.max_abs_error_rad, "max_std": float(np.max(res.std)),
            "wall_s": time.perf_counter() - t}
     if res.crlb_std is not None:
