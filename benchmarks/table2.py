@@ -78,7 +78,8 @@ def _trial(seed: int, a: argparse.Namespace):
     world = SimWorld(hand, a.object, seed=seed, window=a.window)
     settings = FilterSettings(n_particles=a.particles)
     rng = np.random.default_rng([seed, 5])
-    est = estimate_online(world, settings, rng, _NullWriter(), strategy="active")
+    est = estimate_online(world, settings, rng, _NullWriter(), strategy="active",
+                          return_to_start=True)     # as handcli write does
     return world, settings, rng, est
 
 

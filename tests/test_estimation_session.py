@@ -495,3 +495,24 @@ def test_refused_moves_shrink_once_half_the_tries_are_spent(model_o):
     assert 10 < len(first) <= 20
     bound = 0.3 * online.REFUSED_SHRINK ** np.maximum(0, np.arange(len(first)) + 1 - 10)
     assert np.all(np.array(first) <= bound + 1e-12)
+
+
+def test_return_to_start_ends_at_the_grasps_motor_positions(model_o):
+    """With return_to_start the loop, once converged, steps the motors back to u0 (at
+    most the amplitude per motor and step), tracking as it goes: the run ends at u0,
+    iterations counts to convergence, steps_used every step, and the estimate still
+    matches the truth where the hand now is."""
+    class _Null:
+        def __getattr__(self, name):
+            return lambda *a, **k: None
+
+    world = SimWorld(model_o, "C", seed=4)
+    res = estimate_online(world, FilterSettings(n_particles=2000), np.random.default_rng(4),
+                          _Null(), strategy="active", return_to_start=True)
+    assert res.converged
+    np.testing.assert_allclose(world.u_command, world.u0, atol=1e-12)
+    assert res.steps_used > res.iterations == next(
+        r.iteration for r in res.per_iteration if r.max_std < 0.01 and r.iteration >= 3)
+    assert len(res.per_iteration) == res.steps_used
+    assert res.max_abs_error_rad < 0.05
+    np.testing.assert_allclose(res.truth, world.truth())

@@ -245,8 +245,11 @@ def _estimate(backend, settings, rng, writer, u_range, quiet: bool,
             console.print(f"estimate: iteration {rec.iteration:>2}, largest std "
                           f"{rec.max_std:.4f} rad")
 
+    # back to the grasp's motor positions once converged: the letter's fit and the
+    # write window then do not depend on where the twiddles ended (docs/control.md)
     res = estimate_online(backend, settings, rng, writer, strategy="active",
-                          u_range=u_range, on_iteration=show, late_amplitude=late_amplitude)
+                          u_range=u_range, on_iteration=show, late_amplitude=late_amplitude,
+                          return_to_start=True)
     if not res.converged:
         console.print(f"handcli: warning: the estimate did not converge in "
                       f"{res.iterations} iterations (largest std "

@@ -280,7 +280,7 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                     max_tries: int = 20, stop_at_convergence: bool = True,
                     refine_model: bool = False, point: str = "model",
                     late_amplitude: float | None = None,
-                    lookahead: bool = True) -> EstimateResult:
+                    lookahead: bool = True, return_to_start: bool = False) -> EstimateResult:
     """Twiddle and estimate until convergence or ``max_steps``, recording everything.
 
     Args:
@@ -296,6 +296,12 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
             (module doc), rad; None: twice ``amplitude``; 0: off.
         lookahead: active moves scored by the refinement's predicted variance once the
             particles agree (module doc); False keeps the ensemble's score throughout.
+        return_to_start: once converged, move the finger motors back to ``world.u0``
+            (the grasp's positions; at most ``amplitude`` per motor and step), updating
+            the estimate at every step, so that what follows (``write``) starts from the
+            grasp and not from wherever the twiddles ended. Those steps are logged like
+            the others and counted in ``steps_used``; ``iterations`` stays the count to
+            convergence.
     """
     from handcli.sim.twiddle import TwiddleSummary, write_frames
 
@@ -322,16 +328,22 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
                      truth0=truth0, refine_estimate=refine_estimate, bound=True,
                      refine_model=refine_model, point=point)
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
+    u_start = np.asarray(world.u0, dtype=float)
+    converged_at: int | None = None
     for k in range(max_steps):
         timeline = None
         for tries in range(max_tries):
             how = "random" if est.converged else strategy
             shrink = REFUSED_SHRINK ** max(0, tries + 1 - max_tries // 2)
-            du = choose_move(how, est.pf, rng, world.u0, world.u_command,
-                             amplitude * shrink, win, u_range,
-                             n_frames if frames == "all" else 1,
-                             late_amplitude=late * shrink,
-                             fit=est.fit if lookahead else None)
+            if est.converged and return_to_start:         # back toward the grasp
+                du = np.clip(u_start - world.u_command, -amplitude * shrink,
+                             amplitude * shrink)
+            else:
+                du = choose_move(how, est.pf, rng, world.u0, world.u_command,
+                                 amplitude * shrink, win, u_range,
+                                 n_frames if frames == "all" else 1,
+                                 late_amplitude=late * shrink,
+                                 fit=est.fit if lookahead else None)
             timeline = world.step_frames(du)
             if timeline.ok:
                 break
@@ -356,6 +368,12 @@ def estimate_online(world: Any, settings: FilterSettings, rng: np.random.Generat
         writer.flush()
         if on_iteration is not None:
             on_iteration(rec)
+        if est.converged and converged_at is None:
+            converged_at = len(est.records)
         if est.converged and stop_at_convergence:
-            break
-    return est.result()
+            if not return_to_start or np.max(np.abs(u_start - world.u_command)) < 1e-9:
+                break
+    res = est.result()
+    if return_to_start and converged_at is not None:
+        res.iterations = converged_at
+    return res
