@@ -472,10 +472,6 @@ def test_refused_moves_shrink_once_half_the_tries_are_spent(model_o):
     from handcli.estimation import online
     from handcli.sim.world import StepTimeline
 
-    class _Null:
-        def __getattr__(self, name):
-            return lambda *a, **k: None
-
     world = SimWorld(model_o, "C", seed=3)
     sizes: list[float] = []
     step = world.step_frames
@@ -488,7 +484,7 @@ def test_refused_moves_shrink_once_half_the_tries_are_spent(model_o):
 
     world.step_frames = picky
     res = estimate_online(world, FilterSettings(n_particles=500), np.random.default_rng(3),
-                          _Null(), max_steps=2, strategy="random", max_tries=20)
+                          _NullWriter(), max_steps=2, strategy="random", max_tries=20)
     assert not any("refused" in n for n in res.notes), res.notes
     assert res.iterations == 2
     first = sizes[: sizes.index(next(s for s in sizes if s <= 0.05)) + 1]
@@ -502,13 +498,9 @@ def test_return_to_start_ends_at_the_grasps_motor_positions(model_o):
     most the amplitude per motor and step), tracking as it goes: the run ends at u0,
     iterations counts to convergence, steps_used every step, and the estimate still
     matches the truth where the hand now is."""
-    class _Null:
-        def __getattr__(self, name):
-            return lambda *a, **k: None
-
     world = SimWorld(model_o, "C", seed=4)
     res = estimate_online(world, FilterSettings(n_particles=2000), np.random.default_rng(4),
-                          _Null(), strategy="active", return_to_start=True)
+                          _NullWriter(), strategy="active", return_to_start=True)
     assert res.converged
     np.testing.assert_allclose(world.u_command, world.u0, atol=1e-12)
     assert res.steps_used > res.iterations == next(
@@ -516,3 +508,11 @@ def test_return_to_start_ends_at_the_grasps_motor_positions(model_o):
     assert len(res.per_iteration) == res.steps_used
     assert res.max_abs_error_rad < 0.05
     np.testing.assert_allclose(res.truth, world.truth())
+
+
+class _NullWriter:
+    """Discards every record (the online loop's writer, when no log is kept)."""
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+

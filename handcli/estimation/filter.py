@@ -217,7 +217,7 @@ class ParticleFilter:
                     self._outside_prediction(new, failed, obs, sp, sr):
                 if self._rejected_in_row >= 1:
                     # twice in a row: the filter has lost the hand, not the camera
-                    self._reanchor(new, failed, log_w, obs, report)
+                    self._reanchor(new, log_w, obs, report)
                     return report
                 report.rejected = True       # nothing explains it: a wrong detection
                 self._rejected_in_row += 1
@@ -389,8 +389,8 @@ class ParticleFilter:
             self._set_particles(self.particles + self.rng.normal(
                 0.0, self.settings.motion_noise, self.particles.shape), None)
 
-    def _reanchor(self, new: Array, failed: NDArray[np.bool_], log_w: Array,
-                  obs: Observation, report: StepReport) -> None:
+    def _reanchor(self, new: Array, log_w: Array, obs: Observation,
+                  report: StepReport) -> None:
         """Recovery from a lost filter: the gate has refused two observations in a row.
 
         One refused observation may be a wrong detection; two in a row say the
@@ -400,9 +400,9 @@ class ParticleFilter:
         are re-drawn by weight, re-inflated (:meth:`_reinflate`), and the observation
         becomes the new anchor without weighting: the next step is judged from it.
         """
-        w = np.where(failed, 0.0, np.exp(log_w - np.max(log_w)))
-        w = w / w.sum() if np.isfinite(w.sum()) and w.sum() > 0 else \
-            np.full(len(w), 1.0 / len(w))
+        w, _ = resampling.normalise_log_weights(log_w)   # failed steps: -inf, weight 0
+        if not w.any():
+            w = np.full(len(w), 1.0 / len(w))
         idx = resampling.systematic(w, self.rng, len(w))
         self._reinflate(new[idx])
         self.anchor = obs

@@ -118,6 +118,16 @@ def _psi_of(psi0: Array, dpsi: Array) -> Array:
     return psi0[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])
 
 
+def _pose_residuals(pred: Array, obs: Array, wp: Array | float, wr: Array | float) -> Array:
+    """Whitened pose residuals (..., 6): [(p_pred - p_obs) wp, log(R_obs^T R_pred) wr],
+    of poses pred (..., 4, 4) against obs (broadcast to them), with the weights wp
+    (1/m) and wr (1/rad) broadcast against (...): the one residual of the refinement
+    and of its lookahead (:func:`max_variance_after`)."""
+    dp = (pred[..., :3, 3] - obs[..., :3, 3]) * np.asarray(wp)[..., None]
+    dr = rotvec_from_matrix(np.swapaxes(obs[..., :3, :3], -1, -2) @ pred[..., :3, :3])
+    return np.concatenate([dp, dr * np.asarray(wr)[..., None]], axis=-1)
+
+
 def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
                sigma_r: float, prior_u: Array | None, slack: float
                ) -> tuple[Array, Array, Array]:
@@ -132,11 +142,9 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
     res = []
 
     def observe(c: Array, obs: Observation) -> None:
-        pred = grasp_frames_of(hand, c) @ psi
         k = np.sqrt(max(obs.frames, 1))
-        dp = (pred[:, :3, 3] - obs.pose[:3, 3]) * (k / sigma_p)
-        dr = rotvec_from_matrix(np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3])
-        res.extend([dp, dr * (k / sigma_r)])
+        res.append(_pose_residuals(grasp_frames_of(hand, c) @ psi, obs.pose[None],
+                                   k / sigma_p, k / sigma_r))
 
     observe(c, hist.initial)
     for du, obs in zip(hist.du, hist.obs, strict=True):
@@ -321,12 +329,9 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     f = max(frames, 1.0)
     wp = 1.0 / np.sqrt(sigma_p**2 / f + (kappa * moved_p) ** 2)          # (K,) 1/m
     wr = 1.0 / np.sqrt(sigma_r**2 / f + (kappa_r * moved_r) ** 2)        # (K,) 1/rad
-    Rz_T = np.swapaxes(z[:, :3, :3], -1, -2)
 
     def resid(pred: Array) -> Array:          # pred (K, m, 4, 4) -> (K, m, 6)
-        dp = (pred[..., :3, 3] - z[:, None, :3, 3]) * wp[:, None, None]
-        dr = rotvec_from_matrix((Rz_T[:, None] @ pred[..., :3, :3]).reshape(-1, 3, 3))
-        return np.concatenate([dp, dr.reshape(K, -1, 3) * wr[:, None, None]], axis=2)
+        return _pose_residuals(pred, z[:, None], wp[:, None], wr[:, None])
 
     rc = resid(Gp @ fit.psi)                                            # (K, 2d, 6)
     Hc = np.swapaxes((rc[:, :d] - rc[:, d:]) / (2 * eps), 1, 2)          # (K, 6, d)
