@@ -79,7 +79,10 @@ def run_one(spec: dict) -> dict:
                else res.std_with_model.tolist(),
                crlb_std=None if res.crlb_std is None else res.crlb_std.tolist(),
                error=None if err is None else err.tolist(),
-               max_abs_error_rad=res.max_abs_error_rad, notes=res.notes[-3:])
+               max_abs_error_rad=res.max_abs_error_rad, notes=res.notes[-3:],
+               fits={k: {q: (np.asarray(v).tolist() if q == "std" else v)
+                         for q, v in f.items()} for k, f in res.fits.items()},
+               std_filter=None if res.std_filter is None else res.std_filter.tolist())
     return out
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.errors import InputError
+from handcli.model.compliance import MAX_TIP_FORCE, sample_stretch_band
 from handcli.model.hand import HandModel
 
 Array = NDArray[np.float64]
@@ -56,6 +57,11 @@ def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
                  slack: float = 0.05, box: PriorBox = PriorBox()) -> Array:
     """n particles (n, 2F) near the eq. 16 lines of the calibrated motor positions.
 
+    A hand with an elastic tendon (finite ``hand.tendon_stiffness``) stretches it
+    under the grasp, so eq. 16 becomes the stretch band of eq. C5
+    (:func:`handcli.model.compliance.sample_stretch_band`, fingertip forces up to
+    :data:`~handcli.model.compliance.MAX_TIP_FORCE`), with the same slack.
+
     Args:
         u: (F,) absolute finger-motor positions from the calibrated zero, rad.
         slack: std of the distal angle about the eq. 16 line, rad.
@@ -64,6 +70,10 @@ def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
             consistent with the hand description: wrong calibration or hand).
     """
     u = np.asarray(u, dtype=float)
+    if np.isfinite(hand.tendon_stiffness):
+        b = box.clipped(hand)
+        return sample_stretch_band(hand, n, rng, u, hand.tendon_stiffness, MAX_TIP_FORCE,
+                                   slack, hand.spring_scale, box=(b.proximal, b.distal))
     lo, hi = box.lo_hi(hand)
     out = np.empty((n, hand.d_c))
     for f in range(hand.n_fingers):

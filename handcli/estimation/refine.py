@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.estimation.likelihood import Observation
+from handcli.model.compliance import MAX_TIP_FORCE, stretch_band
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import DEFAULT_OPTIONS, gamma
@@ -196,6 +197,12 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
     if prior_u is not None:
         th = x[:, :d]
         tendon = hand.r_p * th[:, 0::2] + hand.r_d * th[:, 1::2] - hand.r_m * prior_u
+        if np.isfinite(hand.tendon_stiffness):
+            # an elastic tendon: the stretch -tendon lies in the band of eq. C5; only
+            # what falls outside it is penalised
+            lo, hi = stretch_band(hand, th, hand.tendon_stiffness, MAX_TIP_FORCE,
+                                  hand.spring_scale)
+            tendon = tendon + np.clip(-tendon, lo, hi)
         res.append(tendon / (hand.r_d * slack))
     return np.concatenate(res, axis=1), c, failed
 
@@ -236,7 +243,7 @@ def hand_with(hand: HandModel, theta: Array) -> HandModel:
 def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sigma_r: float,
            prior_u: Array | None = None, slack: float = 0.05, max_iter: int = 15,
            eps: float = 1e-6, with_model: bool = False, contact_prior: float = 0.001,
-           pulley_prior: float = 0.03) -> Refined:
+           pulley_prior: float = 0.03, c0_guess: Array | None = None) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -246,9 +253,14 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             :func:`model_parameters` (pulley ratios, contact points) under their priors
             (``contact_prior`` m, ``pulley_prior`` relative);
             the reported covariance then includes their uncertainty.
+        c0_guess: (2F,) a start for c_0 (e.g. the previous step's fitted c_0), used when
+            undoing the moves from ``c_T_guess`` fails: the particles' mean of a hand
+            near a joint limit can lie where no past under the model leads.
     """
     d = hand.d_c
     c0, failed_at = _replay(hand, c_T_guess, hist.du)
+    if failed_at is not None and c0_guess is not None:
+        c0, failed_at = np.asarray(c0_guess, dtype=float).copy(), None
     if failed_at is not None:
         # the estimate's own past does not exist under the model: undoing the moves from
         # it leaves the joint limits (a joint near its limit) or breaks the grasp
@@ -301,7 +313,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         where = _trajectory_failure(hand, hist, np.concatenate([c0[None], c0 + E[:d, :d],
                                                                 c0 - E[:d, :d]]))
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf,
-                       False, reason=f"the trajectory from the replayed c_0 (or its "
+                       False, reason=f"the trajectory from the starting c_0 (or its "
                        f"finite-difference neighbours) fails at {where}")
     cost = float(r @ r)
     lam = 1e-3

@@ -262,6 +262,10 @@ class EstimateResult:
     refinement: str = ""          # the last step's refinement: "ok", "not_run: <reason>",
     # "failed: <reason>" or "rejected: cost ..." (Estimation.refinement)
     model_refinement: str = ""    # the same for the fit with the hand's parameters
+    # the last step's whole-history fits, used or not: "hand_as_described" and
+    # "hand_fitted", each {"std": (2F,) rad, "cost_per_residual": float}, and
+    # "particles": {"std": (2F,) rad} (what the reported std is built from)
+    fits: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         names = self.hand.joint_names
@@ -297,6 +301,11 @@ class EstimateResult:
         if self.status_reason:
             out["status_reason"] = self.status_reason
         out["fit_cost_per_residual"] = self.fit_cost
+        if self.fits:
+            out["fits"] = {
+                k: {q: (dict(zip(names, np.asarray(v).tolist(), strict=True))
+                        if q == "std" else v) for q, v in f.items()}
+                for k, f in self.fits.items()}
         if self.notes:
             out["notes"] = self.notes
         return out
@@ -383,6 +392,13 @@ class Estimation:
         self.point_fit: Refined | None = None         # the fit that gave the point
         self.std_reported = self.std
         self._diagnostic: tuple[int, Refined] | None = None
+        # the last fixed-hand fit's c_0: where the next fit starts when undoing the moves
+        # from the particles' mean fails (refine's c0_guess)
+        self._c0_warm: Array | None = None
+        # this step's fit with the hand's parameters, when one ran and is finite (used
+        # or not): its std carries the hand's uncertainty (_reported_std)
+        self.model_fit: Refined | None = None
+        self.fixed_fit: Refined | None = None      # this step's fit with the hand as described
         self.u_end = np.asarray(u0, dtype=float).copy()
 
     @property
@@ -471,8 +487,11 @@ class Estimation:
         k = len(self.records)
         if self._diagnostic is None or self._diagnostic[0] != k:
             r = refine(self.hand, self.hist, self.pf.mean(), self.settings.sigma_p,
-                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack)
+                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
+                       c0_guess=self._c0_warm)
             self._diagnostic = (k, r)
+            if r.ok:
+                self._c0_warm = r.c0
         return self._diagnostic[1]
 
     def _model_fit_instead(self, fixed: Refined) -> bool:
@@ -486,7 +505,9 @@ class Estimation:
         rm = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                     self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
                     with_model=True, contact_prior=self.cfg.contact_prior,
-                    pulley_prior=self.cfg.pulley_prior)
+                    pulley_prior=self.cfg.pulley_prior, c0_guess=self._c0_warm)
+        if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
+            self.model_fit = rm
         if not (self._fits(rm) and np.all(np.isfinite(rm.c)) and
                 np.all(np.isfinite(rm.std))):
             return False
@@ -524,7 +545,7 @@ class Estimation:
         self.std_model = None
         unfit, failed = "", ""
         self.model_refinement = ""
-        self.last_refinement = self.point_fit = None
+        self.last_refinement = self.point_fit = self.model_fit = self.fixed_fit = None
         pstd = float(np.max(self.std))
         if not self.refine_estimate:
             self.refinement = "not_run: estimation.refine is off"
@@ -534,8 +555,10 @@ class Estimation:
         else:
             r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                        self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                       with_model=self.refine_model)
-            self.last_refinement = r
+                       with_model=self.refine_model, c0_guess=self._c0_warm)
+            self.last_refinement = self.fixed_fit = r
+            if r.ok:
+                self._c0_warm = r.c0
             if not r.ok or not np.all(np.isfinite(r.std)):
                 # e.g. a hypothesised trajectory that leaves the joint limits (a joint near
                 # its limit): the particles' own estimate stands, and the run says so
@@ -570,7 +593,10 @@ class Estimation:
                                 self.settings.sigma_r, self.prior_u,
                                 self.settings.tendon_slack, with_model=True,
                                 contact_prior=self.cfg.contact_prior,
-                                pulley_prior=self.cfg.pulley_prior)
+                                pulley_prior=self.cfg.pulley_prior,
+                                c0_guess=self._c0_warm)
+                    if rm.ok and np.all(np.isfinite(rm.std)):
+                        self.model_fit = rm
                     if not rm.ok or not (np.all(np.isfinite(rm.c)) and
                                          np.all(np.isfinite(rm.std))):
                         self.model_refinement = \
@@ -617,6 +643,15 @@ class Estimation:
         self.records.append(rec)
         return rec
 
+    def _fits_record(self) -> dict[str, dict[str, Any]]:
+        """EstimateResult.fits: the particles' std and the last step's fits."""
+        out: dict[str, dict[str, Any]] = {"particles": {"std": self.pf.std()}}
+        fixed = self.fixed_fit if self.fixed_fit is not None else self._diagnostic_fit()
+        for key, f in (("hand_as_described", fixed), ("hand_fitted", self.model_fit)):
+            if f is not None and f.ok and np.all(np.isfinite(f.std)):
+                out[key] = {"std": f.std, "cost_per_residual": float(f.cost_per_residual)}
+        return out
+
     def result(self) -> EstimateResult:
         pf = self.pf
         return EstimateResult(
@@ -633,7 +668,8 @@ class Estimation:
             std_with_model=self.std_model if self.refined else None,
             point="model" if (self.refined and self.std_model is not None) else "plain",
             u_end=self.u_end,
-            refinement=self.refinement, model_refinement=self.model_refinement)
+            refinement=self.refinement, model_refinement=self.model_refinement,
+            fits=self._fits_record())
 
 
 def estimate(hand: HandModel, data: RunData, settings: FilterSettings,

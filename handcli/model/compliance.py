@@ -71,9 +71,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from handcli.errors import InputError
+from handcli.model.gamma_options import DEFAULT_OPTIONS, GammaOptions
 from handcli.model.hand import HandModel
 from handcli.model.kinematics import _planar, _to_hand, contacts_jacobian
-from handcli.model.motion import DEFAULT_OPTIONS, GammaOptions
 
 try:  # the compiled kernel is optional: without numba the numpy path is used
     from handcli.model import _compliance_kernels as _ck
@@ -82,6 +82,11 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+
+MAX_TIP_FORCE = 16.0
+"""The fingertip force bound of the stretch band (eq. C5), N, where none is given:
+twice the physics world's default grip force."""
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,12 @@ class HandModel:
         finger_motor: (F,) name of the motor that drives each finger.
         abduction_deg: fixed abduction angle (Model O), or None.
         palm_tag: optional palm tag.
+        tendon_stiffness: N/m, the tendon between motor pulley and finger; inf (the
+            default) is the paper's inextensible tendon (eq. 18). Finite: Gamma is the
+            elastic one of :mod:`handcli.model.compliance`, which needs the springs'
+            size as well as their ratio.
+        spring_scale: k_p, k_d times this are the joint springs in N m/rad (used only
+            with a finite ``tendon_stiffness``).
         source: the file it was loaded from.
         raw: the parsed YAML mapping (for logs and ``hands show``).
     """
@@ -93,6 +99,8 @@ class HandModel:
     finger_motor: tuple[str, ...]
     abduction_deg: float | None = None
     palm_tag: PalmTag | None = None
+    tendon_stiffness: float = float("inf")
+    spring_scale: float = 1.0
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 

@@ -56,11 +56,12 @@ so their distances to p1 follow from the centre distance (median formula).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from handcli.model import compliance
+from handcli.model.gamma_options import DEFAULT_OPTIONS, GammaOptions
 from handcli.model.hand import HandModel
 from handcli.model.kinematics import _planar, _to_hand, fingertip_centres
 
@@ -72,59 +73,6 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class GammaOptions:
-    """Solver settings for :func:`gamma`.
-
-    max_iter: Newton iterations at most.
-    tol_h: convergence when every rigidity residual is below this, m (before the
-        last Newton step).
-    tol_x: and the last Newton step below this, rad. Newton converges quadratically
-        here, so the error after that step is of the order of its square: 1e-6 leaves
-        about 1e-12 rad (measured 1.5e-12 against 1e-11 and 1e-10 m, with one Newton
-        iteration fewer: 1.1-1.15x faster on 10,000 Model O or 1,000 T42 particles).
-    max_joint_step: a step moving any joint by more than this (rad) is flagged as a
-        jump to another branch of the constraint set.
-    min_pivot: a Jacobian whose |det| (normalised) is below this is flagged singular.
-    limit_slack: joint limits may be exceeded by this much (rad) before flagging.
-    max_newton_step: largest change of any joint in one Newton iteration, rad (a trust
-        region that keeps the iteration on the branch it started on).
-    continuation_curvature, substeps: a particle whose step failed, or whose solution
-        lies more than continuation_curvature (rad) from the first Newton step's
-        tangent prediction, is solved again by continuation, the move split into
-        ``substeps`` equal parts, so that it follows the branch of solutions the hand
-        follows as the motor turns (near singular grasps, a single Newton solve can
-        land on another root of eq. 6). ``substeps <= 1`` turns every re-solve off
-        (this one and the one below).
-    check_minimum, min_reduced_hessian, tol_stationary, minimum_substeps: two fingers
-        only (the three-finger system is square: nothing to check). With kdiag =
-        k_p + (r_p/r_d)^2 k_d, the springs' curvature: a solution whose reduced Hessian
-        of the Lagrangian on the constraint tangent is at most min_reduced_hessian *
-        kdiag, or whose energy gradient along that tangent exceeds tol_stationary *
-        kdiag (N m; what a 1e-6 rad error leaves), is not a minimum; it is solved
-        again from c_prev with the move split into each number of parts of
-        minimum_substeps in turn (Newton with the tangent curvature made positive and
-        least-squares multipliers, every part checked), and failed if none reaches a
-        minimum.
-        ``check_minimum=False``: no test (the solver as it was before the test).
-    """
-
-    max_iter: int = 20
-    tol_h: float = 1e-7
-    tol_x: float = 1e-6
-    max_joint_step: float = 0.6
-    min_pivot: float = 1e-9
-    limit_slack: float = 1e-9
-    max_newton_step: float = 0.15
-    continuation_curvature: float = 0.1
-    substeps: int = 8
-    check_minimum: bool = True
-    min_reduced_hessian: float = 1e-9
-    tol_stationary: float = 1e-6
-    minimum_substeps: tuple[int, ...] = (2, 4, 8)
-
-
-DEFAULT_OPTIONS = GammaOptions()
 _NO_INIT = np.empty((0, 3))      # the kernels' "no warm start"
 
 
@@ -347,6 +295,13 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
+    if np.isfinite(hand.tendon_stiffness):
+        # the elastic tendon (C1-C3 of handcli.model.compliance), from the stretch that
+        # holds c_prev at rest; k = inf above is exactly the rigid eq. 18
+        c_new, failed = compliance.compliant_gamma(
+            hand, c_prev, du, hand.tendon_stiffness, spring_scale=hand.spring_scale,
+            options=options, compiled=compiled)
+        return (c_new, failed, None) if with_cs else (c_new, failed)
     c_new, failed, curv, cs, not_min = _gamma_once(hand, c_prev, du, options, compiled,
                                                    x_init)
 
