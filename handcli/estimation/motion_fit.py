@@ -39,6 +39,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.errors import InputError
+from handcli.estimation.lm import Evaluation, levenberg_marquardt
+from handcli.estimation.pose_residual import pose_of_offset, pose_residuals, psi_of
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
@@ -165,27 +167,11 @@ def is_planar(hand: HandModel, tol: float = 1e-6) -> bool:
 # --------------------------------------------------------------------------- poses
 
 
-def _exp(d: Array) -> Array:
-    """(B, 4, 4) poses of offsets d (B, 6) = [translation (m), rotation vector (rad)]."""
-    return make_pose(matrix_from_rotvec(d[:, 3:]), d[:, :3])
-
-
 def camera_of(X0: Array, dX: Array) -> Array:
     """camera_in_hand (B, 4, 4) for offsets dX (B, 6) applied in the hand frame:
-    X = exp(dX) X0 (dX[:3] is a hand-frame shift of the camera, m)."""
-    return _exp(dX) @ X0[None]
-
-
-def psi_of(psi0: Array, dpsi: Array) -> Array:
-    """The object in the grasp frame (B, 4, 4): psi = psi0 exp(dpsi)."""
-    return psi0[None] @ _exp(dpsi)
-
-
-def pose_residuals(pred: Array, obs: Array, wp: Array, wr: Array) -> Array:
-    """(..., 6) whitened residuals [(p_pred - p_obs) wp, log(R_obs^T R_pred) wr]."""
-    dp = (pred[..., :3, 3] - obs[..., :3, 3]) * wp[..., None]
-    dr = rotvec_from_matrix(np.swapaxes(obs[..., :3, :3], -1, -2) @ pred[..., :3, :3])
-    return np.concatenate([dp, dr * wr[..., None]], axis=-1)
+    X = exp(dX) X0 (dX[:3] is a hand-frame shift of the camera, m). The object's
+    offsets and the pose residual: :mod:`handcli.estimation.pose_residual`."""
+    return pose_of_offset(dX) @ X0[None]
 
 
 def chain(hand: HandModel, c0: Array, u: Array) -> tuple[Array, NDArray[np.bool_]]:
@@ -351,7 +337,9 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
         b = x[i * blk : (i + 1) * blk]
         return b[:d], b[d : d + 6], (b[d + 6 : d + 12] if fit_camera else np.zeros(6))
 
-    def evaluate(x: Array) -> tuple[Array, Array, list[Array], bool]:
+    def evaluate(x: Array) -> Evaluation[list[Array]] | None:
+        """r, J and the runs' configurations (K_r+1, 2F) at x, or None where Gamma
+        fails along a run."""
         th = x[R * blk :]
         h = apply_parameters(hand, names, th)
         res, rows, cs = [], [], []
@@ -366,7 +354,7 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
                                       np.repeat(X[None], B, 0), th, sigma_p, sigma_r,
                                       prior_u, slack)
             if failed[0]:
-                return np.zeros(1), np.zeros((1, n)), [], False
+                return None
             J = np.zeros((r.shape[1], n))
             o = i * blk
             good_c = ~(failed[1 : d + 1] | failed[d + 1 :])
@@ -415,39 +403,18 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
             Jt[:, R * blk :] = np.diag(1 / pstd)
             pr.append(th / pstd)
             pJ.append(Jt)
-        return (np.concatenate(res + pr), np.concatenate(rows + pJ), cs, True)
+        return Evaluation(np.concatenate(res + pr), np.concatenate(rows + pJ), cs)
 
-    x = np.concatenate([np.concatenate([c0s[i], np.zeros(6 + nx)]) for i in range(R)]
-                       + [np.zeros(P)])
-    r, J, cs, good = evaluate(x)
-    if not good:
+    x0 = np.concatenate([np.concatenate([c0s[i], np.zeros(6 + nx)]) for i in range(R)]
+                        + [np.zeros(P)])
+    first = evaluate(x0)
+    if first is None:
         raise InputError("the motion model (Gamma) cannot follow the recorded motor moves "
                          "from the initial configuration (a joint limit or a singular "
                          "grasp): the hand description does not describe this hand")
     n_prior = R * (6 + nx) + P
-    cost = float(r @ r)
-    lam = 1e-3
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007
-        H = J.T @ J
-        g = J.T @ r
-        try:
-            step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
-        except np.linalg.LinAlgError:
-            lam *= 10
-            continue
-        r2, J2, cs2, good2 = evaluate(x + step)
-        cost2 = float(r2 @ r2) if good2 else np.inf
-        if cost2 < cost:
-            done = cost - cost2 < 1e-9 * max(cost, 1.0)
-            x, r, J, cs, cost = x + step, r2, J2, cs2, cost2
-            lam = max(lam / 10, 1e-9)
-            if done:
-                break
-        else:
-            lam *= 10
-            if lam > 1e8:
-                break
+    fit = levenberg_marquardt(evaluate, x0, first, max_iter=max_iter, ftol=1e-9)
+    x, r, J, cs, cost, it = fit.x, fit.at.r, fit.at.J, fit.at.extra, fit.cost, fit.iterations
     info = J.T @ J
     try:
         cov = np.linalg.inv(info)

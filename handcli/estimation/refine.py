@@ -30,10 +30,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.estimation.likelihood import Observation
+from handcli.estimation.lm import Evaluation, levenberg_marquardt
+from handcli.estimation.pose_residual import pose_residuals, psi_of
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import DEFAULT_OPTIONS, gamma
-from handcli.model.se3 import inv, make_pose, matrix_from_rotvec, rotvec_from_matrix
+from handcli.model.se3 import inv, rotvec_from_matrix
 
 Array = NDArray[np.float64]
 
@@ -89,7 +91,7 @@ class Refined:
         """(4, 4) the fitted POM pose in the grasp frame (eq. 6)."""
         if self.psi0 is None or self.dpsi is None:
             return None
-        return _psi_of(self.psi0, self.dpsi[None])[0]
+        return psi_of(self.psi0, self.dpsi[None])[0]
 
     @property
     def cost_per_residual(self) -> float:
@@ -152,23 +154,6 @@ def _trajectory_failure(hand: HandModel, hist: History, c0: Array) -> str:
             "nominal hand follows every move)")
 
 
-def _psi_of(psi0: Array, dpsi: Array) -> Array:
-    """POM poses in the grasp frame (B, 4, 4) for offsets dpsi (B, 6) = [position (m),
-    rotation vector (rad)] applied on the right of psi0 (4, 4): the fit's parameters."""
-
-    return psi0[None] @ make_pose(matrix_from_rotvec(dpsi[:, 3:]), dpsi[:, :3])
-
-
-def _pose_residuals(pred: Array, obs: Array, wp: Array | float, wr: Array | float) -> Array:
-    """Whitened pose residuals (..., 6): [(p_pred - p_obs) wp, log(R_obs^T R_pred) wr],
-    of poses pred (..., 4, 4) against obs (broadcast to them), with the weights wp
-    (1/m) and wr (1/rad) broadcast against (...): the one residual of the refinement
-    and of its lookahead (:func:`max_variance_after`)."""
-    dp = (pred[..., :3, 3] - obs[..., :3, 3]) * np.asarray(wp)[..., None]
-    dr = rotvec_from_matrix(np.swapaxes(obs[..., :3, :3], -1, -2) @ pred[..., :3, :3])
-    return np.concatenate([dp, dr * np.asarray(wr)[..., None]], axis=-1)
-
-
 def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
                sigma_r: float, prior_u: Array | None, slack: float
                ) -> tuple[Array, Array, Array]:
@@ -177,14 +162,14 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
     [position offset (m), rotation vector (rad)] in the grasp frame."""
     d = hand.d_c
     c = np.array(x[:, :d], dtype=float)
-    psi = _psi_of(psi0, x[:, d:])
+    psi = psi_of(psi0, x[:, d:])
     B = len(c)
     failed = np.zeros(B, dtype=bool)
     res = []
 
     def observe(c: Array, obs: Observation) -> None:
         k = np.sqrt(max(obs.frames, 1))
-        res.append(_pose_residuals(grasp_frames_of(hand, c) @ psi, obs.pose[None],
+        res.append(pose_residuals(grasp_frames_of(hand, c) @ psi, obs.pose[None],
                                    k / sigma_p, k / sigma_r))
 
     observe(c, hist.initial)
@@ -264,7 +249,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         else np.zeros(0)
     P = len(prior_std)
 
-    def evaluate(x: Array) -> tuple[Array, Array, Array, Array, Array, bool]:
+    def evaluate(x: Array) -> Evaluation[tuple[Array, Array, Array]] | None:
+        """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P)) at x, or None
+        where Gamma fails (at x or a finite-difference neighbour)."""
         theta = x[n:]
         h = hand_with(hand, theta) if P else hand
         base = x[:n]
@@ -283,7 +270,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             cols.append(((rp[0] - rm[0]) / (2 * eps))[:, None])
             Th[:, j] = (cp[0] - cm[0]) / (2 * eps)
         if failed.any():
-            return np.zeros(1), np.zeros((1, n + P)), cT[0], np.zeros((d, d)), Th, False
+            return None
         J = np.concatenate(cols, axis=1)
         r0 = r[0]
         if P:  # the parameters' Gaussian prior
@@ -291,11 +278,11 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             J = np.concatenate([J, np.concatenate([np.zeros((P, n)), np.diag(1 / prior_std)],
                                                   axis=1)])
         A = ((cT[1 : d + 1] - cT[n + 1 : n + 1 + d]) / (2 * eps)).T   # dc_T / dc_0
-        return r0, J, cT[0], A, Th, True
+        return Evaluation(r0, J, (cT[0], A, Th))
 
-    x = np.concatenate([c0, np.zeros(6 + P)])
-    r, J, cT, A, Th, good = evaluate(x)
-    if not good:
+    x0 = np.concatenate([c0, np.zeros(6 + P)])
+    first = evaluate(x0)
+    if first is None:
         # the trajectory from c_0 or one of its finite-difference neighbours (c_0 +- eps,
         # the hand's parameters +- eps) fails Gamma: say where
         where = _trajectory_failure(hand, hist, np.concatenate([c0[None], c0 + E[:d, :d],
@@ -303,25 +290,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf,
                        False, reason=f"the trajectory from the replayed c_0 (or its "
                        f"finite-difference neighbours) fails at {where}")
-    cost = float(r @ r)
-    lam = 1e-3
-    for _ in range(max_iter):
-        H = J.T @ J
-        g = J.T @ r
-        step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
-        r2, J2, cT2, A2, Th2, good2 = evaluate(x + step)
-        cost2 = float(r2 @ r2) if good2 else np.inf
-        if cost2 < cost:
-            x, r, J, cT, A, Th = x + step, r2, J2, cT2, A2, Th2
-            done = cost - cost2 < 1e-10 * max(cost, 1.0) and np.max(np.abs(step)) < 1e-7
-            cost = cost2
-            lam = max(lam / 10, 1e-9)
-            if done:
-                break
-        else:
-            lam *= 10
-            if lam > 1e8:
-                break
+    fit = levenberg_marquardt(evaluate, x0, first, max_iter=max_iter, ftol=1e-10, xtol=1e-7)
+    x, r, J, cost = fit.x, fit.at.r, fit.at.J, fit.cost
+    cT, A, Th = fit.at.extra
     info = J.T @ J
     # c_T = c_T(c_0, theta): L (J^T J)^-1 L^T with L = [dc_T/dc_0, 0, dc_T/dtheta]
     L = np.concatenate([A, np.zeros((d, 6)), Th], axis=1)
@@ -383,7 +354,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     z = G[:K] @ fit.psi                                                   # (K, 4, 4)
     Gp = G[K:].reshape(K, 2 * d, 4, 4)
     D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
-    Tpsi = _psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
+    Tpsi = psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
     z_T = grasp_frames_of(h, fit.c[None])[0] @ fit.psi
     moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
     moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
@@ -392,7 +363,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     wr = 1.0 / np.sqrt(sigma_r**2 / f + (kappa_r * moved_r) ** 2)        # (K,) 1/rad
 
     def resid(pred: Array) -> Array:          # pred (K, m, 4, 4) -> (K, m, 6)
-        return _pose_residuals(pred, z[:, None], wp[:, None], wr[:, None])
+        return pose_residuals(pred, z[:, None], wp[:, None], wr[:, None])
 
     rc = resid(Gp @ fit.psi)                                            # (K, 2d, 6)
     Hc = np.swapaxes((rc[:, :d] - rc[:, d:]) / (2 * eps), 1, 2)          # (K, 6, d)
