@@ -12,10 +12,11 @@ solved per particle as well. The batched numpy version spends its time in
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
+
+from handcli.model._kernels import _named_copy
 
 
 @njit(cache=True, inline="always")
@@ -122,6 +123,27 @@ def _rigidity(cen: np.ndarray, d: np.ndarray, dd: np.ndarray, D: np.ndarray, pf:
 
 
 @njit(cache=True, inline="always")
+def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out = A B for (n, n) matrices (out distinct from A and B)."""
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += A[a, j] * B[j, b]
+            out[a, b] = acc
+
+
+@njit(cache=True, inline="always")
+def _pair_distance(cen: np.ndarray, f: int, g: int) -> float:
+    """Distance between the contact centres of fingers f and g, cen (F, 3), m."""
+    e2 = 0.0
+    for k in range(3):
+        e = cen[f, k] - cen[g, k]
+        e2 += e * e
+    return math.sqrt(e2)
+
+
+@njit(cache=True, inline="always")
 def _stable(H: np.ndarray, C: np.ndarray, nc: int, n: int) -> bool:
     """Is H (n, n) positive definite on the null space of the nc rows of C (nc, n)?
     Gram-Schmidt basis Q of C's row space, then Cholesky of (I - QQ^T) H (I - QQ^T)
@@ -165,20 +187,13 @@ def _stable(H: np.ndarray, C: np.ndarray, nc: int, n: int) -> bool:
         for b in range(n):
             mu += H[a, b] * H[a, b]
     mu = math.sqrt(mu)
-    HP = np.zeros((n, n))
-    for a in range(n):
-        for b in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += H[a, j] * Pn[j, b]
-            HP[a, b] = acc
+    HP = np.empty((n, n))
+    _matmul(H, Pn, HP, n)
     Mt = np.empty((n, n))
+    _matmul(Pn, HP, Mt, n)
     for a in range(n):
         for b in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += Pn[a, j] * HP[j, b]
-            Mt[a, b] = acc + mu * Pr[a, b]
+            Mt[a, b] += mu * Pr[a, b]
     # Cholesky: fails (a pivot <= tol) unless positive definite
     Lc = np.zeros((n, n))
     tol = 1e-9 * mu
@@ -231,6 +246,19 @@ def _stable_at(c: np.ndarray, T: np.ndarray, lam: np.ndarray, w: np.ndarray, one
             Cc[nc, 2 * f + 1] = r_d
             nc += 1
     return _stable(H, Cc, nc, n)
+
+
+@njit(cache=True, inline="always")
+def _keep_previous(m: int, c_prev: np.ndarray, c_out: np.ndarray, T_out: np.ndarray,
+                   s_out: np.ndarray) -> None:
+    """Particle m, which never started (non-finite input, singular rest state), keeps
+    c_prev (its non-finite entries as 0), with no tension and no stretch."""
+    for j in range(c_prev.shape[1]):
+        v = c_prev[m, j]
+        c_out[m, j] = v if math.isfinite(v) else 0.0
+    for f in range(T_out.shape[1]):
+        T_out[m, f] = 0.0
+        s_out[m, f] = 0.0
 
 
 def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.ndarray,
@@ -287,20 +315,11 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
             if not math.isfinite(du[m, f]) or not math.isfinite(s_given[m, f]):
                 finite = False
         if not finite:
-            for j in range(n):
-                v = c_prev[m, j]
-                c_out[m, j] = v if math.isfinite(v) else 0.0
-            for f in range(F):
-                T_out[m, f] = 0.0
-                s_out[m, f] = 0.0
+            _keep_previous(m, c_prev, c_out, T_out, s_out)
             continue
         _geometry(c, F, base, up, inward, st, L, cen, d, dd)
         for p in range(P):
-            e2 = 0.0
-            for k in range(3):
-                e = cen[pf[p], k] - cen[pg[p], k]
-                e2 += e * e
-            D[p] = max(math.sqrt(e2), 1e-9)
+            D[p] = max(_pair_distance(cen, pf[p], pg[p]), 1e-9)
         # rest state at c_prev (eq. C4): least squares of [A^T, -J^T] [T; lam] = K c
         _rigidity(cen, d, dd, D, pf, pg, P, h, J, Hh, 1)
         nb = F + P
@@ -332,11 +351,7 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
         for i in range(nb):
             BtB[i, i] += 1e-14 * tr / nb
         if not _lu_solve(BtB, z, nb):
-            for j in range(n):
-                c_out[m, j] = c_prev[m, j]
-            for f in range(F):
-                T_out[m, f] = 0.0
-                s_out[m, f] = 0.0
+            _keep_previous(m, c_prev, c_out, T_out, s_out)
             continue
         T = np.empty(F)
         lam = np.empty(P)
@@ -439,11 +454,7 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
         if good:
             _geometry(c, F, base, up, inward, st, L, cen, d, dd)
             for p in range(P):
-                e2 = 0.0
-                for k in range(3):
-                    e = cen[pf[p], k] - cen[pg[p], k]
-                    e2 += e * e
-                if abs(math.sqrt(e2) - D[p]) > 1e-9:
+                if abs(_pair_distance(cen, pf[p], pg[p]) - D[p]) > 1e-9:
                     good = False
                     reason = 2
         for j in range(n):
@@ -461,22 +472,18 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
                                        pg, cen, d, dd, h, J, Hh):
             reason = 5
         failed[m] = reason
-        if good:
-            cmax = 0.0
+        cmax = 0.0                  # distance from the first Newton step's prediction
+        if not first:
             for i in range(n):
                 cmax = max(cmax, abs(c[i] - tang[i]))
-            curv[m] = cmax
+        curv[m] = cmax
+        if good:
             for j in range(n):
                 c_out[m, j] = c[j]
             for f in range(F):
                 T_out[m, f] = max(T[f], 0.0) if one_sided else T[f]
             failed[m] = 0
         else:
-            cmax = 0.0
-            if not first:
-                for i in range(n):
-                    cmax = max(cmax, abs(c[i] - tang[i]))
-            curv[m] = cmax
             for j in range(n):
                 c_out[m, j] = c_prev[m, j]
             for f in range(F):
@@ -484,16 +491,7 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
     return c_out, T_out, failed, curv, s_out
 
 
-def _named_copy(fn, suffix: str):
-    """The same function under another name (numba's cache is keyed by the name; see
-    handcli.model._kernels._named_copy)."""
-    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
-                           fn.__defaults__, fn.__closure__)
-    g.__qualname__ = fn.__qualname__ + suffix
-    g.__doc__ = fn.__doc__
-    return g
-
-
+# each variant under a name of its own: numba's cache is keyed by the name
 compliant_parallel = njit(cache=True, parallel=True)(_named_copy(_compliant, "_parallel"))
 compliant_serial = njit(cache=True)(_named_copy(_compliant, "_serial"))
 PARALLEL_MIN = 2000
