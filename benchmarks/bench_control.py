@@ -24,7 +24,13 @@ import time
 import numpy as np
 from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
 
-from handcli.control.controller import dls_step, model_step, predict_reach, transpose_step
+from handcli.control.controller import (
+    ControlSettings,
+    dls_step,
+    model_step,
+    predict_reach,
+    transpose_step,
+)
 from handcli.control.jacobian import pom_jacobian
 from handcli.control.pom_filter import PomFilter
 from handcli.description import load_hand
@@ -73,12 +79,14 @@ def run(repeats: int) -> dict:
     u = hand.tendon_motor(C)
     goal = pom[:3, 3] + err3
     out["predict_reach_per_waypoint"] = _time(
-        lambda: predict_reach(hand, C, pom, goal, u, (u - 1, u + 1)), max(20, repeats // 20))
+        lambda: predict_reach(hand, C, pom, goal, u, (u - 1, u + 1),
+                              settings=ControlSettings(tol=2e-4)), max(20, repeats // 20))
     window = (u - 1, u + 1)
     out["model_step_translation_dls"] = _time(
-        lambda: model_step(hand, C, pom, goal, u, window, "dls", inner=3), repeats)
+        lambda: model_step(hand, C, pom, goal, u, window, inner=3), repeats)
     out["model_step_translation_transpose"] = _time(
-        lambda: model_step(hand, C, pom, goal, u, window, "transpose", inner=1), repeats)
+        lambda: model_step(hand, C, pom, goal, u, window,
+                           settings=ControlSettings(controller="transpose"), inner=1), repeats)
     # the write session's per-move update: the 100-particle tracker and the POM filter
     rng = np.random.default_rng(0)
     settings = FilterSettings(n_particles=100)

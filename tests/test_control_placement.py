@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handcli.control.controller import ModelPlant, follow
+from handcli.control.controller import ControlSettings, ModelPlant, follow
 from handcli.control.letters import lay_in_plane, letter_waypoints
 from handcli.control.placement import (
     limit_margin,
@@ -75,7 +75,7 @@ def test_placement_reaches_what_the_centred_path_cannot():
     for name, W in (("centred", lay(np.zeros(2))), ("placed", pl.waypoints)):
         _, plant, _ = _grasp()
         res = follow(W, plant.perceive, plant.track, plant.execute, HAND, C, u0, window,
-                     tol=4e-4)
+                     settings=ControlSettings(tol=4e-4))
         reached[name] = sum(r.reached for r in res)
         # never outside the window, whatever the placement
         for du in plant.commanded:

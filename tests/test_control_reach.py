@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from handcli.control.controller import (
+    ControlSettings,
     ModelPlant,
     clip_step,
     clip_to_window,
@@ -21,9 +22,12 @@ from handcli.control.controller import (
 )
 from handcli.control.letters import lay_in_plane, letter_waypoints
 from handcli.description import load_hand
+from handcli.errors import InputError
 from handcli.model.grasp_frame import grasp_frame
 from handcli.model.kinematics import contacts
 from handcli.model.se3 import make_pose, matrix_from_rotvec
+from handcli.run.config import Config
+from handcli.settings import validate
 
 GRASPS = np.array([[0.77, 0.78, 1.04, 0.45, 0.49, 0.46],
                    [1.03, 0.56, 0.92, 0.68, 0.61, 0.55],
@@ -114,7 +118,7 @@ def test_dls_reaches_the_I_on_the_true_model(k):
     wps = lay_in_plane(letter_waypoints("I").points, pom)
     assert len(wps) == 4
     results = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
-                     controller="dls", max_iter=3, tol=5e-5)
+                     settings=ControlSettings(controller="dls", max_iter=3, tol=5e-5))
     for r, w in zip(results, wps, strict=True):
         assert r.reachable and r.reached, r.reason
         assert r.iterations <= 3
@@ -129,12 +133,12 @@ def test_transpose_converges_more_slowly_on_the_true_model():
     c, pom, plant, u0, window = _setup(1)
     wps = lay_in_plane(letter_waypoints("I").points, pom)
     res = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
-                 controller="transpose", max_iter=30, tol=2e-4)
+                 settings=ControlSettings(controller="transpose", max_iter=30, tol=2e-4))
     assert all(r.reached for r in res)
     assert all(r.error_m < 2e-4 for r in res)
     _, _, plant2, _, _ = _setup(1)
     dls = follow(wps, plant2.perceive, plant2.track, plant2.execute, HAND, c, u0, window,
-                 controller="dls", max_iter=30, tol=2e-4)
+                 settings=ControlSettings(controller="dls", max_iter=30, tol=2e-4))
     assert sum(r.iterations for r in res) > sum(r.iterations for r in dls)
     # the transpose error shrinks every iteration on the true model
     r = res[1]
@@ -152,7 +156,8 @@ def test_se3_goal_on_the_true_model(controller, rng):
     start_m = np.linalg.norm(goal[:3, 3] - pom[:3, 3])
     assert start_m > 2e-3
     r = reach(goal, plant.perceive, plant.track, plant.execute, HAND, c, u0, window,
-              rows="se3", controller=controller, max_iter=30, tol=2e-4, tol_rot=0.005)
+              rows="se3", settings=ControlSettings(controller=controller, max_iter=30,
+                                                   tol=2e-4, tol_rot=0.005))
     assert r.reachable
     if controller == "dls":
         assert r.reached, r.reason
@@ -167,8 +172,8 @@ def test_unobserved_steps_fall_back_on_the_model():
     seen = iter([True, False, True, False, True, True, True])
     perceive = lambda: plant.perceive() if next(seen) else None  # noqa: E731
     goal = pom[:3, 3] + [0.004, 0.0, 0.0]
-    r = reach(goal, perceive, plant.track, plant.execute, HAND, c, u0, window, max_iter=5,
-              tol=5e-5)
+    r = reach(goal, perceive, plant.track, plant.execute, HAND, c, u0, window,
+              settings=ControlSettings(max_iter=5, tol=5e-5))
     assert r.reached
     assert np.linalg.norm(plant.pom_in_hand[:3, 3] - goal) < 5e-5
 
@@ -219,8 +224,8 @@ def test_reach_never_commands_outside_the_window(k, lo_w, hi_w, goal, controller
         return plant.execute(du)
 
     r = reach(pom[:3, 3] + np.array(goal), plant.perceive, plant.track, execute, HAND, c, u0,
-              (lo, hi), max_iter=4, controller=controller, check_reachable=check,
-              max_step=max_step)
+              (lo, hi), settings=ControlSettings(max_iter=4, controller=controller,
+                                                 max_step=max_step), check_reachable=check)
     U = np.array(u_cmd)
     assert np.all(U >= lo - 1e-12) and np.all(U <= hi + 1e-12)
     assert len(U) - 1 == r.iterations
@@ -265,7 +270,8 @@ def test_model_step_never_commands_what_the_model_calls_worse(controller):
         plain = (dls_step if controller == "dls" else transpose_step)(J, goal - pom[:3, 3])
         plain, _ = clip_to_window(plain, u0, lo, hi)
         plain_worse += _model_error(c, pom, plain, goal) >= e0
-        du, c_pred, why = model_step(HAND, c, pom, goal, u0, (lo, hi), controller, inner=1)
+        du, c_pred, why = model_step(HAND, c, pom, goal, u0, (lo, hi),
+                                     settings=ControlSettings(controller=controller), inner=1)
         assert c_pred is not None, why
         assert np.max(np.abs(du)) <= 0.5 + 1e-12
         assert np.all(u0 + du >= lo - 1e-12) and np.all(u0 + du <= hi + 1e-12)
@@ -285,7 +291,8 @@ def test_inner_steps_on_the_model_need_fewer_moves_on_the_true_model():
             c, pom, plant, u0, window = _setup(k)
             wps = lay_in_plane(letter_waypoints("I").points, pom)
             res = follow(wps, plant.perceive, plant.track, plant.execute, HAND, c, u0,
-                         window, controller="dls", max_iter=10, tol=5e-5, inner=inner)
+                         window, settings=ControlSettings(controller="dls", max_iter=10,
+                                                          tol=5e-5, inner=inner))
             assert all(r.reached and r.error_m < 5e-5 for r in res)
             if inner == 5:
                 assert all(r.iterations <= 2 for r in res), [r.iterations for r in res]
@@ -296,7 +303,7 @@ def test_inner_steps_on_the_model_need_fewer_moves_on_the_true_model():
 
 def test_refining_stops_at_the_compromise_of_an_unreachable_goal(monkeypatch):
     """SE(3) goals 5 mm and 0.2 rad off (mostly unreachable with three motors): the
-    1 % rule (MIN_GAIN) saves model steps at the least-squares compromise, and the move
+    1 % rule (control.min_gain) saves model steps at the least-squares compromise, and the move
     it commands is predicted within 2 % of the error of refining to the end."""
     import handcli.control.controller as ctl
     from handcli.control.controller import model_step, pose_error_vector
@@ -319,22 +326,43 @@ def test_refining_stops_at_the_compromise_of_an_unreachable_goal(monkeypatch):
             R = matrix_from_rotvec([*rng.uniform(-0.2, 0.2, 2), 0.0]) @ pom[:3, :3]
             goal = make_pose(R, pom[:3, 3] + rng.uniform(-0.005, 0.005, 3))
             for _move in range(2):   # two moves toward the compromise on the exact plant
-                du, c_pred, _ = model_step(HAND, c, pom, goal, u0, window, "dls", "se3")
+                du, c_pred, _ = model_step(HAND, c, pom, goal, u0, window, rows="se3")
                 if c_pred is None or not np.any(du != 0) or not plant.execute(du):
                     break
                 c, pom, u0 = plant.c.copy(), plant.pom_in_hand.copy(), u0 + du
             out = {}
-            for mode, gain in (("rule", ctl.MIN_GAIN), ("none", 0.0)):
-                monkeypatch.setattr(ctl, "MIN_GAIN", gain)
+            for mode, gain in (("rule", ControlSettings().min_gain), ("none", 0.0)):
 
                 def counted(*a, mode=mode, **kw):
                     calls[mode] += 1
                     return real_search(*a, **kw)
 
-                monkeypatch.setattr(ctl, "_line_search", counted)
-                du, c_pred, why = model_step(HAND, c, pom, goal, u0, window, "dls", "se3")
+                monkeypatch.setattr(ctl, "_line_search", counted)   # counts, changes nothing
+                du, c_pred, why = model_step(HAND, c, pom, goal, u0, window, rows="se3",
+                                             settings=ControlSettings(min_gain=gain))
                 assert c_pred is not None, why
                 out[mode] = predicted(c, pom, du, goal) if np.any(du != 0) else \
                     float(np.linalg.norm(pose_error_vector(goal, pom, "se3")))
             assert out["rule"] <= out["none"] * 1.02 + 1e-12, out
     assert calls["rule"] < calls["none"], calls
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@pytest.mark.parametrize("field, value", [("min_gain", -0.1), ("min_gain", 1.5),
+                                          ("inner", 0), ("halvings", 2.5),
+                                          ("refuse_retries", -1), ("predict_iter", 0)])
+def test_the_loops_settings_are_validated_by_name(field, value):
+    """Every setting the loop reads is a ControlSettings field with its range: a bad
+    value is refused naming control.<field>."""
+    with pytest.raises(InputError, match=rf"control\.{field}"):
+        validate(Config(control=ControlSettings(**{field: value})))
+
+
+def test_inner_steps_default_by_controller():
+    """inner None: three quasi-Newton steps on the model for dls, the paper's one step
+    per move for transpose; a value given is taken as it is."""
+    assert ControlSettings().inner_steps() == 3
+    assert ControlSettings(controller="transpose").inner_steps() == 1
+    assert ControlSettings(controller="transpose", inner=4).inner_steps() == 4

@@ -281,7 +281,7 @@ def test_controller_stays_in_the_calibrated_range(grasps, k, lo_off, hi_off, goa
                                                   controller) -> None:
     """reach() on the model plant, its window cut to a calibration's range (as write does):
     every executed command inside [min_rad, max_rad]."""
-    from handcli.control.controller import ModelPlant, reach
+    from handcli.control.controller import ControlSettings, ModelPlant, reach
 
     c = grasps["t42"][k]
     u0 = T42.tendon_motor(c[None])[0]
@@ -295,6 +295,7 @@ def test_controller_stays_in_the_calibrated_range(grasps, k, lo_off, hi_off, goa
         return plant.execute(du)
 
     reach(G[:3, 3] + np.array(goal), plant.perceive, plant.track, execute, T42, c, u0,
-          (u_range[:, 0], u_range[:, 1]), max_iter=5, controller=controller)
+          (u_range[:, 0], u_range[:, 1]),
+          settings=ControlSettings(max_iter=5, controller=controller))
     U = np.array(cmds)
     assert np.all(U >= u_range[:, 0] - 1e-12) and np.all(U <= u_range[:, 1] + 1e-12)

@@ -57,7 +57,6 @@ Array = NDArray[np.float64]
 ROT_WEIGHT = 0.02          # m/rad: 1 rad of orientation error counts as 20 mm
 DEFAULT_DAMPING = 5e-4     # m/rad: lambda of the damped least-squares step
 DEFAULT_MAX_STEP = 0.5     # rad of motor shaft, largest move of any motor per iteration
-MIN_GAIN = 0.01            # model_step stops refining when a step gains less than 1 %
 WRITE_TOL = 3e-4           # m: a waypoint of `write` is reached when the fused POM is this close
 CONTROLLERS = ("dls", "transpose")
 
@@ -71,6 +70,13 @@ class ControlSettings:
         pose ~0.17 mm near a waypoint, docs/control.md).
     fuse_pom: act on the perceived POM fused with the model's prediction of each move
         (:class:`~handcli.control.pom_filter.PomFilter`) instead of the raw perception.
+    min_gain: :func:`model_step` stops refining a move on the model once a step lowers
+        the predicted error by less than this fraction (1 %: near the least-squares
+        compromise of a goal the hand cannot reach, refining buys nothing).
+
+    Every function of the loop (:func:`reach`, :func:`model_step`,
+    :func:`predict_reach`, :mod:`.placement`) takes these settings as one object; what
+    varies per call (the goal, its rows, the state) is passed beside it.
     """
 
     controller: str = setting("dls", choices=("dls", "transpose"),
@@ -96,6 +102,29 @@ class ControlSettings:
                                         "away is unreachable")
     fuse_pom: bool = setting(True, doc="steer on the POM fused with the model's "
                              "prediction")
+    inner: int | None = setting(None, lo=1, hi=100, integer=True, optional=True,
+                                doc="steps on the model per commanded move (none: 3 for "
+                                "dls, 1 for transpose)")
+    min_gain: float = setting(0.01, lo=0.0, hi=1.0,
+                              doc="refining on the model stops once a step gains less "
+                              "than this fraction of the error")
+    halvings: int = setting(4, lo=0, hi=30, integer=True,
+                            doc="halvings of a step the model's line search tries")
+    refuse_retries: int = setting(2, lo=0, hi=30, integer=True,
+                                  doc="halved retries of a move the hand refuses")
+    predict_iter: int = setting(25, lo=1, hi=1000, integer=True,
+                                doc="steps of the model rollout that predicts "
+                                "reachability")
+
+    def inner_steps(self) -> int:
+        """Steps on the model per commanded move: ``inner``, or 3 for "dls" and 1 for
+        "transpose" (the paper's step, one per move)."""
+        if self.inner is not None:
+            return self.inner
+        return 3 if self.controller == "dls" else 1
+
+
+DEFAULT_CONTROL = ControlSettings()
 
 
 # --------------------------------------------------------------------------- steps
@@ -208,11 +237,11 @@ def _weighted(J: Array, rows: str, rot_weight: float) -> Array:
     return np.concatenate([J[..., :3, :], rot_weight * J[..., 3:, :]], axis=-2)
 
 
-def _step(controller: str, J: Array, err: Array, damping: float, gain: float | None,
-          max_step: float) -> Array:
-    if controller == "dls":
-        return dls_step(J, err, damping, max_step)
-    return transpose_step(J, err, gain, max_step)
+def _step(settings: ControlSettings, J: Array, err: Array) -> Array:
+    """The settings' step rule (``dls_step`` or ``transpose_step``) for J and err."""
+    if settings.controller == "dls":
+        return dls_step(J, err, settings.damping, settings.max_step)
+    return transpose_step(J, err, settings.gain, settings.max_step)
 
 
 # --------------------------------------------------------------------------- model step
@@ -222,13 +251,14 @@ def _weighted_norm(goal: Array, pom: Array, rows: str, rot_weight: float) -> flo
     return float(np.linalg.norm(pose_error_vector(goal, pom, rows, rot_weight)))
 
 
-def _line_search(hand: HandModel, c: Array, psi: Array, goal: Array, total: Array, d: Array,
-                 u: Array, lo: Array, hi: Array, e_k: float, rows: str, rot_weight: float,
-                 max_step: float, halvings: int, options: GammaOptions
+def _line_search(hand: HandModel, settings: ControlSettings, *, c: Array, psi: Array,
+                 goal: Array, total: Array, d: Array, u: Array,
+                 window: tuple[Array, Array], e_k: float, rows: str, options: GammaOptions
                  ) -> tuple[bool, Array, Array, Array, Array] | None:
-    """The move total + d, or the largest of its ``halvings`` halvings of d, that the
-    model (Gamma from c, then the POM fixed in the grasp frame at psi = inv(G(c)) pom0,
-    which is eq. 8's Lambda) predicts brings the weighted error below e_k.
+    """The move total + d, or the largest of its ``settings.halvings`` halvings of d,
+    that the model (Gamma from c, then the POM fixed in the grasp frame at
+    psi = inv(G(c)) pom0, which is eq. 8's Lambda) predicts brings the weighted error
+    below e_k; every candidate at most ``settings.max_step`` and inside ``window``.
 
     The full move is tried alone (it usually passes); the halvings are then predicted
     in one batch (one Gamma and one grasp-frame call instead of one each). The
@@ -236,17 +266,18 @@ def _line_search(hand: HandModel, c: Array, psi: Array, goal: Array, total: Arra
     Returns:
         (halved, move (F,), c_new (2F,), pom_new (4, 4), err_new) or None.
     """
-    for scales in (np.ones(1), 0.5 ** np.arange(1, halvings + 1)):
+    lo, hi = window
+    for scales in (np.ones(1), 0.5 ** np.arange(1, settings.halvings + 1)):
         if not scales.size:
             break
-        moves = clip_step(total[None] + scales[:, None] * d[None], max_step)  # (K, F)
+        moves = clip_step(total[None] + scales[:, None] * d[None], settings.max_step)  # (K, F)
         cands, _ = clip_to_window(moves, u, lo, hi)
         c_b, failed = gamma(hand, np.repeat(c[None], len(cands), axis=0), cands, options)
         ok = np.flatnonzero(~failed)
         if not ok.size:
             continue
         pom_b = grasp_frames_of(hand, c_b[ok]) @ psi                     # eq. 8
-        e_b = pose_error_vector(goal, pom_b, rows, rot_weight)
+        e_b = pose_error_vector(goal, pom_b, rows, settings.rot_weight)
         better = np.flatnonzero(np.linalg.norm(e_b, axis=1) < e_k)
         if better.size:
             j = int(better[0])
@@ -256,25 +287,26 @@ def _line_search(hand: HandModel, c: Array, psi: Array, goal: Array, total: Arra
 
 
 def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array, u: Array,
-               safe_window: tuple[Array, Array], controller: str = "dls",
-               rows: str = "translation", rot_weight: float = ROT_WEIGHT,
-               damping: float = DEFAULT_DAMPING, gain: float | None = None,
-               max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, inner: int = 3,
-               halvings: int = 4, tol: float = 0.0, jacobian: Array | None = None,
-               options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, Array | None, str]:
+               safe_window: tuple[Array, Array], *,
+               settings: ControlSettings = DEFAULT_CONTROL, rows: str = "translation",
+               inner: int | None = None, stop_below: float = 0.0,
+               jacobian: Array | None = None, options: GammaOptions = DEFAULT_OPTIONS
+               ) -> tuple[Array, Array | None, str]:
     """One commanded move for Algorithm 3 line 9, checked (and refined) on the model.
 
-    The step rule (``dls_step`` or ``transpose_step``) gives a direction from the
-    Jacobian at the estimate; the move is then predicted with the model itself (Gamma
-    from the estimate c, Lambda from the perceived POM) and halved, up to ``halvings``
-    times, until the predicted error is smaller than the current one (a backtracking
+    The step rule (``settings.controller``: ``dls_step`` or ``transpose_step``) gives a
+    direction from the Jacobian at the estimate; the move is then predicted with the
+    model itself (Gamma from the estimate c, Lambda from the perceived POM) and halved,
+    up to ``settings.halvings`` times, until the predicted error is smaller than the
+    current one (a backtracking
     line search: a Jacobian step across a nonlinearity, such as a joint reaching its
     limit, can throw the POM 20 mm away, and the model knows it beforehand). With
     ``inner > 1`` the step is repeated on the model's prediction (a quasi-Newton
     solve on the model: Broyden's rank-one updates of the eq. 13 Jacobian from each
     predicted move, and eq. 13 again where a move crossed a nonlinearity: it needed
     halving, or gave less than half the decrease its linearisation promised; refining
-    stops once a step gains less than MIN_GAIN of the error, as near the least-squares
+    stops once a step gains less than ``settings.min_gain`` of the error, as near the
+    least-squares
     compromise of a goal the hand cannot reach), and the
     accumulated move is commanded once: the
     hand then lands where the model predicts up to the model's mismatch, instead of up
@@ -285,8 +317,12 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         c: (2F,) configuration estimate, rad.  pom_in_hand: (4, 4) perceived POM.
         goal_in_hand: (4, 4) or (3,).  u: (F,) absolute motor positions, rad.
         safe_window: (lo (F,), hi (F,)) absolute motor limits, rad.
-        inner: steps on the model (1 = the plain step with the line search).
-        tol: stop refining once the predicted weighted error is below this, m.
+        settings: the step rule, its damping, gain and largest move, the Jacobian's
+            finite-difference step, the rotation weight, the halvings and min_gain.
+        rows: "translation" or "se3" (goal_in_hand must then be (4, 4)).
+        inner: steps on the model (1 = the plain step with the line search); default
+            :meth:`ControlSettings.inner_steps`.
+        stop_below: stop refining once the predicted weighted error is below this, m.
         jacobian: (r, F) the unweighted eq. 13 Jacobian at c, when the caller has it.
     Returns:
         (du (F,) rad inside the window and at most max_step, zero when the model sees
@@ -294,31 +330,34 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         it, or None when Gamma fails for the Jacobian's small moves at c; the reason
         for that failure ("" otherwise)).
     """
-    lo, hi = (np.asarray(a, float) for a in safe_window)
+    s = settings
+    window = tuple(np.asarray(a, float) for a in safe_window)
     goal = np.asarray(goal_in_hand, float)
     c = np.asarray(c, float)
     u = np.asarray(u, float)
     pom0 = np.asarray(pom_in_hand, float)
     total = np.zeros(len(u))
+    if inner is None:
+        inner = s.inner_steps()
     if jacobian is None:
-        J, ok = pom_jacobian_batch(hand, c[None], pom0, eps, rows, options)   # eq. 13
+        J, ok = pom_jacobian_batch(hand, c[None], pom0, s.eps, rows, options)   # eq. 13
         if not ok.all():
             return total, None, ("Gamma fails for a small move of the current estimate "
                                  "(singular grasp or joint limit)")
         jacobian = J[0]
-    Jw = _weighted(jacobian, rows, rot_weight)
+    Jw = _weighted(jacobian, rows, s.rot_weight)
     psi = inv(grasp_frames_of(hand, c[None])[0]) @ pom0   # the POM in the grasp frame
-    err = pose_error_vector(goal, pom0, rows, rot_weight)
+    err = pose_error_vector(goal, pom0, rows, s.rot_weight)
     e_k = float(np.linalg.norm(err))
     c_k = c
     for _ in range(max(inner, 1)):
-        if e_k <= tol:
+        if e_k <= stop_below:
             break
-        d = _step(controller, Jw, err, damping, gain, max_step)
+        d = _step(s, Jw, err)
         # the line search: the full step, then its halvings (predicted in one batch);
         # the largest that the model predicts improves the error is taken
-        found = _line_search(hand, c, psi, goal, total, d, u, lo, hi, e_k, rows, rot_weight,
-                             max_step, halvings, options)
+        found = _line_search(hand, s, c=c, psi=psi, goal=goal, total=total, d=d, u=u,
+                             window=window, e_k=e_k, rows=rows, options=options)
         if found is None:
             break
         halved, cand, c_new, pom_new, err_new = found
@@ -327,13 +366,13 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         lin = float(np.linalg.norm(err - Jw @ s_k))        # the linear model's promise
         relinearise = halved or (e_k - e_new) < 0.5 * (e_k - lin)
         total, c_k, pom_k = cand, c_new, pom_new
-        if e_k - e_new < MIN_GAIN * e_k:
+        if e_k - e_new < s.min_gain * e_k:
             break   # diminishing returns (a goal the hand cannot reach): command this
         if relinearise:   # the step crossed a nonlinearity: eq. 13 again, at c_k
-            J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, eps, rows, options)
+            J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, s.eps, rows, options)
             if not ok.all():
                 break
-            Jw = _weighted(J[0], rows, rot_weight)
+            Jw = _weighted(J[0], rows, s.rot_weight)
             # the local Jacobian maps moves from c_k; carry on from there
         elif float(s_k @ s_k) > 0.0:  # Broyden's rank-one update from the prediction
             Jw = Jw + np.outer((err - err_new) - Jw @ s_k, s_k) / float(s_k @ s_k)
@@ -410,10 +449,8 @@ class Prediction:
 
 
 def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Array,
-                  u: Array, safe_window: tuple[Array, Array], rows: str = "translation",
-                  tol: float = 2e-4, tol_rot: float = 0.01, rot_weight: float = ROT_WEIGHT,
-                  damping: float = DEFAULT_DAMPING, max_step: float = DEFAULT_MAX_STEP,
-                  eps: float = 1e-4, max_iter: int = 25, unreachable_factor: float = 5.0,
+                  u: Array, safe_window: tuple[Array, Array], *,
+                  settings: ControlSettings = DEFAULT_CONTROL, rows: str = "translation",
                   options: GammaOptions = DEFAULT_OPTIONS) -> Prediction:
     """Roll the damped least-squares controller out on the model (no hardware).
 
@@ -421,16 +458,22 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
         c: (2F,) configuration estimate, rad.  pom_in_hand: (4, 4) perceived POM.
         goal_in_hand: (4, 4) or (3,).  u: (F,) absolute motor positions, rad.
         safe_window: (lo (F,), hi (F,)) absolute motor limits, rad.
+        settings: tol, tol_rot, rot_weight, damping, max_step, eps, unreachable_factor
+            and predict_iter (the rollout's steps) apply; the step is always "dls",
+            one step on the model per move.
+        rows: "translation" or "se3".
     Returns:
         A :class:`Prediction`; reachable when the rollout ends within
         ``unreachable_factor * tol`` (and ``* tol_rot`` for SE(3)).
     """
+    s = settings if settings.controller == "dls" else replace(settings, controller="dls")
+    tol, tol_rot, max_iter = s.tol, s.tol_rot, s.predict_iter
     lo, hi = (np.asarray(a, float) for a in safe_window)
     goal = np.asarray(goal_in_hand, float)
     c = np.asarray(c, float).copy()
     u = np.asarray(u, float).copy()
     pom = np.asarray(pom_in_hand, float)
-    band_m, band_r = unreachable_factor * tol, unreachable_factor * tol_rot
+    band_m, band_r = s.unreachable_factor * tol, s.unreachable_factor * tol_rot
     clipped_any = False
     blocked = ""
     k = 0
@@ -440,18 +483,17 @@ def predict_reach(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: A
             break
         if k == max_iter:
             break
-        J, ok = pom_jacobian_batch(hand, c[None], pom, eps, rows, options)
+        J, ok = pom_jacobian_batch(hand, c[None], pom, s.eps, rows, options)
         if not ok.all():
             return Prediction(False, e_m, e_r, k, "model: Gamma fails for a small move of "
                               "motor(s) " + ", ".join(hand.finger_motor[i] for i in
                                                       np.flatnonzero(~ok[0])))
-        err = pose_error_vector(goal, pom, rows, rot_weight)
-        plain = dls_step(_weighted(J[0], rows, rot_weight), err, damping, max_step)
+        err = pose_error_vector(goal, pom, rows, s.rot_weight)
+        plain = dls_step(_weighted(J[0], rows, s.rot_weight), err, s.damping, s.max_step)
         clipped_any |= clip_to_window(plain, u, lo, hi)[1]
         # the move the loop would command: the same step, line-searched on the model
-        du, c_new, _ = model_step(hand, c, pom, goal, u, (lo, hi), "dls", rows,
-                                  rot_weight, damping, None, max_step, eps, inner=1,
-                                  jacobian=J[0], options=options)
+        du, c_new, _ = model_step(hand, c, pom, goal, u, (lo, hi), settings=s, rows=rows,
+                                  inner=1, jacobian=J[0], options=options)
         assert c_new is not None   # given the Jacobian, model_step has nothing to fail on
         if np.max(np.abs(du)) < 1e-9:
             blocked = _stall_reason(hand, c, plain, u, lo, hi, options)
@@ -523,12 +565,8 @@ Execute = Callable[[Array], bool]
 
 def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execute,
           hand: HandModel, c_estimate: Array, u: Array, safe_window: tuple[Array, Array],
-          max_iter: int = 10, tol: float = 2e-4, tol_rot: float = 0.01,
-          controller: str = "dls", rows: str = "translation", rot_weight: float = ROT_WEIGHT,
-          damping: float = DEFAULT_DAMPING, gain: float | None = None,
-          max_step: float = DEFAULT_MAX_STEP, eps: float = 1e-4, check_reachable: bool = True,
-          unreachable_factor: float = 5.0, pom_in_hand: Array | None = None,
-          inner: int | None = None, refuse_retries: int = 2,
+          *, settings: ControlSettings = DEFAULT_CONTROL, rows: str = "translation",
+          check_reachable: bool = True, pom_in_hand: Array | None = None,
           options: GammaOptions = DEFAULT_OPTIONS) -> ReachResult:
     """Algorithm 3 for one waypoint.
 
@@ -543,27 +581,25 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
         c_estimate: (2F,) current configuration estimate, rad.
         u: (F,) current absolute finger motor positions, rad.
         safe_window: (lo (F,), hi (F,)) absolute motor limits, rad; no command leaves it.
-        max_iter: moves at most (the paper: 10).
-        tol, tol_rot: success when the position error < tol (m) and, for SE(3), the
-            angle error < tol_rot (rad).
-        controller: "dls" (default) or "transpose".
+        settings: :class:`ControlSettings`: max_iter moves at most (the paper: 10);
+            success when the position error < tol (m) and, for SE(3), the angle error
+            < tol_rot (rad); the step (controller, damping, gain, max_step, eps,
+            rot_weight: see :func:`dls_step`, :func:`transpose_step`,
+            :func:`~handcli.control.jacobian.pom_jacobian`); the steps on the model per
+            commanded move (:meth:`ControlSettings.inner_steps`, :func:`model_step`);
+            the reachability band (unreachable_factor); refuse_retries: when
+            ``execute`` refuses a move, retry with half of it at most this many times
+            before giving the waypoint up.
         rows: "translation" (handwriting, Sec. 6.2) or "se3" (goal must be (4, 4)).
-        rot_weight: w in m/rad for the SE(3) error (see module docstring).
-        damping, gain, max_step, eps: step settings (see :func:`dls_step`,
-            :func:`transpose_step`, :func:`~handcli.control.jacobian.pom_jacobian`).
         check_reachable: predict reachability with the model before moving.
-        unreachable_factor: the prediction must end within this many tolerances.
         pom_in_hand: (4, 4) the current POM if already perceived (skips one perceive()).
-        inner: steps on the model per commanded move (:func:`model_step`; 1 = the
-            plain step, with the model's line search). Default: 3 for "dls", 1 for
-            "transpose" (the paper's step, one per move).
-        refuse_retries: when ``execute`` refuses a move, retry with half of it at most
-            this many times before giving the waypoint up.
     Returns:
         :class:`ReachResult`.
     """
-    if controller not in CONTROLLERS:
-        raise ValueError(f"controller: expected one of {CONTROLLERS}, found {controller!r}")
+    s = settings
+    if s.controller not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {CONTROLLERS}, found "
+                         f"{s.controller!r}")
     n_rows(rows)
     goal = np.asarray(goal_in_hand, dtype=float)
     if rows == "se3" and goal.shape != (4, 4):
@@ -571,8 +607,6 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
                          f"shape {goal.shape}")
     if goal.shape not in ((4, 4), (3,)):
         raise ValueError(f"goal_in_hand: expected shape (4, 4) or (3,), found {goal.shape}")
-    if inner is None:
-        inner = 3 if controller == "dls" else 1
     lo, hi = (np.asarray(a, dtype=float) for a in safe_window)
     c = np.asarray(c_estimate, dtype=float).copy()
     u = np.asarray(u, dtype=float).copy()
@@ -598,24 +632,22 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
                       f"the safe window [{lo[i]:.3f}, {hi[i]:.3f}] rad, found {u[i]:.3f}")
     predicted = None
     e_m, e_r = _errors(goal, pom, rows)
-    done = e_m < tol and (e_r is None or e_r < tol_rot)
+    done = e_m < s.tol and (e_r is None or e_r < s.tol_rot)
     if check_reachable and not done:
-        predicted = predict_reach(hand, c, pom, goal, u, (lo, hi), rows, tol, tol_rot,
-                                  rot_weight, damping, max_step, eps,
-                                  unreachable_factor=unreachable_factor, options=options)
+        predicted = predict_reach(hand, c, pom, goal, u, (lo, hi), settings=s, rows=rows,
+                                  options=options)
         if not predicted.reachable:
             return result(False, False, predicted.reason, predicted)
 
-    for _ in range(max_iter + 1):
+    for _ in range(s.max_iter + 1):
         e_m, e_r = _errors(goal, pom, rows)                          # line 4-5
-        if e_m < tol and (e_r is None or e_r < tol_rot):
+        if e_m < s.tol and (e_r is None or e_r < s.tol_rot):
             return result(True, predicted=predicted)                 # line 6
-        if len(du_hist) >= max_iter:
+        if len(du_hist) >= s.max_iter:
             break
         # lines 8-9: Jacobian at the estimate, step, checked and refined on the model
-        du, c_pred, why = model_step(hand, c, pom, goal, u, (lo, hi), controller, rows,
-                                     rot_weight, damping, gain, max_step, eps, inner,
-                                     tol=0.1 * tol, options=options)
+        du, c_pred, why = model_step(hand, c, pom, goal, u, (lo, hi), settings=s, rows=rows,
+                                     stop_below=0.1 * s.tol, options=options)
         if c_pred is None:
             return result(False, False, why, predicted)
         if np.max(np.abs(du)) < 1e-12:
@@ -626,7 +658,7 @@ def reach(goal_in_hand: Array, perceive: Perceive, track: Track, execute: Execut
             refused += 1
             du = du * 0.5
             c_new, failed = gamma(hand, c[None], du[None], options)
-            if refused > refuse_retries or failed[0]:
+            if refused > s.refuse_retries or failed[0]:
                 return result(False, False, "the hand refused the move" + (
                     f" and {refused - 1} smaller one(s)" if refused > 1 else ""), predicted)
             c_pred = c_new[0]
@@ -649,7 +681,8 @@ def follow(waypoints_in_hand: Array, perceive: Perceive, track: Track, execute: 
 
     Args:
         waypoints_in_hand: (n, 3) positions or (n, 4, 4) poses in the hand frame.
-        kwargs: passed to :func:`reach`.
+        kwargs: passed to :func:`reach` (``settings``, ``rows``, ``check_reachable``,
+            ``options``).
     Returns:
         n :class:`ReachResult` (an unreachable waypoint is reported and skipped).
     """

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.control.controller import WRITE_TOL, predict_reach
+from handcli.control.controller import DEFAULT_CONTROL, ControlSettings, predict_reach
 from handcli.model.hand import HandModel
 
 Array = NDArray[np.float64]
@@ -82,14 +82,15 @@ def limit_margin(hand: HandModel, c: Array) -> float:
 
 
 def predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array, u: Array,
-                 safe_window: tuple[Array, Array], tol: float = WRITE_TOL,
-                 unreachable_factor: float = 5.0
+                 safe_window: tuple[Array, Array], *,
+                 settings: ControlSettings = DEFAULT_CONTROL
                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], float]:
     """Predictions for translation waypoints (n, 3) visited in order.
 
-    Each waypoint's rollout starts where the previous attempted one's ended; one the
-    session would skip (predicted beyond ``unreachable_factor * tol``) leaves the state
-    unchanged, as the session moves nothing for it.
+    Each waypoint's rollout (:func:`~handcli.control.controller.predict_reach` with
+    ``settings``) starts where the previous attempted one's ended; one the session
+    would skip (predicted beyond ``settings.unreachable_factor * settings.tol``) leaves
+    the state unchanged, as the session moves nothing for it.
 
     Returns:
         attempted (n,): the session would try it (the rollout ends within the band);
@@ -97,12 +98,12 @@ def predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array
         margin: the smallest joint-limit margin of the predicted configurations, rad.
     """
     attempted, within, margin, _ = _predict_path(hand, c, pom_in_hand, waypoints, u,
-                                                 safe_window, tol, unreachable_factor)
+                                                 safe_window, settings)
     return attempted, within, margin
 
 
 def _predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Array, u: Array,
-                  safe_window: tuple[Array, Array], tol: float, unreachable_factor: float
+                  safe_window: tuple[Array, Array], settings: ControlSettings
                   ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], float, list[str]]:
     """:func:`predict_path` and the reasons of the waypoints predicted unreachable."""
     n = len(waypoints)
@@ -111,9 +112,9 @@ def _predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Arra
     margin = limit_margin(hand, state[0])
     reasons: list[str] = []
     for i, w in enumerate(np.asarray(waypoints, float)):
-        p = predict_reach(hand, state[0], state[1], w, state[2], safe_window, "translation",
-                          tol, unreachable_factor=unreachable_factor)
-        attempted[i], within[i] = p.reachable, p.error_m <= tol
+        p = predict_reach(hand, state[0], state[1], w, state[2], safe_window,
+                          settings=settings)
+        attempted[i], within[i] = p.reachable, p.error_m <= settings.tol
         if not p.reachable:
             reasons.append(p.reason)
         if p.reachable and p.end is not None:
@@ -124,8 +125,8 @@ def _predict_path(hand: HandModel, c: Array, pom_in_hand: Array, waypoints: Arra
 
 def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
                        safe_window: tuple[Array, Array], lay: Callable[[Array], Array],
-                       offsets: Array | None = None, tol: float = WRITE_TOL,
-                       unreachable_factor: float = 5.0,
+                       offsets: Array | None = None, *,
+                       settings: ControlSettings = DEFAULT_CONTROL,
                        enough_margin: float = DEFAULT_MARGIN) -> Placement:
     """Choose the in-plane offset of a path with the most predicted-reachable waypoints.
 
@@ -136,7 +137,8 @@ def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
         lay: offset (2,) m -> (n, 3) waypoints in the hand frame (the path laid in its
             plane with that offset).
         offsets: (K, 2) candidates, m, tried in order (default :func:`offset_grid`).
-        tol, unreachable_factor: as the session's reachability check.
+        settings: the controller's settings, as the session's reachability check
+            uses them (tol, unreachable_factor and the step's).
         enough_margin: rad; between candidates reaching as many waypoints, the one
             whose predicted configurations stay farther from the joint limits wins, up
             to this margin (the real hand differs from the model, and a waypoint
@@ -154,8 +156,8 @@ def place_in_workspace(hand: HandModel, c: Array, pom_in_hand: Array, u: Array,
     first = -1
     for k, off in enumerate(cands):
         W = lay(off)
-        _, ok, margin, reasons = _predict_path(hand, c, pom_in_hand, W, u, safe_window, tol,
-                                               unreachable_factor)
+        _, ok, margin, reasons = _predict_path(hand, c, pom_in_hand, W, u, safe_window,
+                                               settings)
         n_ok, margin = int(ok.sum()), min(margin, enough_margin)
         if k == 0:
             first = n_ok

@@ -380,9 +380,7 @@ class WriteSession:
             if not (e_m < s.tol and (e_r is None or e_r < s.tol_rot)) and np.all(
                     (u >= self.lo) & (u <= self.hi)):
                 predicted = predict_reach(self.hand, c, pom, target, u, (self.lo, self.hi),
-                                          rows, s.tol, s.tol_rot, s.rot_weight, s.damping,
-                                          s.max_step, s.eps,
-                                          unreachable_factor=s.unreachable_factor)
+                                          settings=s, rows=rows)
         predict_ms = (time.perf_counter() - t0) * 1e3
         if predicted is not None and not predicted.reachable:
             e_m, e_r = _errors(target, pom, rows)
@@ -391,10 +389,8 @@ class WriteSession:
         else:
             t1 = time.perf_counter()
             r = reach(target, self.perceive, self.track, self.execute, self.hand, c, u,
-                      (self.lo, self.hi), max_iter=s.max_iter, tol=s.tol, tol_rot=s.tol_rot,
-                      controller=s.controller, rows=rows, rot_weight=s.rot_weight,
-                      damping=s.damping, gain=s.gain, max_step=s.max_step, eps=s.eps,
-                      check_reachable=False, pom_in_hand=pom)
+                      (self.lo, self.hi), settings=s, rows=rows, check_reachable=False,
+                      pom_in_hand=pom)
             loop_s = time.perf_counter() - t1
             r.predicted = predicted
         moves = len(self._track_ms) - pre_moves
@@ -431,13 +427,11 @@ class WriteSession:
         pose = self.perceive()
         if pose is None:
             raise ValueError("place: the POM was not seen in the last step")
-        s = self.settings
         with _one_thread():
             return place_in_workspace(
                 self.hand, self.tracker.mean(), pose,
                 np.asarray(self.backend.u_command, dtype=float), (self.lo, self.hi),
-                lambda off: lay_in_plane(pts + off, pose), offsets, s.tol,
-                s.unreachable_factor)
+                lambda off: lay_in_plane(pts + off, pose), offsets, settings=self.settings)
 
     # ------------------------------------------------------------------ writing
 
