@@ -254,6 +254,17 @@ def config_option() -> Any:
                         "command line override it.")
 
 
+def json_option(what: str = "object") -> Any:
+    """``--json``: print one JSON ``what`` (object, list) on stdout instead of the text."""
+    return typer.Option(False, "--json", help=f"Print one JSON {what} on stdout.")
+
+
+def motor_hand_option() -> Any:
+    """``--hand`` of the motor-only commands that move the hand (motors home, grasp)."""
+    return typer.Option(None, "--hand", help="Hand description (default model_o, or the "
+                        "setup's).")
+
+
 def check_late_amplitude(late: float | None) -> None:
     """Raise InputError unless ``--late-amplitude`` is None or in [0, 1.0] rad."""
 

@@ -18,7 +18,14 @@ import typer
 import yaml
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, sigint_as_keyboard_interrupt
+from handcli.cli.common import (
+    cli_errors,
+    err_console,
+    json_option,
+    motor_hand_option,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
 from handcli.cli.motor_common import motor_setup, open_hand
 from handcli.devices.bringup import close_grasp, open_grasp
 from handcli.errors import InputError
@@ -29,8 +36,7 @@ def grasp(
     port: str = live_options.PORT,
     baud: int = live_options.BAUD,
     setup: Path = live_options.SETUP,
-    hand_name: str = typer.Option(None, "--hand", help="Hand description (default model_o, "
-                                  "or the setup's)."),
+    hand_name: str = motor_hand_option(),
     calibration: Path = live_options.CALIBRATION,
     safe_state: str = live_options.SAFE_STATE,
     release: bool = typer.Option(False, "--open", help="Open the fingers slowly instead."),
@@ -40,7 +46,7 @@ def grasp(
                                 "rad/s (at most 1)."),
     output: Path = typer.Option(None, "-o", "--output", help="Write the grasp's start "
                                 "(motor positions) to this YAML file."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    json_out: bool = json_option(),
 ) -> None:
     """Close the fingers on an object until each has contact, and hold (or --open)."""
     if not (0 < speed <= 1.0):

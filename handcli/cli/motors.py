@@ -13,13 +13,22 @@ is moved into it slowly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, sigint_as_keyboard_interrupt
-from handcli.cli.motor_common import motor_setup, open_hand
+from handcli.cli.common import (
+    cli_errors,
+    err_console,
+    json_option,
+    motor_hand_option,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
+from handcli.cli.motor_common import MotorSetup, motor_setup, open_hand
 from handcli.devices.bringup import home_motors, set_servo_baud, set_servo_id
 from handcli.devices.dynamixel import open_port
 from handcli.errors import InputError
@@ -28,11 +37,30 @@ app = typer.Typer(name="motors", help="Set servo ids and baud rates; restore tur
                   no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
 YES = typer.Option(False, "--yes", help="Really write the servo's EEPROM.")
+VIRTUAL_HAND = typer.Option(None, "--hand", help="--port virtual: the hand to emulate.")
 
 
 def _confirm(yes: bool, what: str) -> None:
     if not yes:
         raise InputError(f"{what}: pass --yes to write it (EEPROM; nothing was written)")
+
+
+def _write_eeprom(ms: MotorSetup, yes: bool, what: str,
+                  write: Callable[[str], None]) -> None:
+    """Refuse without --yes (naming ``what``), else open the bus at the setup's baud rate
+    and run ``write`` on its path (Ctrl-C ends it as an interrupt)."""
+    _confirm(yes, what)
+    with sigint_as_keyboard_interrupt(), \
+            open_port(ms.port, ms.hand.motors, baud=ms.setup.baud) as path:
+        write(path)
+
+
+def _report(out: dict[str, Any], line: str, json_out: bool) -> None:
+    """Print ``out`` as one JSON object with --json, else the one line."""
+    if json_out:
+        print_json(out)
+    else:
+        print(line)
 
 
 @app.command("set-id")
@@ -44,20 +72,16 @@ def set_id(
     port: str = live_options.PORT,
     baud: int = live_options.BAUD,
     setup: Path = live_options.SETUP,
-    hand_name: str = typer.Option(None, "--hand", help="--port virtual: the hand to emulate."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    hand_name: str = VIRTUAL_HAND,
+    json_out: bool = json_option(),
 ) -> None:
     """Give servo --id the id --new-id."""
     ms = motor_setup(setup, hand_name, port, baud, None, None)
-    _confirm(yes, f"servo id {motor_id} -> {new_id}")
-    with sigint_as_keyboard_interrupt(), \
-            open_port(ms.port, ms.hand.motors, baud=ms.setup.baud) as path:
-        set_servo_id(path, ms.setup.baud, motor_id, new_id, port=ms.port)
-    out = {"port": ms.port, "baud": ms.setup.baud, "id": motor_id, "new_id": new_id}
-    if json_out:
-        print_json(out)
-        return
-    print(f"servo id {motor_id} is now id {new_id} on {ms.port} ({ms.setup.baud} baud)")
+    b = ms.setup.baud
+    _write_eeprom(ms, yes, f"servo id {motor_id} -> {new_id}",
+                  lambda path: set_servo_id(path, b, motor_id, new_id, port=ms.port))
+    _report({"port": ms.port, "baud": b, "id": motor_id, "new_id": new_id},
+            f"servo id {motor_id} is now id {new_id} on {ms.port} ({b} baud)", json_out)
 
 
 @app.command("set-baud")
@@ -70,21 +94,17 @@ def set_baud(
     port: str = live_options.PORT,
     baud: int = live_options.BAUD,
     setup: Path = live_options.SETUP,
-    hand_name: str = typer.Option(None, "--hand", help="--port virtual: the hand to emulate."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    hand_name: str = VIRTUAL_HAND,
+    json_out: bool = json_option(),
 ) -> None:
     """Set servo --id's baud rate (then use --baud NEW, or the setup key baud)."""
     ms = motor_setup(setup, hand_name, port, baud, None, None)
-    _confirm(yes, f"servo id {motor_id} baud {ms.setup.baud} -> {new_baud}")
-    with sigint_as_keyboard_interrupt(), \
-            open_port(ms.port, ms.hand.motors, baud=ms.setup.baud) as path:
-        set_servo_baud(path, ms.setup.baud, motor_id, new_baud, port=ms.port)
-    out = {"port": ms.port, "id": motor_id, "baud": ms.setup.baud, "new_baud": new_baud}
-    if json_out:
-        print_json(out)
-        return
-    print(f"servo id {motor_id} now talks at {new_baud} baud on {ms.port} (was "
-          f"{ms.setup.baud}); set `baud: {new_baud}` in the setup file")
+    b = ms.setup.baud
+    _write_eeprom(ms, yes, f"servo id {motor_id} baud {b} -> {new_baud}",
+                  lambda path: set_servo_baud(path, b, motor_id, new_baud, port=ms.port))
+    _report({"port": ms.port, "id": motor_id, "baud": b, "new_baud": new_baud},
+            f"servo id {motor_id} now talks at {new_baud} baud on {ms.port} (was {b}); set "
+            f"`baud: {new_baud}` in the setup file", json_out)
 
 
 @app.command("home")
@@ -93,13 +113,12 @@ def home(
     port: str = live_options.PORT,
     baud: int = live_options.BAUD,
     setup: Path = live_options.SETUP,
-    hand_name: str = typer.Option(None, "--hand", help="Hand description (default model_o, "
-                                  "or the setup's)."),
+    hand_name: str = motor_hand_option(),
     calibration: Path = live_options.CALIBRATION,
     safe_state: str = live_options.SAFE_STATE,
     speed: float = typer.Option(0.2, "--speed", metavar="RAD_S", help="Speed of a move back "
                                 "into range, rad/s (at most 1)."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    json_out: bool = json_option(),
 ) -> None:
     """Bring every motor back into its calibrated range (turn count, then slowly)."""
     if not (0 < speed <= 1.0):
