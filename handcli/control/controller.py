@@ -298,19 +298,17 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
     direction from the Jacobian at the estimate; the move is then predicted with the
     model itself (Gamma from the estimate c, Lambda from the perceived POM) and halved,
     up to ``settings.halvings`` times, until the predicted error is smaller than the
-    current one (a backtracking
-    line search: a Jacobian step across a nonlinearity, such as a joint reaching its
-    limit, can throw the POM 20 mm away, and the model knows it beforehand). With
-    ``inner > 1`` the step is repeated on the model's prediction (a quasi-Newton
-    solve on the model: Broyden's rank-one updates of the eq. 13 Jacobian from each
-    predicted move, and eq. 13 again where a move crossed a nonlinearity: it needed
-    halving, or gave less than half the decrease its linearisation promised; refining
-    stops once a step gains less than ``settings.min_gain`` of the error, as near the
-    least-squares
-    compromise of a goal the hand cannot reach), and the
-    accumulated move is commanded once: the
-    hand then lands where the model predicts up to the model's mismatch, instead of up
-    to the linearisation error. Every candidate is the whole move from c, predicted as
+    current one (a backtracking line search: a Jacobian step across a nonlinearity,
+    such as a joint reaching its limit, can throw the POM 20 mm away, and the model
+    knows it beforehand). With ``inner > 1`` the step is repeated on the model's
+    prediction (a quasi-Newton solve on the model: Broyden's rank-one updates of the
+    eq. 13 Jacobian from each predicted move, and eq. 13 again where a move crossed a
+    nonlinearity: it needed halving, or gave less than half the decrease its
+    linearisation promised; refining stops once a step gains less than
+    ``settings.min_gain`` of the error, as near the least-squares compromise of a goal
+    the hand cannot reach), and the accumulated move is commanded once: the hand then
+    lands where the model predicts up to the model's mismatch, instead of up to the
+    linearisation error. Every candidate is the whole move from c, predicted as
     one Gamma call, so what is commanded is exactly what was checked.
 
     Args:
@@ -330,7 +328,7 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         it, or None when Gamma fails for the Jacobian's small moves at c; the reason
         for that failure ("" otherwise)).
     """
-    s = settings
+    cfg = settings
     window = tuple(np.asarray(a, float) for a in safe_window)
     goal = np.asarray(goal_in_hand, float)
     c = np.asarray(c, float)
@@ -338,25 +336,25 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
     pom0 = np.asarray(pom_in_hand, float)
     total = np.zeros(len(u))
     if inner is None:
-        inner = s.inner_steps()
+        inner = cfg.inner_steps()
     if jacobian is None:
-        J, ok = pom_jacobian_batch(hand, c[None], pom0, s.eps, rows, options)   # eq. 13
+        J, ok = pom_jacobian_batch(hand, c[None], pom0, cfg.eps, rows, options)   # eq. 13
         if not ok.all():
             return total, None, ("Gamma fails for a small move of the current estimate "
                                  "(singular grasp or joint limit)")
         jacobian = J[0]
-    Jw = _weighted(jacobian, rows, s.rot_weight)
+    Jw = _weighted(jacobian, rows, cfg.rot_weight)
     psi = inv(grasp_frames_of(hand, c[None])[0]) @ pom0   # the POM in the grasp frame
-    err = pose_error_vector(goal, pom0, rows, s.rot_weight)
+    err = pose_error_vector(goal, pom0, rows, cfg.rot_weight)
     e_k = float(np.linalg.norm(err))
     c_k = c
     for _ in range(max(inner, 1)):
         if e_k <= stop_below:
             break
-        d = _step(s, Jw, err)
+        d = _step(cfg, Jw, err)
         # the line search: the full step, then its halvings (predicted in one batch);
         # the largest that the model predicts improves the error is taken
-        found = _line_search(hand, s, c=c, psi=psi, goal=goal, total=total, d=d, u=u,
+        found = _line_search(hand, cfg, c=c, psi=psi, goal=goal, total=total, d=d, u=u,
                              window=window, e_k=e_k, rows=rows, options=options)
         if found is None:
             break
@@ -366,13 +364,13 @@ def model_step(hand: HandModel, c: Array, pom_in_hand: Array, goal_in_hand: Arra
         lin = float(np.linalg.norm(err - Jw @ s_k))        # the linear model's promise
         relinearise = halved or (e_k - e_new) < 0.5 * (e_k - lin)
         total, c_k, pom_k = cand, c_new, pom_new
-        if e_k - e_new < s.min_gain * e_k:
+        if e_k - e_new < cfg.min_gain * e_k:
             break   # diminishing returns (a goal the hand cannot reach): command this
         if relinearise:   # the step crossed a nonlinearity: eq. 13 again, at c_k
-            J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, s.eps, rows, options)
+            J, ok = pom_jacobian_batch(hand, c_k[None], pom_k, cfg.eps, rows, options)
             if not ok.all():
                 break
-            Jw = _weighted(J[0], rows, s.rot_weight)
+            Jw = _weighted(J[0], rows, cfg.rot_weight)
             # the local Jacobian maps moves from c_k; carry on from there
         elif float(s_k @ s_k) > 0.0:  # Broyden's rank-one update from the prediction
             Jw = Jw + np.outer((err - err_new) - Jw @ s_k, s_k) / float(s_k @ s_k)
