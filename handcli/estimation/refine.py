@@ -170,7 +170,7 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
     def observe(c: Array, obs: Observation) -> None:
         k = np.sqrt(max(obs.frames, 1))
         res.append(pose_residuals(grasp_frames_of(hand, c) @ psi, obs.pose[None],
-                                   k / sigma_p, k / sigma_r))
+                                  k / sigma_p, k / sigma_r))
 
     observe(c, hist.initial)
     for du, obs in zip(hist.du, hist.obs, strict=True):
