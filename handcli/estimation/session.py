@@ -58,6 +58,14 @@ class EstimationSettings:
                                        "fit runs, rad")
     refine_model: bool = setting(False, doc="judge convergence on the std with the "
                                  "hand's parameters as well")
+    tendon_stiffness: float = setting(float("inf"), lo=1e3, hi=1e9, infinite=True,
+                                      doc="the tendon stiffness the motion model assumes, "
+                                      "N/m: inf is the paper's inextensible tendon "
+                                      "(eq. 18); finite: the elastic Gamma "
+                                      "(docs/compliance.md)")
+    spring_scale: float = setting(1.0, lo=1e-6, hi=1e6,
+                                  doc="the description's k_p, k_d times this are the joint "
+                                  "springs, N m/rad (used with a finite tendon_stiffness)")
     fit_gate: float = setting(FIT_GATE, lo=0.0, hi=1e12, lo_open=True,
                               doc="largest cost per residual at which a refinement is "
                               "believed")
@@ -352,6 +360,9 @@ class Estimation:
                  bound: Any = None) -> None:
         validate(estimation, "estimation.")
         self.cfg = estimation
+        if np.isfinite(estimation.tendon_stiffness):
+            hand = hand.replace(tendon_stiffness=estimation.tendon_stiffness,
+                                spring_scale=estimation.spring_scale)
         refine_estimate, refine_below = estimation.refine, estimation.refine_below
         refine_model, point = estimation.refine_model, estimation.point
         self.t0 = time.perf_counter()

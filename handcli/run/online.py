@@ -73,8 +73,8 @@ def estimate_online(world: Backend, settings: FilterSettings, rng: np.random.Gen
                     estimation: EstimationSettings = EstimationSettings(),
                     u_range: Array | None = None,
                     on_iteration: Callable[[IterationRecord], None] | None = None,
-                    stop_at_convergence: bool = True, return_to_start: bool = False,
-                    model: HandModel | None = None) -> EstimateResult:
+                    stop_at_convergence: bool = True, return_to_start: bool = False
+                    ) -> EstimateResult:
     """Twiddle and estimate until convergence or ``twiddle.max_steps``, recording everything.
 
     Args:
@@ -94,14 +94,12 @@ def estimate_online(world: Backend, settings: FilterSettings, rng: np.random.Gen
             grasp and not from wherever the twiddles ended. Those steps are logged like
             the others and counted in ``steps_used``; ``iterations`` stays the count to
             convergence.
-        model: the hand the estimator assumes (default ``world.hand``, the description):
-            e.g. the description with a measured tendon stiffness (elastic Gamma).
     """
     tw = twiddle
     validate(tw, "twiddle.")
     amplitude, strategy, frames, max_tries = tw.amplitude, tw.strategy, tw.frames, tw.max_tries
     max_steps, lookahead = tw.max_steps, tw.lookahead
-    hand: HandModel = world.hand if model is None else model
+    hand: HandModel = world.hand
     if world.camera_in_hand is None:
         raise InputError("online estimation needs the camera-to-hand transform "
                          "(calibrate extrinsics, or a palm tag)")
