@@ -14,6 +14,7 @@ EXIT_NOT_CONVERGED = 3
 EXIT_DEVICE = 4
 EXIT_UNREACHABLE = 5
 EXIT_MODEL_MISMATCH = 6
+EXIT_OUTPUT = 7
 EXIT_INTERRUPTED = 130
 
 
@@ -72,3 +73,13 @@ class GraspError(HandcliError):
     it; the message names the finger or the problem (exit 5)."""
 
     exit_code = EXIT_UNREACHABLE
+
+
+class OutputError(HandcliError):
+    """An output file could not be written: no space left on the device, a file size
+    limit, a read-only or unwritable folder, or another process writing the same log.
+    The message names the file; an output written whole (an estimate, a plot, a YAML
+    or JSON file) keeps the old file or leaves nothing, a log streamed to its path is
+    kept up to the last complete chunk (exit 7)."""
+
+    exit_code = EXIT_OUTPUT

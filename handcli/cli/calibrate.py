@@ -18,7 +18,13 @@ import typer
 
 from handcli import __version__
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, sigint_as_keyboard_interrupt
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    err_console,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
 from handcli.cli.motor_common import default_max_close
 from handcli.description import load_hand
 from handcli.devices.calibration import (
@@ -103,10 +109,7 @@ def hand(
     if max_slack > 1.0:
         raise InputError(f"--max-slack: expected at most 1.0 rad (a wrongly wound finger is "
                          f"unwound that far before it is noticed), found {max_slack}")
-    if output.is_dir():
-        raise InputError(f"{output}: expected a file path for the calibration, found a directory")
-    if not output.parent.is_dir():
-        raise InputError(f"{output}: the directory {output.parent} does not exist")
+    check_output_path(output, "-o", True)
 
     lab = resolve_setup(setup, hand=hand_name, port=port, baud=baud, safe_state=safe_state)
     if lab.port is None:

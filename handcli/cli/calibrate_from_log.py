@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 import typer
 
-from handcli.cli.common import cli_errors, print_json
+from handcli.cli.common import check_output_path, cli_errors, print_json
 from handcli.description import load_hand
 from handcli.devices.intrinsics import save_camera_in_hand
 from handcli.errors import InputError
+from handcli.files import atomic_write_text
 from handcli.logs.reader import read_log
 from handcli.model.se3 import rotvec_from_matrix
 from handcli.run.recorded import calibrate_from_logs
@@ -76,22 +77,15 @@ def hand_from_log(logs: list[Path], hand_name: str, output: Path, *, fit: str = 
             raise InputError(f"{name}: expected a positive number, found {v}")
     if max_obs < 10:
         raise InputError(f"--max-obs: expected at least 10, found {max_obs}")
-    if output.is_dir():
-        raise InputError(f"{output}: expected a file path for the hand description, "
-                         "found a directory")
-    if not output.parent.is_dir():
-        raise InputError(f"{output}: the directory {output.parent} does not exist")
-    if extrinsics_out is not None and (extrinsics_out.is_dir() or
-                                       not extrinsics_out.parent.is_dir()):
-        raise InputError(f"--extrinsics-out {extrinsics_out}: expected a file path in an "
-                         "existing directory")
+    check_output_path(output, "-o", True)
+    check_output_path(extrinsics_out, "--extrinsics-out", True)
     hand = load_hand(hand_name)
     read = [read_log(p) for p in logs]
     hf = calibrate_from_logs(read, hand, parameters=fit, prior_scale=prior_scale,
                              sigma_p=sigma_p, sigma_r=sigma_r, max_obs=max_obs,
                              fit_camera=not keep_camera,
                              source=", ".join(str(p) for p in logs))
-    output.write_text(hf.hand_yaml, encoding="utf-8")
+    atomic_write_text(output, hf.hand_yaml)
     if extrinsics_out is not None:
         c = hf.cameras[0]
         save_camera_in_hand(extrinsics_out, np.asarray(c["camera_in_hand"]), extra={

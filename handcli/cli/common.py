@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 import typer
 
 from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
+from handcli.files import check_output
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -150,20 +151,12 @@ class sigint_as_keyboard_interrupt:
         signal.signal(signal.SIGINT, self._old)
 
 
-def check_output_path(path: Any, option: str, overwrite: bool) -> None:
-    """Fail before any work if an output file cannot be written: parent folder missing,
-    a directory in its place, or an existing file without --overwrite."""
-
-
-    if path is None:
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{option} {p}: is a directory, expected a file name")
-    if not p.parent.is_dir():
-        raise InputError(f"{option} {p}: the folder {p.parent} does not exist")
-    if p.exists() and not overwrite:
-        raise InputError(f"{option} {p}: file exists; pass --overwrite to replace it")
+def check_output_path(path: Any, option: str, overwrite: bool,
+                      suffixes: tuple[str, ...] | None = None) -> None:
+    """Fail before any work if an output file cannot be written: parent folder missing
+    or not writable, a directory in its place, a name too long, a suffix not in
+    ``suffixes``, or an existing file without --overwrite (handcli.files.check_output)."""
+    check_output(path, option, overwrite, suffixes)
 
 
 def check_distinct_paths(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:

@@ -38,6 +38,7 @@ from handcli.errors import EXIT_MODEL_MISMATCH, EXIT_NOT_CONVERGED, InputError
 from handcli.estimation.plot import plot_estimation
 from handcli.estimation.session import EstimateResult, run_data_from_log, save_estimate
 from handcli.estimation.session import estimate as estimate_run
+from handcli.files import PLOT_SUFFIXES
 from handcli.logs.reader import read_log
 from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
@@ -193,8 +194,9 @@ def estimate(
 
     check_distinct_paths({"LOG": log_path, "--config": config_file},
                          {"-o": output, "--log": log_out, "--plot": plot})
-    for p, name in ((output, "-o"), (log_out, "--log"), (plot, "--plot")):
-        check_output_path(p, name, overwrite)
+    for p, name, suffixes in ((output, "-o", None), (log_out, "--log", None),
+                              (plot, "--plot", PLOT_SUFFIXES)):
+        check_output_path(p, name, overwrite, suffixes)
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     live_setup = None
@@ -304,13 +306,11 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
     hand = load_hand(hand_name)
     settings = cfg.filter_for(hand)
     world = make_world(hand, cfg.world, seed)
-    if log_out is not None and log_out.exists() and overwrite:
-        log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
             recording_path(log_out, "handcli-estimate-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
-                sim_model=world.sim_model(),
+                sim_model=world.sim_model(), overwrite=overwrite,
                 metadata={"twiddle": cfg.twiddle.strategy, **twiddle_metadata(cfg.twiddle),
                           "seed": str(seed), **config_metadata(cfg)}) as writer:
         result = estimate_online(world, settings, rng, with_view(writer, viewer),

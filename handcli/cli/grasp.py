@@ -18,10 +18,17 @@ import typer
 import yaml
 
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, sigint_as_keyboard_interrupt
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    err_console,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
 from handcli.cli.motor_common import motor_setup, open_hand
 from handcli.devices.bringup import close_grasp, open_grasp
 from handcli.errors import InputError
+from handcli.files import atomic_write_text
 
 
 @cli_errors
@@ -45,8 +52,7 @@ def grasp(
     """Close the fingers on an object until each has contact, and hold (or --open)."""
     if not (0 < speed <= 1.0):
         raise InputError(f"--speed: expected a speed in (0, 1] rad/s, found {speed}")
-    if output is not None and (output.is_dir() or not output.parent.is_dir()):
-        raise InputError(f"-o {output}: expected a file path in an existing directory")
+    check_output_path(output, "-o", True)
     ms = motor_setup(setup, hand_name, port, baud, calibration, safe_state,
                      need_calibration=not release)
     console = err_console()
@@ -65,9 +71,9 @@ def grasp(
         res = close_grasp(dyn, current, speed, progress=progress)
     out = {"port": ms.port, "hand": ms.hand.name, **res.to_dict()}
     if output is not None:
-        output.write_text("# handcli grasp: the grasp's start (u rad from the calibrated "
-                          "zero, closing positive)\n" + yaml.safe_dump(out, sort_keys=False),
-                          encoding="utf-8")
+        atomic_write_text(output, "# handcli grasp: the grasp's start (u rad from the "
+                          "calibrated zero, closing positive)\n"
+                          + yaml.safe_dump(out, sort_keys=False))
         out["output"] = str(output)
     if json_out:
         print_json(out)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +27,7 @@ import typer
 from handcli.cli.common import check_output_path, cli_errors, print_json
 from handcli.description import load_hand, shipped_hands
 from handcli.errors import InputError
+from handcli.files import atomic_write_text
 from handcli.model.grasp_frame import grasp_frame, grasp_frame_is_degenerate
 from handcli.model.kinematics import contacts
 from handcli.model.se3 import pq_from_pose
@@ -346,7 +346,7 @@ def urdf(
     if output == "-":
         sys.stdout.write(text)
         return
-    Path(output).write_text(text, encoding="utf-8")
+    atomic_write_text(output, text)
     tree = hand_tree(hand)
     if json_out:
         print_json({"path": output, "hand": hand.name, "links": len(tree.links),

@@ -13,7 +13,7 @@ from typing import Any
 
 import typer
 
-from handcli.cli.common import cli_errors, print_json
+from handcli.cli.common import check_output_path, cli_errors, print_json
 from handcli.description import load_hand
 from handcli.errors import InputError
 from handcli.logs.csv_import import import_map_from_dict, read_recording, write_recording
@@ -128,8 +128,7 @@ def import_command(
     if missing:
         raise InputError(f"--motor: no column for the finger motors {missing} of hand "
                          f"{hand.name!r} (give --motor NAME=COL)")
-    if output.is_dir():
-        raise InputError(f"{output}: expected a log file name, found a directory")
+    check_output_path(output, "-o", overwrite)
     rec = read_recording(csv_path, m, skip_bad_rows)
     hand_yaml = Path(hand.source).read_text(encoding="utf-8") if hand.source else ""
     summary = write_recording(rec, output, hand_yaml=hand_yaml,

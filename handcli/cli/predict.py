@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from handcli.cli.common import cli_errors, print_json
+from handcli.cli.common import check_output_path, cli_errors, print_json
 from handcli.description import load_hand
 from handcli.devices.intrinsics import load_camera_in_hand
 from handcli.errors import InputError
+from handcli.files import PLOT_SUFFIXES
 from handcli.logs.reader import read_log
 from handcli.model.se3 import rotvec_from_matrix
 from handcli.run.recorded import plot_prediction, predict_log
@@ -47,8 +48,7 @@ def predict(
     for name, v in (("--sigma-p", sigma_p), ("--sigma-r", sigma_r)):
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, found {v}")
-    if plot is not None and not plot.parent.is_dir():
-        raise InputError(f"--plot {plot}: the directory {plot.parent} does not exist")
+    check_output_path(plot, "--plot", True, PLOT_SUFFIXES)
     if extrinsics is not None and fit_camera:
         raise InputError("--extrinsics: not with --fit-camera (one gives the camera, the "
                          "other fits it)")

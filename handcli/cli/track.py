@@ -19,6 +19,7 @@ from handcli.cli import live_options, view_options
 from handcli.cli.common import (
     check_distinct_paths,
     check_late_amplitude,
+    check_output_path,
     cli_errors,
     config_option,
     err_console,
@@ -139,8 +140,7 @@ def track(
         raise InputError("--port/--camera (live) cannot be combined with a LOG or --sim")
     check_distinct_paths({"LOG": log_path, "--estimate": estimate_path, "--config": config_file},
                          {"--log": log_out})
-    if log_out is not None and log_out.exists() and not overwrite:
-        raise InputError(f"--log {log_out}: file exists; pass --overwrite to replace it")
+    check_output_path(log_out, "--log", overwrite)
     if live_setup is None and sim == (log_path is not None):
         raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
                          "(or a setup file) for live hardware")
@@ -219,13 +219,12 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
     --log, shown with --view)."""
     hand = load_hand(hand_name)
     world = make_world(hand, cfg.world, seed)
-    if log_out is not None and log_out.exists() and overwrite:
-        log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
             recording_path(log_out, "handcli-track-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
-                sim_model=world.sim_model(), metadata=_meta(cfg, seed)) as writer:
+                sim_model=world.sim_model(), metadata=_meta(cfg, seed),
+                overwrite=overwrite) as writer:
         run = track_online(world, cfg, rng, with_view(writer, viewer), steps, on_step=show,
                            on_refused=refused)
     _warn_unconverged(run)

@@ -19,6 +19,7 @@ import typer
 
 from handcli.cli import live_options, view_options
 from handcli.cli.common import (
+    check_output_path,
     cli_errors,
     config_option,
     err_console,
@@ -128,10 +129,7 @@ def twiddle(
         raise InputError(f"--steps: expected a number of steps > 0, found {steps}")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
-    if output.exists() and not overwrite:
-        raise InputError(f"-o {output}: file exists; pass --overwrite to replace it")
-    if output.is_dir():
-        raise InputError(f"-o {output}: is a directory, expected a file name")
+    check_output_path(output, "-o", overwrite)
     shown = (view, view_options.view_port(view, view_port))
     if live:
         _run_live(live_setup, output, cfg, steps, seed, overwrite, json_out, shown)

@@ -30,6 +30,7 @@ from handcli.cli import live_options, view_options
 from handcli.cli.common import (
     check_distinct_paths,
     check_late_amplitude,
+    check_output_path,
     cli_errors,
     config_option,
     err_console,
@@ -47,6 +48,7 @@ from handcli.description import load_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import InputError
 from handcli.estimation.session import load_estimate
+from handcli.files import PLOT_SUFFIXES
 from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
@@ -204,11 +206,8 @@ def write(
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     check_distinct_paths({"--estimate": estimate_path, "--config": config_file},
                          {"-o": output, "--plot": plot})
-    for p, name in ((output, "-o"), (plot, "--plot")):
-        if p is not None and p.is_dir():
-            raise InputError(f"{name} {p}: is a directory, expected a file name")
-        if p is not None and p.exists() and not overwrite:
-            raise InputError(f"{name} {p}: file exists; pass --overwrite to replace it")
+    check_output_path(output, "-o", overwrite)
+    check_output_path(plot, "--plot", overwrite, PLOT_SUFFIXES)
     live = port is not None or camera is not None
     if live and sim:
         raise InputError("--sim cannot be combined with --port/--camera (live hardware)")
@@ -347,8 +346,6 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
 
     grasps = worlds()
     first = next(grasps)
-    if output is not None and output.exists() and overwrite:
-        output.unlink()
 
     def regrasp_note(k: int, why: str) -> None:
         if not quiet:
@@ -359,7 +356,8 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
             sigint_as_keyboard_interrupt(), recording_path(output, "handcli-write-") as log_path:
         writer = with_view(LogWriter(
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
-            sim_model=first.sim_model(), metadata=_meta(text, cfg, seed)), viewer)
+            sim_model=first.sim_model(), metadata=_meta(text, cfg, seed),
+            overwrite=overwrite), viewer)
         try:
             grasp = choose_grasp(itertools.chain([first], grasps), cfg, rng, writer, path2d,
                                  true_pom=lambda b: (lambda: b.pom_in_hand),

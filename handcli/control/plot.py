@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from handcli.files import atomic_output, plot_format
+
 Array = NDArray[np.float64]
 
 
@@ -92,6 +94,9 @@ def plot_writing(path_png: str | Path, waypoints_in_hand: Array, pom_path_in_han
         fig.suptitle(title)
     fig.tight_layout()
     out = Path(path_png)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(out) as tmp:  # whole or not at all
+            fig.savefig(tmp, dpi=110, format=plot_format(out))
+    finally:
+        plt.close(fig)
     return out

@@ -25,7 +25,6 @@ File (YAML)::
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ import yaml
 
 from handcli.devices.dynamixel import RampResult
 from handcli.errors import CalibrationError, DeviceError, HandDescriptionError
+from handcli.files import atomic_write_text
 from handcli.yaml_io import parse_yaml, read_text, shown, shown_key
 
 if TYPE_CHECKING:
@@ -85,13 +85,7 @@ def save_calibration(cal: HandCalibration, path: str | Path) -> None:
     text = ("# handcli hand calibration: raw_rad = zero_raw_rad + direction * u; "
             "commands are refused outside [min_rad, max_rad]\n"
             + yaml.safe_dump(cal.to_dict(), sort_keys=False, default_flow_style=False))
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write the calibration ({exc.strerror})") \
-            from None
+    atomic_write_text(path, text)  # OutputError (exit 7) naming the file on failure
 
 
 def load_calibration(path: str | Path) -> HandCalibration:

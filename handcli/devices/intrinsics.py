@@ -41,7 +41,7 @@ import yaml
 from numpy.typing import NDArray
 
 from handcli.errors import InputError, IntrinsicsError
-from handcli.files import check_regular_file
+from handcli.files import atomic_write_text, check_regular_file
 from handcli.model.se3 import pose_from_pq, pq_from_pose
 from handcli.yaml_io import load_yaml, read_text
 
@@ -123,7 +123,7 @@ class Intrinsics:
             data.update(extra)
         text = ("# camera intrinsics (handcli); K in px, dist = OpenCV k1 k2 p1 p2 k3 ...,"
                 " pixel centres at integers\n") + yaml.safe_dump(data, sort_keys=False)
-        Path(path).write_text(text)
+        atomic_write_text(path, text)
 
     @classmethod
     def load(cls, path: str | Path, group: str | None = None) -> Intrinsics:
@@ -266,7 +266,7 @@ def save_camera_in_hand(path: str | Path, camera_in_hand: Array,
         data.update(extra)
     text = ("# camera-to-hand extrinsic (handcli): x_hand = camera_in_hand @ x_camera, "
             "metres\n") + yaml.safe_dump(data, sort_keys=False)
-    Path(path).write_text(text)
+    atomic_write_text(path, text)
 
 
 def pose_from_mapping(source: str, data: Any, key: str) -> Array:

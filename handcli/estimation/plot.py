@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from handcli.files import atomic_output, plot_format
+
 
 def plot_estimation(result: Any, path: str | Path) -> None:
     """Write a PNG: one panel per joint (estimate +- 2 std, truth, bound when known) and a
@@ -58,5 +60,8 @@ def plot_estimation(result: Any, path: str | Path) -> None:
     fig.suptitle(f"{result.hand.name}: {'converged' if result.converged else 'not converged'} "
                  f"after {result.iterations} iterations", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:  # whole or not at all
+            fig.savefig(tmp, dpi=110, format=plot_format(path))
+    finally:
+        plt.close(fig)

@@ -23,7 +23,7 @@ from handcli.estimation.crlb import CrlbAccumulator
 from handcli.estimation.filter import FilterSettings, ParticleFilter, StepReport
 from handcli.estimation.likelihood import Observation, average_frames
 from handcli.estimation.refine import FIT_GATE, History, Refined, refine
-from handcli.files import check_regular_file
+from handcli.files import atomic_output, check_regular_file
 from handcli.model.hand import HandModel
 from handcli.model.se3 import average_poses, inv
 from handcli.settings import setting, validate
@@ -676,7 +676,7 @@ def save_estimate(path: str | Path, result: EstimateResult, n_keep: int = 1000) 
         "u_end_rad": None if result.u_end is None else [float(v) for v in result.u_end],
     }
     path = Path(path)
-    with path.open("wb") as fh:
+    with atomic_output(path) as tmp, tmp.open("wb") as fh:  # whole or not at all
         np.savez(fh, mean=result.mean, std=result.std, particles=result.particles[idx],
                  anchor_pose=result.anchor_pose if result.anchor_pose is not None
                  else np.eye(4), meta=np.array(json.dumps(meta)))

@@ -34,6 +34,7 @@ from handcli.estimation.motion_fit import (
     is_planar,
 )
 from handcli.estimation.session import finger_motor_index
+from handcli.files import atomic_output, plot_format
 from handcli.logs.csv_import import METADATA_RECORDING
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
@@ -288,8 +289,11 @@ def plot_prediction(p: Prediction, path: str) -> None:
     ax[0].legend()
     ax[0].set_title(f"predict ({p.hand}): from the motor moves alone after the split")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:  # whole or not at all
+            fig.savefig(tmp, dpi=110, format=plot_format(path))
+    finally:
+        plt.close(fig)
 
 
 # --------------------------------------------------------------------------- calibrate
