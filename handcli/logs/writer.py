@@ -30,6 +30,7 @@ import json
 import math
 import os
 import signal
+import stat
 import sys
 import threading
 import time
@@ -41,11 +42,17 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+try:
+    import fcntl
+except ImportError:  # not on Windows: no lock, the rest works
+    fcntl = None  # type: ignore[assignment]
 from numpy.typing import ArrayLike
 
 from handcli import __version__
 from handcli.description import parse_hand
-from handcli.errors import HandDescriptionError, InputError
+from handcli.errors import HandDescriptionError, InputError, OutputError
+from handcli.files import output_error
 from handcli.logs import schema as S
 from handcli.model import se3
 from handcli.model.hand import HandModel
@@ -87,20 +94,64 @@ def _whole_record() -> Iterator[None]:
 
 
 class _OsFile:
-    """Unbuffered file for mcap's Writer: every write goes straight to the OS."""
+    """Unbuffered file for mcap's Writer: every write goes straight to the OS.
+
+    The file is locked (``flock``, exclusive) for as long as it is open: a second
+    writer of the same path (two ``twiddle -o X --overwrite`` at once) is refused
+    before it truncates anything, with an OutputError. The first write that fails (a
+    full disk, a file size limit) raises OutputError naming the log; later writes are
+    refused at once, so closing writes nothing more.
+    """
 
     def __init__(self, path: Path, overwrite: bool) -> None:
-        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+        self.path = path
+        flags = os.O_WRONLY | os.O_CREAT | getattr(os, "O_CLOEXEC", 0) | \
+            getattr(os, "O_NONBLOCK", 0) | (0 if overwrite else os.O_EXCL)  # a FIFO: no wait
         self._fd = os.open(path, flags, 0o644)
+        self.failed: OutputError | None = None
+        try:
+            if fcntl is not None:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            st = os.fstat(self._fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise InputError(f"log {path}: expected a regular file (or a new name), "
+                                 "found another kind of file")
+            os.set_blocking(self._fd, True)
+            os.ftruncate(self._fd, 0)       # only once the lock is ours
+        except BlockingIOError:
+            os.close(self._fd)
+            raise OutputError(f"log {path}: another process is writing it (the file is "
+                              "locked); nothing was written, choose another name") from None
+        except BaseException:
+            os.close(self._fd)
+            raise
+        self.inode = (st.st_dev, st.st_ino)
         self._pos = 0
 
     def write(self, data: bytes) -> int:
+        if self.failed is not None:
+            raise self.failed
         view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
-        self._pos += len(data)
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+                self._pos += n
+        except OSError as exc:
+            self.failed = output_error(self.path, exc, f"log {self.path}",
+                                       f"the log is cut off at byte {self._pos} (every "
+                                       "complete chunk before it is readable)")
+            raise self.failed from None
         return len(data)
+
+    def replaced(self) -> bool:
+        """Whether the path no longer names this file (another process removed or
+        replaced it while this one wrote)."""
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            return True
+        return (st.st_dev, st.st_ino) != self.inode
 
     def tell(self) -> int:
         return self._pos
@@ -205,7 +256,7 @@ class LogWriter:
         sim_model: Mapping[str, Any] | None = None,
         compression: str = "zstd",
     ) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType
 
         self.path = Path(path)
         if not isinstance(hand_yaml, str):
@@ -234,6 +285,23 @@ class LogWriter:
                              "(choose another name or pass overwrite)") from None
         except OSError as exc:
             raise InputError(f"log {self.path}: cannot create it: {exc.strerror}") from None
+
+        try:
+            self._start(comp, chunk_size, hand_yaml, command_line, calibration_yaml,
+                        sim_model, run_meta)
+        except BaseException:
+            # a failure or a Ctrl-C before the log was started leaves no log at all
+            # (not a header without a summary)
+            self._file.close()
+            if not self._file.replaced():
+                self.path.unlink(missing_ok=True)
+            raise
+
+    def _start(self, comp: Any, chunk_size: int, hand_yaml: str,
+               command_line: list[str] | None, calibration_yaml: str | None,
+               sim_model: Mapping[str, Any] | None, run_meta: dict[str, str]) -> None:
+        """Everything that makes the log self-contained, written before any message."""
+        from mcap.writer import Writer
 
         self._closed = False
         self._seq = 0
@@ -297,8 +365,12 @@ class LogWriter:
     def __enter__(self) -> LogWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        try:
+            self.close()
+        except OutputError:
+            if exc_type is None:  # else the error in flight (a failed write, Ctrl-C) wins
+                raise
 
     def _check_open(self) -> None:
         if self._closed:
@@ -505,7 +577,12 @@ class LogWriter:
             return
         self._closed = True
         try:
-            with _whole_record():
-                self._writer.finish()
+            if self._file.failed is None:  # after a failed write: nothing more to add
+                with _whole_record():
+                    self._writer.finish()
         finally:
+            replaced = self._file.replaced()
             self._file.close()
+        if replaced:
+            raise OutputError(f"log {self.path}: removed or replaced by another process "
+                              "while this run wrote it; this run's log is lost")
