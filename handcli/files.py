@@ -163,26 +163,31 @@ def check_output(path: str | os.PathLike[str] | None, option: str, overwrite: bo
     label = f"{option} {p}"
     if str(path) == "":
         raise InputError(f"{option}: expected a file name, found an empty path")
-    if p.is_dir():
-        raise InputError(f"{label}: is a directory, expected a file name")
-    if p.exists() and not p.is_file():
-        mode = os.stat(p).st_mode
-        raise InputError(f"{label}: expected a regular file (or a new name), found "
-                         f"{file_kind(mode)}")
     parent = p.parent
-    if not parent.is_dir():
-        raise InputError(f"{label}: the folder {parent} does not exist")
     name_max, path_max = _limits(parent)
-    if len(os.fsencode(p.name)) > name_max:
-        raise InputError(f"{label[:80]}...: expected a file name of at most {name_max} "
-                         f"bytes, found {len(os.fsencode(p.name))}")
+    if len(os.fsencode(p.name)) > name_max:  # before any stat: it fails on such names
+        raise InputError(f"{option} {str(p)[:60]}...: expected a file name of at most "
+                         f"{name_max} bytes, found {len(os.fsencode(p.name))}")
     if len(os.fsencode(os.path.abspath(p))) >= path_max:
         raise InputError(f"{option}: expected a path of at most {path_max - 1} bytes, found "
                          f"{len(os.fsencode(os.path.abspath(p)))}")
+    try:
+        st: os.stat_result | None = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:  # a component that is a file, a loop of symlinks...
+        raise InputError(f"{label}: not a usable file name ({exc.strerror})") from None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{label}: is a directory, expected a file name")
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{label}: expected a regular file (or a new name), found "
+                         f"{file_kind(st.st_mode)}")
+    if not parent.is_dir():
+        raise InputError(f"{label}: the folder {parent} does not exist")
     if suffixes is not None and p.suffix.lower() not in suffixes:
         raise InputError(f"{label}: expected a file name ending in "
                          f"{', '.join(suffixes)}, found {p.suffix or 'no suffix'!r}")
-    if p.exists() and not overwrite:
+    if st is not None and not overwrite:
         raise InputError(f"{label}: file exists; pass --overwrite to replace it")
     try:
         fd, probe = tempfile.mkstemp(prefix=".handcli-", suffix=".probe", dir=parent)

@@ -5,22 +5,57 @@ imported only when a command runs (or its own ``--help`` is asked for): ``handcl
 --help`` imports typer and nothing of the numerics. This registry is the one place
 where handcli imports its own modules lazily; every module imports what it uses at
 its top (docs/architecture.md).
+
+Ctrl-C: the first statement of this module installs a SIGINT handler, before typer
+or any of the numerics is imported. Until a command's own code starts (imports,
+option parsing) nothing has been opened, so Ctrl-C prints one line and exits 130 at
+once. When the command's function is called, Ctrl-C raises KeyboardInterrupt again,
+so that its ``finally`` blocks stop the motors and close the log before the
+command reports the interrupt (``cli_errors``: one line, 130); once the command has
+returned, Ctrl-C is ignored while the interpreter shuts down.
 """
 
 from __future__ import annotations
 
-import importlib
-import json
-import signal
-import sys
+import os as _os
+import signal as _signal
+import sys as _sys
 
-import typer
-from typer import _click as click
-from typer._click import exceptions as click_exc
-from typer.core import TyperGroup
 
-from handcli import __version__
-from handcli.cli.common import error_object
+def _interrupted_at_start(signum: int, frame: object) -> None:
+    """SIGINT before the command's code runs: nothing is open; one line, exit 130."""
+    _os.write(2, b"handcli: error: interrupted before the command started; nothing "
+              b"was written\n")
+    _os._exit(130)
+
+
+def _cli_process() -> bool:
+    """Whether this process is the handcli command (the console script, ``python -m
+    handcli`` or ``python -m handcli.cli.app``), not a program importing the module
+    (tests, a notebook), whose own SIGINT handling is left alone."""
+    argv0 = _sys.argv[0] if _sys.argv else ""
+    return __name__ == "__main__" or _os.path.basename(argv0) in ("handcli", "handcli.exe") \
+        or argv0.endswith(_os.path.join("handcli", "__main__.py"))
+
+
+if _cli_process():
+    _signal.signal(_signal.SIGINT, _interrupted_at_start)
+
+import functools  # noqa: E402  (after the handler: an interrupt here is handled)
+import importlib  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from typing import Any  # noqa: E402
+
+import typer  # noqa: E402
+from typer import _click as click  # noqa: E402
+from typer._click import exceptions as click_exc  # noqa: E402
+from typer.core import TyperGroup  # noqa: E402
+
+from handcli import __version__  # noqa: E402
+from handcli.cli.common import error_object  # noqa: E402
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("handcli.cli.calibrate", "app",
@@ -61,7 +96,42 @@ def load_command(name: str) -> click.Command:
         single.command(name=name)(obj)
         cmd = typer.main.get_command(single)
     cmd.name = name
+    _arm(cmd)
     return cmd
+
+
+def _arm(cmd: click.Command) -> None:
+    """Run every command function of ``cmd`` (a group's, recursively) under
+    :func:`_armed`."""
+    subcommands = getattr(cmd, "commands", None)
+    if subcommands:
+        for sub in subcommands.values():
+            _arm(sub)
+    elif cmd.callback is not None and not getattr(cmd.callback, "_handcli_armed", False):
+        cmd.callback = _armed(cmd.callback)
+
+
+def _armed(callback: Callable[..., Any]) -> Callable[..., Any]:
+    """``callback`` with Ctrl-C raising KeyboardInterrupt while it runs (its ``finally``
+    blocks clean up; ``cli_errors`` reports it, one line, 130) and ignored once it has
+    returned. Only in the handcli process (the start-up handler is in place):
+    elsewhere the caller's SIGINT handling is left as it is."""
+
+    @functools.wraps(callback)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        if signal.getsignal(signal.SIGINT) is not _interrupted_at_start:
+            return callback(*args, **kwargs)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return callback(*args, **kwargs)
+        except KeyboardInterrupt:  # one that escaped the command's own report
+            print("handcli: error: interrupted", file=sys.stderr, flush=True)
+            raise typer.Exit(130) from None
+        finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    run._handcli_armed = True  # type: ignore[attr-defined]
+    return run
 
 
 class _LazyGroup(TyperGroup):

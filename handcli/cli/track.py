@@ -41,7 +41,7 @@ from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
 from handcli.run.online import twiddle_metadata
-from handcli.run.track import TrackRun, track_online
+from handcli.run.track import TrackRun, check_track_steps, track_online
 from handcli.run.view import live_view, with_view
 from handcli.run.worlds import make_world
 
@@ -126,6 +126,8 @@ def track(
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
     check_late_amplitude(late_amplitude)
+    if log_path is None:
+        check_track_steps(steps)
     live_setup = None
     if not sim and log_path is None:
 

@@ -125,8 +125,8 @@ def twiddle(
         "world.mismatch": Mismatch.none() if no_mismatch else None, "world.kind": world},
         TWIDDLE_FLAGS)
     amplitude = cfg.twiddle.amplitude
-    if steps <= 0:
-        raise InputError(f"--steps: expected a number of steps > 0, found {steps}")
+    if not 0 < steps <= 10_000:
+        raise InputError(f"--steps: expected a number of steps in 1..10000, found {steps}")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
     check_output_path(output, "-o", overwrite)

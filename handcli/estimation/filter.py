@@ -88,10 +88,12 @@ class FilterSettings:
     prior: str = setting("tendon", choices=("tendon", "box"),
                          doc="tendon: near eq. 16's curve of the calibrated motors; box: "
                          "the paper's uniform box")
-    sigma_p: float = setting(0.0005, lo=0.0, hi=1.0, lo_open=True,
-                             doc="tag position noise per frame assumed by eq. 11, m")
-    sigma_r: float = setting(0.01, lo=0.0, hi=3.2, lo_open=True,
-                             doc="tag orientation noise per frame assumed by eq. 11, rad")
+    sigma_p: float = setting(0.0005, lo=1e-6, hi=1.0,
+                             doc="tag position noise per frame assumed by eq. 11, m (at "
+                             "least a micrometre: 1/sigma^2 must stay finite)")
+    sigma_r: float = setting(0.01, lo=1e-5, hi=3.2,
+                             doc="tag orientation noise per frame assumed by eq. 11, rad "
+                             "(at least 1e-5)")
     motion_noise: float = setting(0.0, lo=0.0, hi=1.0,
                                   doc="std of eq. 10's motion noise per joint, rad")
     resampling: str = setting("systematic", choices=tuple(SCHEMES),

@@ -47,6 +47,16 @@ class TrackRun:
         return out
 
 
+MAX_TRACK_STEPS = 10_000
+"""The most twiddles ``track`` makes after the estimate (as twiddle.max_steps)."""
+
+
+def check_track_steps(steps: int) -> None:
+    """Raise InputError unless ``steps`` is in 1..MAX_TRACK_STEPS (``--steps``)."""
+    if not 0 < steps <= MAX_TRACK_STEPS:
+        raise InputError(f"--steps: expected a number in 1..{MAX_TRACK_STEPS}, found {steps}")
+
+
 def track_online(backend: Backend, cfg: Config, rng: np.random.Generator,
                  recorder: Recorder, steps: int, *, u_range: Array | None = None,
                  on_iteration: Callable[[IterationRecord], None] | None = None,
@@ -63,8 +73,7 @@ def track_online(backend: Backend, cfg: Config, rng: np.random.Generator,
     Raises:
         InputError: ``steps`` <= 0, or the POM tag not seen after the estimate.
     """
-    if steps <= 0:
-        raise InputError(f"--steps: expected a number > 0, found {steps}")
+    check_track_steps(steps)
     hand = backend.hand
     settings = cfg.filter_for(hand)
     tw = cfg.twiddle

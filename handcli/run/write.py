@@ -544,16 +544,23 @@ REGRASP_SEED = 10_000
 """In the simulator, the k-th regrasp is the world of seed ``seed + k * REGRASP_SEED``."""
 
 
+MAX_TEXT = 64
+"""The longest TEXT ``write`` takes, characters: about 500 waypoints (some minutes of
+control); a longer text is refused before any work (10,000 characters ran for hours)."""
+
+
 def text_path(text: str, writing: WritingSettings) -> Path2D:
     """The waypoints of ``text`` in the letter plane: Fig. 10's letters for a single I, J
     or R, any other text through the Hershey font.
 
     Raises:
-        InputError: empty text, a spacing over twice the height, or text that the font
-            draws no stroke of.
+        InputError: empty text, more than MAX_TEXT characters, a spacing over twice the
+            height, or text that the font draws no stroke of.
     """
     if not text.strip():
         raise InputError("TEXT: expected something to write, found an empty string")
+    if len(text) > MAX_TEXT:
+        raise InputError(f"TEXT: expected at most {MAX_TEXT} characters, found {len(text)}")
     if writing.spacing > 2.0 * writing.height:
         raise InputError(f"writing.spacing: expected at most twice the height "
                          f"({writing.height}), found {writing.spacing}")

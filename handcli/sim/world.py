@@ -52,7 +52,7 @@ from handcli.model.grasps import sample_grasps
 from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
 from handcli.model.pom import propagate_pom
-from handcli.settings import setting
+from handcli.settings import setting, validate
 from handcli.sim.objects import DEFAULT_OBJECT, OBJECTS, ObjectPreset, get_object
 
 Array = NDArray[np.float64]
@@ -86,29 +86,25 @@ class NoiseModel:
         (30 Hz x 0.3 s = 9 usable frames per step).
     """
 
-    tag_pos_sigma: float = 0.0005
-    tag_rot_sigma: float = 0.01
-    motor_sigma: float = 0.002
-    dropout: float = 0.0
-    frame_rate: float = 30.0
-    settle_s: float = 0.3
-    dwell_s: float = 0.3
-    motion_s: float = 0.2
+    tag_pos_sigma: float = setting(0.0005, lo=0.0, hi=0.05,
+                                   doc="per-frame tag position noise, m (isotropic)")
+    tag_rot_sigma: float = setting(0.01, lo=0.0, hi=0.5,
+                                   doc="per-frame tag rotation noise, rad")
+    motor_sigma: float = setting(0.002, lo=0.0, hi=0.2,
+                                 doc="motor position noise: reached = commanded + N(0, s^2), "
+                                 "rad")
+    dropout: float = setting(0.0, lo=0.0, hi=0.99,
+                             doc="probability that a frame misses a tag")
+    frame_rate: float = setting(30.0, lo=0.5, hi=1000.0, doc="camera frames per second, Hz")
+    settle_s: float = setting(0.3, lo=0.0, hi=10.0, lo_open=True,
+                              doc="time from a command to the settled event, s")
+    dwell_s: float = setting(0.3, lo=0.0, hi=10.0,
+                             doc="frames recorded after settled, s")
+    motion_s: float = setting(0.2, lo=0.0, hi=10.0, lo_open=True,
+                              doc="the hand moves during the first motion_s of settle_s, s")
 
     def __post_init__(self) -> None:
-        for name in ("tag_pos_sigma", "tag_rot_sigma", "motor_sigma"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"noise {name}: expected a finite value >= 0, found {v}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise InputError(f"noise dropout: expected a probability in [0, 1), "
-                             f"found {self.dropout}")
-        if not (math.isfinite(self.frame_rate) and 0.5 <= self.frame_rate <= 1000.0):
-            raise InputError(f"noise frame_rate: expected 0.5..1000 Hz, found {self.frame_rate}")
-        if not (math.isfinite(self.settle_s) and self.settle_s > 0):
-            raise InputError(f"noise settle_s: expected a time > 0 s, found {self.settle_s}")
-        if not (math.isfinite(self.dwell_s) and self.dwell_s >= 0):
-            raise InputError(f"noise dwell_s: expected a time >= 0 s, found {self.dwell_s}")
+        validate(self, "noise ")  # the ranges above (finite, physically sensible)
         if not (math.isfinite(self.motion_s) and 0 < self.motion_s <= self.settle_s):
             raise InputError(f"noise motion_s: expected a time in (0, settle_s = "
                              f"{self.settle_s}] s, found {self.motion_s}")
