@@ -50,6 +50,7 @@ from handcli.errors import (
     HandDescriptionError,
     InputError,
     LogFormatError,
+    OutputError,
 )
 from handcli.estimation.session import load_estimate
 from handcli.files import check_regular_file, read_bytes
@@ -796,3 +797,223 @@ def test_real_processes_on_a_fifo_and_a_damaged_log(corpus: Path, tmp_path: Path
                        preexec_fn=_limits, timeout=LIMIT_S + 30)
     assert p.returncode == 0 and p.stderr.count("\n") == 1, p.stderr
     assert "recovered:    yes, damaged: recovered 303 messages from 31 of 32 chunks" in p.stdout
+
+
+# --- outputs, ranges and interrupts ------------------------------------------------------
+
+
+def _lines(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.strip()]
+
+
+def _unwritable_folder() -> str | None:
+    """A folder where not even root may create a file (sysfs), or None."""
+    for d in ("/sys", "/proc"):
+        try:
+            fd, p = tempfile.mkstemp(dir=d)
+        except OSError:
+            return d
+        os.close(fd)
+        os.unlink(p)
+    return None
+
+
+def test_outputs_and_options_are_checked_before_any_work(corpus: Path, tmp_path: Path) -> None:
+    """Every bad output path and every absurd option value: exit 2 (an unwritable folder:
+    7) with one line naming the option, in a subprocess under the time and memory
+    limits, before any work (no output file appears)."""
+    d = tmp_path
+    log = str(corpus / "run31.mcap")
+    long = "x" * 300
+    est = ["estimate", log, "--max-steps", "1", "-q"]
+    tw = ["twiddle", "--sim", "--hand", "t42", "--steps", "2", "-o", str(d / "tw.mcap")]
+    wr = ["write", "I", "--sim", "--hand", "t42", "-q"]
+    bad = [  # (argv, exit code, needle)
+        ([*est, "-o", str(d / f"{long}.npz")], 2, "-o"),
+        ([*est, "--plot", str(d / f"{long}.png")], 2, "at most 255 bytes"),
+        (["twiddle", "--sim", "-o", str(d / f"{long}.mcap")], 2, "at most 255 bytes"),
+        ([*est, "--plot", str(d / "plot.txt")], 2, "ending in .png, .pdf, .svg"),
+        ([*est, "-o", "/dev/full"], 2, "found a character device"),
+        ([*est, "-o", str(d)], 2, "is a directory"),
+        ([*est, "-o", str(d / "no" / "such.npz")], 2, "does not exist"),
+        (["estimate", "--sim", "--log", str(d / "a.mcap"), "-o", str(d / "a.mcap")], 2,
+         "found the same file"),
+        ([*wr, "-o", str(d / "b.mcap"), "--plot", str(d / "b.mcap")], 2, "found the same file"),
+        (["write", "x" * 10_000, "--sim", "--hand", "t42"], 2, "at most 64 characters"),
+        ([*est, "--particles", str(10 ** 9)], 2, "--particles"),
+        ([*est, "--sigma-pos", "1e-300"], 2, "--sigma-pos"),
+        ([*est, "--sigma-rot", "1e308"], 2, "--sigma-rot"),
+        ([*tw, "--dwell", "1e9"], 2, "--dwell"),
+        ([*tw, "--settle", "1e300"], 2, "--settle"),
+        ([*tw, "--window", "1e308"], 2, "--window"),
+        ([*tw, "--tag-noise-rot", "1e308"], 2, "--tag-noise-rot"),
+        ([*tw, "--tag-noise-pos", "1e308"], 2, "--tag-noise-pos"),
+        ([*tw, "--motor-noise", "1e308"], 2, "--motor-noise"),
+        ([*tw, "--frame-rate", "1e308"], 2, "--frame-rate"),
+        ([*tw, "--dropout", "1"], 2, "--dropout"),
+        ([*tw[:4], "--steps", str(10 ** 9), "-o", str(d / "st.mcap")], 2, "--steps"),
+        (["track", "--sim", "--steps", str(10**9)], 2, "--steps"),
+        ([*wr, "--window", "1e308"], 2, "--window"),
+    ]
+    ro = _unwritable_folder()
+    if ro is not None:
+        bad += [([*est, "-o", f"{ro}/x.npz"], 7, "not writable"),
+                ([*est, "--plot", f"{ro}/x.png"], 7, "not writable"),
+                (["twiddle", "--sim", "-o", f"{ro}/x.mcap"], 7, "not writable")]
+    before = set(os.listdir(d))
+    results = run_batch([a for a, _, _ in bad])
+    for (argv, want, needle), (code, _out, err) in zip(bad, results, strict=True):
+        lines = _lines(err)
+        where = f"{argv[:3]}...{argv[-2:]}: exit {code}, stderr {err[-300:]!r}"
+        assert code == want and len(lines) == 1 and lines[0].startswith("handcli: error: "), \
+            where
+        assert needle in lines[0] and "Traceback" not in err, where
+    assert set(os.listdir(d)) == before  # nothing written, no temporary file left
+
+
+def _fsize_limit(limit: int):
+    def apply() -> None:
+        _limits()
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() fails with EFBIG instead
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return apply
+
+
+def _cli(argv: list[str], preexec=_limits) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "handcli.cli.app", *argv],
+                          capture_output=True, text=True, preexec_fn=preexec,
+                          timeout=LIMIT_S + 60, cwd=REPO)
+
+
+def test_a_full_disk_leaves_the_old_file_or_nothing(corpus: Path, tmp_path: Path) -> None:
+    """RLIMIT_FSIZE stands in for a full disk (no root needed): a write past it fails
+    with EFBIG. Outputs written whole keep the old file or leave nothing; a streamed
+    log is cut off where the disk filled and reads back as recovered. Exit 7, one line
+    naming the file."""
+    old = tmp_path / "est.npz"
+    old.write_bytes(b"the previous estimate")
+    p = _cli(["estimate", str(REPO / "sample_logs" / "t42_MC.mcap"), "--max-steps", "2", "-q",
+              "-o", str(old),
+              "--plot", str(tmp_path / "p.png"), "--overwrite"], _fsize_limit(2000))
+    lines = _lines(p.stderr)
+    assert p.returncode == 7 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert f"{old}: cannot write it (the file size limit was reached); the old file was " \
+        "kept" in lines[0]
+    assert old.read_bytes() == b"the previous estimate"
+    assert sorted(os.listdir(tmp_path)) == ["est.npz"]  # no plot, no temporary file
+
+    out = tmp_path / "tw.mcap"
+    p = _cli(["twiddle", "--sim", "--hand", "t42", "--steps", "3", "-o", str(out)],
+             _fsize_limit(40_000))
+    lines = _lines(p.stderr)
+    assert p.returncode == 7 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0].startswith(f"handcli: error: log {out}: cannot write it (the file size "
+                               "limit was reached); the log is cut off at byte 40000")
+    assert out.stat().st_size == 40_000
+    log = read_log(out)
+    assert log.recovered and "cut off" in log.recovery_note
+
+
+def test_a_log_that_never_started_leaves_no_file(tmp_path: Path, monkeypatch) -> None:
+    """A Ctrl-C (or any failure) while the writer writes the log's preamble removes the
+    file: a log is either absent or readable, never a header alone."""
+    import handcli.logs.writer as W
+
+    def interrupt(hand):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(W, "hand_urdf", interrupt)
+    p = tmp_path / "never.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        LogWriter(p, hand_yaml=T42)
+    assert not p.exists()
+    code = ("import sys; from handcli.logs.writer import LogWriter\n"
+            "from handcli.errors import OutputError\n"
+            f"try:\n    LogWriter({str(tmp_path / 'full.mcap')!r}, hand_yaml=open("
+            f"{str(REPO / 'hands' / 't42.yaml')!r}).read())\n"
+            "except OutputError as e:\n    print(e); sys.exit(7)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       preexec_fn=_fsize_limit(300), timeout=LIMIT_S + 30, cwd=REPO)
+    assert r.returncode == 7 and "cannot write it" in r.stdout, r.stdout + r.stderr
+    assert not (tmp_path / "full.mcap").exists()
+
+
+def test_two_writers_of_one_log(tmp_path: Path) -> None:
+    """A second writer of a log being written (``twiddle -o X --overwrite`` twice at
+    once) is refused before it truncates anything: the first run's log stays whole. A
+    log removed or replaced under its writer is reported when the writer closes."""
+    p = tmp_path / "one.mcap"
+    with LogWriter(p, hand_yaml=T42) as first:
+        first.motor_command(1, MOTORS, [0.1, 0.2])
+        with pytest.raises(OutputError, match="another process is writing it"):
+            LogWriter(p, hand_yaml=T42, overwrite=True)
+        first.motor_command(2, MOTORS, [0.2, 0.2])
+    log = read_log(p)
+    assert not log.recovered and len(log.motor_command_t) == 2
+    with LogWriter(p, hand_yaml=T42, overwrite=True) as again:  # closed: replaced at will
+        again.motor_command(3, MOTORS, [0.0, 0.0])
+    assert len(read_log(p).motor_command_t) == 1
+
+    w = LogWriter(tmp_path / "gone.mcap", hand_yaml=T42)
+    (tmp_path / "gone.mcap").unlink()
+    (tmp_path / "gone.mcap").write_bytes(b"someone else's file")
+    with pytest.raises(OutputError, match="removed or replaced by another process"):
+        w.close()
+    assert (tmp_path / "gone.mcap").read_bytes() == b"someone else's file"
+
+
+_INTERRUPTER = textwrap.dedent("""
+    import os, signal, sys
+    delay, argv = float(sys.argv[1]), sys.argv[2:]
+
+    def fire(signum, frame):
+        # the SIGINT goes out once handcli's handler is in place: until then (the
+        # interpreter starting) try again 1 ms of CPU time later
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            signal.setitimer(signal.ITIMER_PROF, 0.001)
+        else:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    signal.signal(signal.SIGPROF, fire)
+    signal.setitimer(signal.ITIMER_PROF, delay)
+    sys.argv = ["handcli", *argv]
+    from handcli.cli.app import main
+    main()
+""")
+
+
+def test_ctrl_c_from_the_first_statement_of_the_command(tmp_path: Path) -> None:
+    """A SIGINT after a seeded amount of the process's own CPU time (not wall-clock:
+    ITIMER_PROF), from the first statement of the entry point (imports, option
+    parsing) to the end of the run: always exit 130, one line, no traceback, and a log
+    that is absent or complete."""
+    out = tmp_path / "run.mcap"
+    argv = ["twiddle", "--sim", "--hand", "t42", "--steps", "4", "-o", str(out)]
+    usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    p = subprocess.run([sys.executable, "-c", _INTERRUPTER, "1000", *argv],
+                       capture_output=True, text=True, timeout=LIMIT_S + 60, cwd=REPO)
+    usage1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert p.returncode == 0, p.stderr
+    cpu = (usage1.ru_utime + usage1.ru_stime) - (usage0.ru_utime + usage0.ru_stime)
+    rng = np.random.default_rng(19)
+    delays = sorted(float(cpu * x) for x in 10 ** rng.uniform(-3, np.log10(0.6), 6))
+    for delay in delays:
+        out.unlink(missing_ok=True)
+        p = subprocess.run([sys.executable, "-c", _INTERRUPTER, repr(delay), *argv],
+                           capture_output=True, text=True, timeout=LIMIT_S + 60, cwd=REPO)
+        lines = _lines(p.stderr)
+        where = f"SIGINT after {delay:.3f} s CPU: exit {p.returncode}, {p.stderr[-500:]!r}"
+        assert p.returncode == 130 and len(lines) == 1, where
+        assert lines[0].startswith("handcli: error: interrupted") and \
+            "Traceback" not in p.stderr, where
+        if out.exists():
+            assert not read_log(out).recovered, where  # closed: a summary and a footer
+
+
+def test_track_sim_records_its_log(tmp_path: Path) -> None:
+    """``track --sim --log X`` writes X (estimation and tracking), a complete log."""
+    out = tmp_path / "track.mcap"
+    p = _cli(["track", "--sim", "--hand", "t42", "--steps", "2", "-q", "--log", str(out)])
+    assert p.returncode == 0, p.stderr
+    log = read_log(out)
+    assert not log.recovered and len(log.motor_command_t) > 2
