@@ -1017,3 +1017,16 @@ def test_track_sim_records_its_log(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     log = read_log(out)
     assert not log.recovered and len(log.motor_command_t) > 2
+
+
+def test_a_file_name_that_is_not_utf8_under_a_strict_stdout(corpus: Path, tmp_path: Path) -> None:
+    """A log whose name is not UTF-8 (byte 0xff), printed on a strict UTF-8 stdout:
+    the name is written back as its bytes, exit 0 (before: UnicodeEncodeError, exit 1)."""
+    name = os.fsdecode(b"\xff.mcap")
+    shutil.copy(corpus / "run31.mcap", tmp_path / name)
+    env = {**os.environ, "PYTHONIOENCODING": "utf-8:strict"}
+    p = subprocess.run([sys.executable, "-m", "handcli.cli.app", "log", "info",
+                        str(tmp_path / name)], capture_output=True, env=env,
+                       preexec_fn=_limits, timeout=LIMIT_S + 30, cwd=REPO)
+    assert p.returncode == 0 and not p.stderr, p.stderr
+    assert b"\xff.mcap" in p.stdout.splitlines()[0]

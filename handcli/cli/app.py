@@ -41,7 +41,8 @@ def _cli_process() -> bool:
 if _cli_process():
     _signal.signal(_signal.SIGINT, _interrupted_at_start)
 
-import functools  # noqa: E402  (after the handler: an interrupt here is handled)
+import codecs  # noqa: E402  (after the handler: an interrupt here is handled)
+import functools  # noqa: E402
 import importlib  # noqa: E402
 import json  # noqa: E402
 import signal  # noqa: E402
@@ -180,13 +181,32 @@ def _root(
     """handcli: particle-filter hand-object configuration estimation."""
 
 
+def _printable(exc: UnicodeError) -> tuple[str, int]:
+    """Encoding errors on stdout and stderr: a file name's undecodable bytes (surrogate
+    escapes) are written back as they were, anything else the encoding lacks as a
+    backslash escape; printing never fails."""
+    try:
+        return codecs.lookup_error("surrogateescape")(exc)
+    except UnicodeError:
+        return codecs.lookup_error("backslashreplace")(exc)
+
+
+def _never_fail_to_print() -> None:
+    """Make stdout and stderr print what their encoding cannot (a non-UTF-8 file name
+    under ``PYTHONIOENCODING=utf-8:strict``, an accent under an ASCII locale)."""
+    codecs.register_error("handcli", _printable)
+    for stream in (sys.stdout, sys.stderr):
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="handcli")
+
+
 def main() -> None:
     """Console-script entry point.
 
     Usage errors (an unknown option, a missing value) become the same single line on
     stderr as every other error, with exit code 2.
     """
-
+    _never_fail_to_print()
 
     try:
         code = app(standalone_mode=False)
