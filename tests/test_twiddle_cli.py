@@ -29,7 +29,7 @@ def run(*args: str):
 def model_o_log(tmp_path_factory) -> tuple[Path, dict]:
     path = tmp_path_factory.mktemp("tw") / "run.mcap"
     res = run("--sim", "--hand", "model_o", "--object", "C", "--steps", "4",
-              "--amplitude", "0.15", "--seed", "1", "-o", str(path), "--json")
+              "--amplitude", "0.15", "--seed", "1", "--log", str(path), "--json")
     assert res.exit_code == 0, res.output
     return path, json.loads(res.stdout)
 
@@ -111,21 +111,21 @@ def test_same_seed_same_log(tmp_path: Path, model_o_log):
     path, _ = model_o_log
     again = tmp_path / "again.mcap"
     res = run("--sim", "--object", "C", "--steps", "4", "--amplitude", "0.15", "--seed", "1",
-              "-o", str(again))
+              "--log", str(again))
     assert res.exit_code == 0, res.output
     a, b = read_log(path), read_log(again)
     np.testing.assert_array_equal(a.pom_in_camera, b.pom_in_camera)
     np.testing.assert_array_equal(a.motor_command, b.motor_command)
     np.testing.assert_array_equal(a.truth, b.truth)
     other = tmp_path / "other.mcap"
-    assert run("--sim", "--steps", "2", "--seed", "2", "-o", str(other)).exit_code == 0
+    assert run("--sim", "--steps", "2", "--seed", "2", "--log", str(other)).exit_code == 0
     assert not np.array_equal(read_log(other).truth[0], a.truth[0])
 
 
 def test_text_summary_and_log_info(tmp_path: Path):
     path = tmp_path / "t42.mcap"
     res = run("--sim", "--hand", "t42", "--object", "TC", "--steps", "2", "--dropout", "0.3",
-              "--frame-rate", "60", "--settle", "0.2", "--dwell", "0.25", "-o", str(path))
+              "--frame-rate", "60", "--settle", "0.2", "--dwell", "0.25", "--log", str(path))
     assert res.exit_code == 0, res.output
     assert "steps:   2 of 2" in res.stdout and re.search(r"refused: \d+ moves", res.stdout)
     assert str(path) in res.stdout
@@ -145,7 +145,7 @@ def test_text_summary_and_log_info(tmp_path: Path):
 
 def test_default_backend_is_the_simulator(tmp_path: Path):
     path = tmp_path / "d.mcap"
-    res = run("-o", str(path), "--steps", "1")
+    res = run("--log", str(path), "--steps", "1")
     assert res.exit_code == 0, res.output
     assert "running on the simulator" in res.stderr
     assert read_log(path).motor_command.shape[0] == 1
@@ -164,7 +164,7 @@ def test_default_backend_is_the_simulator(tmp_path: Path):
 def test_bad_options_exit_2_one_line(tmp_path: Path, args, message):
     path = tmp_path / "x.mcap"
     backend = [] if {"--port", "--camera", "--sim"} & set(args) else ["--sim"]
-    res = run(*backend, *args, "-o", str(path))
+    res = run(*backend, *args, "--log", str(path))
     assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("handcli: error: ")
@@ -175,10 +175,10 @@ def test_bad_options_exit_2_one_line(tmp_path: Path, args, message):
 def test_existing_output_refused_unless_overwrite(tmp_path: Path):
     path = tmp_path / "o.mcap"
     path.write_bytes(b"keep me")
-    res = run("--sim", "--steps", "1", "-o", str(path))
+    res = run("--sim", "--steps", "1", "--log", str(path))
     assert res.exit_code == 2 and "file exists" in res.stderr
     assert path.read_bytes() == b"keep me"
-    res = run("--sim", "--steps", "1", "-o", str(path), "--overwrite")
+    res = run("--sim", "--steps", "1", "--log", str(path), "--overwrite")
     assert res.exit_code == 0, res.output
     assert read_log(path).motor_command.shape[0] == 1
 
@@ -200,7 +200,7 @@ def test_calibrated_safe_range_bounds_the_moves(tmp_path: Path):
     save_calibration(HandCalibration("model_o", motors), cal_path)
     path = tmp_path / "c.mcap"
     res = run("--sim", "--seed", "5", "--steps", "12", "--amplitude", "0.1",
-              "--calibration", str(cal_path), "-o", str(path))
+              "--calibration", str(cal_path), "--log", str(path))
     assert res.exit_code == 0, res.output
     log = read_log(path)
     cmd = log.motor_command[:, 1:]

@@ -21,6 +21,7 @@ from typer.core import TyperGroup
 
 from handcli import __version__
 from handcli.cli.common import error_object
+from handcli.cli.style import apply_style
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("handcli.cli.calibrate", "app",
@@ -61,6 +62,7 @@ def load_command(name: str) -> click.Command:
         single.command(name=name)(obj)
         cmd = typer.main.get_command(single)
     cmd.name = name
+    apply_style(cmd, name)
     return cmd
 
 

@@ -32,6 +32,7 @@ from handcli.cli.common import (
     sigint_as_keyboard_interrupt,
     world_option,
 )
+from handcli.cli.recording import announce_recording, log_option
 from handcli.description import load_hand, parse_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import EXIT_MODEL_MISMATCH, EXIT_NOT_CONVERGED, InputError
@@ -112,8 +113,8 @@ ESTIMATE_FLAGS = {"particles": "--particles", "filter.prior": "--prior",
 
 @cli_errors
 def estimate(
-    log_path: Path = typer.Argument(None, metavar="[LOG]", help="A handcli MCAP log "
-                                    "(omit with --sim)."),
+    log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log "
+                                    "(omit with --sim or --sample)."),
     hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or "
                                   "a YAML path (default: the one stored in the log)."),
     particles: int = typer.Option(None, "--particles", help="Number of particles (default "
@@ -161,8 +162,8 @@ def estimate(
     no_mismatch: bool = typer.Option(False, "--no-mismatch", help="--sim: the true hand is "
                                      "exactly the description and the calibration (motor "
                                      "zeros, camera-to-hand) exact."),
-    log_out: Path = typer.Option(None, "--log", help="--sim/live: record the run to this "
-                                 "MCAP log (default: a temporary file, deleted)."),
+    log_out: Path = log_option("--sim/live: record the run to this MCAP log (default: a "
+                               "temporary file, deleted)."),
     port: str = live_options.PORT,
     camera: str = live_options.CAMERA,
     setup: Path = live_options.SETUP,
@@ -175,8 +176,9 @@ def estimate(
     palm_tag_id: int = live_options.PALM_TAG_ID,
     palm_tag_size: float = live_options.PALM_TAG_SIZE,
     safe_state: str = live_options.SAFE_STATE,
-    output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
-                                "and write) to this .npz file."),
+    output: Path = typer.Option(None, "-o", "--output", help="Save the estimate (the "
+                                "particles, mean and std) to this .npz file, for track and "
+                                "write."),
     plot: Path = typer.Option(None, "--plot", help="Draw the joint estimates with their "
                               "spread against the truth over iterations (like the paper's "
                               "Fig. 8) to this PNG."),
@@ -188,7 +190,12 @@ def estimate(
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
 ) -> None:
-    """Estimate the hand's joint angles with the particle filter (Algorithm 2)."""
+    """Estimate the hand's joint angles with the particle filter (Algorithm 2).
+
+    Writes: stdout, the estimate table; -o FILE, the estimate (.npz) for track and
+    write; --log FILE, the MCAP recording of an online run; --plot FILE, the figure.
+    stderr: one line per iteration.
+    """
 
 
     check_distinct_paths({"LOG": log_path, "--config": config_file},
@@ -235,6 +242,9 @@ def estimate(
     rng = np.random.default_rng(seed)
     note_first_compile(quiet)
     shown = (view, port)
+    if not online and log_out is not None:
+        raise InputError(f"--log {log_out}: only an online run (--sim or live hardware) "
+                         "records a log; estimating from LOG records nothing")
     if live_setup is not None:
         result = _online_live(live_setup, cfg, seed, log_out, overwrite, quiet, rng, shown)
     elif sim:
@@ -304,6 +314,7 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
     hand = load_hand(hand_name)
     settings = cfg.filter_for(hand)
     world = make_world(hand, cfg.world, seed)
+    announce_recording(log_out, quiet)
     if log_out is not None and log_out.exists() and overwrite:
         log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
@@ -339,6 +350,7 @@ def _online_live(setup: Setup, cfg: Config, seed: int, log_out: Path | None,
                 window=tw.half_window()) as run:
         meta = {"twiddle": tw.strategy, **twiddle_metadata(tw), "seed": str(seed),
                 **config_metadata(cfg)}
+        announce_recording(log_out, quiet)
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 result = estimate_online(

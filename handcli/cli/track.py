@@ -19,6 +19,7 @@ from handcli.cli import live_options, view_options
 from handcli.cli.common import (
     check_distinct_paths,
     check_late_amplitude,
+    check_output_path,
     cli_errors,
     config_option,
     err_console,
@@ -29,12 +30,13 @@ from handcli.cli.common import (
     sigint_as_keyboard_interrupt,
     world_option,
 )
+from handcli.cli.recording import announce_recording, log_option
 from handcli.description import load_hand, parse_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import InputError
 from handcli.estimation.filter import FilterSettings
 from handcli.estimation.session import load_estimate, run_data_from_log
-from handcli.estimation.tracking import Tracker
+from handcli.estimation.tracking import REJUVENATION_STD, Tracker, model_share
 from handcli.logs.reader import read_log
 from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
@@ -49,13 +51,19 @@ def _print_summary(summary: dict, json_out: bool) -> None:
     if json_out:
         print_json(summary)
         return
-    print(f"tracked {summary['steps']} steps with {summary['particles']} particles: "
-          f"latency median {summary['latency_ms_median']:.2f} ms, "
-          f"p95 {summary['latency_ms_p95']:.2f} ms, max {summary['latency_ms_max']:.2f} ms")
+    moves = summary.get("moves", summary["steps"])
+    refused = summary.get("refused_moves", 0)
+    print(f"tracked {summary['steps']} of {moves} moves"
+          + (f" ({refused} refused: {summary['refusal_reasons'][0]})" if refused else "")
+          + f" with {summary['particles']} particles: latency median "
+          f"{summary['latency_ms_median']:.2f} ms, p95 {summary['latency_ms_p95']:.2f} ms, "
+          f"max {summary['latency_ms_max']:.2f} ms")
     if summary["max_abs_error_rad_median"] is not None:
         print(f"tracking error (max over joints): median "
               f"{summary['max_abs_error_rad_median']:.4f} rad, worst "
-              f"{summary['max_abs_error_rad_max']:.4f} rad")
+              f"{summary['max_abs_error_rad_max']:.4f} rad; within 2 reported std on "
+              f"{summary['within_2std']:.0%} of the tracked steps (std median "
+              f"{summary['max_std_rad_median']:.4f} rad)")
     for name, v in summary["joints"].items():
         print(f"{name:<18} {v:>9.4f} rad")
 
@@ -69,7 +77,8 @@ TRACK_FLAGS = {"tracking.particles": "--particles", "twiddle.frames": "--frames"
 
 @cli_errors
 def track(
-    log_path: Path = typer.Argument(None, metavar="[LOG]", help="A handcli MCAP log."),
+    log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log (omit "
+                                    "with --sim or --sample)."),
     hand_name: str = typer.Option(None, "--hand", help="Hand description (default: the "
                                   "log's)."),
     estimate_path: Path = typer.Option(None, "--estimate", help="An estimate file written by "
@@ -104,9 +113,8 @@ def track(
     palm_tag_id: int = live_options.PALM_TAG_ID,
     palm_tag_size: float = live_options.PALM_TAG_SIZE,
     safe_state: str = live_options.SAFE_STATE,
-    log_out: Path = typer.Option(None, "--log", help="--sim/live: record the run "
-                                 "(estimation and tracking) to this MCAP log (default: not "
-                                 "kept)."),
+    log_out: Path = log_option("--sim/live: record the run (estimation and tracking) to "
+                               "this MCAP log (default: a temporary file, deleted)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --log."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-step lines."),
@@ -115,7 +123,12 @@ def track(
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
 ) -> None:
-    """Track the hand configuration with ~100 particles, reporting latency and error."""
+    """Track the hand configuration with ~100 particles, reporting latency and error.
+
+    Writes: stdout, the tracking summary (moves tracked and refused, latency, error
+    and how often the reported std covers it); --log FILE, the MCAP recording of an
+    online run. stderr: one line per move, refused moves flagged.
+    """
 
 
     cfg = load_config(config_file, {
@@ -139,8 +152,10 @@ def track(
         raise InputError("--port/--camera (live) cannot be combined with a LOG or --sim")
     check_distinct_paths({"LOG": log_path, "--estimate": estimate_path, "--config": config_file},
                          {"--log": log_out})
-    if log_out is not None and log_out.exists() and not overwrite:
-        raise InputError(f"--log {log_out}: file exists; pass --overwrite to replace it")
+    check_output_path(log_out, "--log", overwrite)
+    if log_out is not None and live_setup is None and not sim:
+        raise InputError(f"--log {log_out}: only an online run (--sim or live hardware) "
+                         "records a log; tracking LOG records nothing")
     if live_setup is None and sim == (log_path is not None):
         raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
                          "(or a setup file) for live hardware")
@@ -151,16 +166,19 @@ def track(
     note_first_compile(quiet)
     rng = np.random.default_rng(seed)
     console = err_console()
+    moves: list[dict] = []    # every move tried, in order: tracked or refused
 
     def show(rec) -> None:
+        moves.append({"move": len(moves) + 1, "refused": False, "step": rec.step})
         if not quiet:
             err = "" if rec.max_abs_error_rad is None else f"  error {rec.max_abs_error_rad:.4f}"
-            console.print(f"step {rec.step:>4}  {rec.latency_ms:7.2f} ms  std "
+            console.print(f"move {len(moves):>4}  {rec.latency_ms:7.2f} ms  std "
                           f"{rec.max_std:.4f}{err}")
 
     def refused(k: int, reason: str) -> None:
+        moves.append({"move": len(moves) + 1, "refused": True, "reason": reason})
         if not quiet:
-            console.print(f"step {k:>4}  move refused: {reason}")
+            console.print(f"move {len(moves):>4}  REFUSED (not tracked): {reason}")
 
     if live_setup is not None:
         summary = _track_live(live_setup, cfg, seed, steps, log_out, overwrite, rng, show,
@@ -173,6 +191,9 @@ def track(
             raise InputError("--estimate: expected an estimate file (handcli estimate -o)")
         summary = _track_log(log_path, hand_name, estimate_path, cfg.tracking.particles,
                              start, cfg.twiddle.frames, rng, show)
+    summary["moves"] = len(moves)
+    summary["refused_moves"] = sum(m["refused"] for m in moves)
+    summary["per_move"] = moves
     _print_summary(summary, json_out)
 
 
@@ -206,7 +227,8 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
     anchor = data.initial if start == 0 else next(
         (d.obs for d in reversed(data.steps[:start]) if d.obs is not None), data.initial)
     tracker = Tracker(hand, est.particles, anchor, settings, rng, particles,
-                      point=est.mean)
+                      point=est.mean, rejuvenation_std=REJUVENATION_STD,
+                      model_std=model_share(est.std, est.particles.std(axis=0)))
     for st in data.steps[start:]:
         show(tracker.step(st))
     return tracker.summary()
@@ -219,6 +241,7 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
     --log, shown with --view)."""
     hand = load_hand(hand_name)
     world = make_world(hand, cfg.world, seed)
+    announce_recording(log_out, quiet)
     if log_out is not None and log_out.exists() and overwrite:
         log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
@@ -247,6 +270,7 @@ def _track_live(setup: Setup, cfg: Config, seed: int, steps: int, log_out: Path 
                 setup, hand, seed=seed, object_name=cfg.world.object,
                 window=cfg.twiddle.half_window()) as live:
         b = live.backend
+        announce_recording(log_out, quiet)
         with live_log_writer(live, path, hand, _meta(cfg, seed), overwrite) as writer:
             try:
                 run = track_online(b, cfg, rng, with_view(writer, viewer), steps,

@@ -1,17 +1,19 @@
 """``handcli twiddle``: grasp an object, make small random motor moves, record everything.
 
 ``handcli twiddle --sim --hand model_o --object C --steps 30 --amplitude 0.15 --seed 1
--o run.mcap`` runs on the built-in simulator (:mod:`handcli.sim`); with no backend
+--log run.mcap`` runs on the built-in simulator (:mod:`handcli.sim`); with no backend
 option at all it also runs on the simulator and says so on stderr. The hand and the
 tag-pose source are a :class:`~handcli.run.backend.Backend`. Live hardware:
 ``--port PORT --camera CAM`` (each may be ``virtual``: the servo emulator and a
 rendered camera on the simulated hand), with the rest from the setup file
-(``handcli.yaml`` or ``--setup FILE``, docs/setup.md); same log format.
+(``handcli.yaml`` or ``--setup FILE``, docs/setup.md); same log format. ``-o FILE``
+is the old spelling of ``--log FILE`` (one more version, with a note on stderr).
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +21,19 @@ import typer
 
 from handcli.cli import live_options, view_options
 from handcli.cli.common import (
+    check_output_path,
     cli_errors,
     config_option,
     err_console,
     print_json,
     sigint_as_keyboard_interrupt,
     world_option,
+)
+from handcli.cli.recording import (
+    announce_recording,
+    deprecated_output_option,
+    log_from_deprecated_output,
+    log_option,
 )
 from handcli.description import load_hand
 from handcli.devices.calibration import load_calibration
@@ -42,7 +51,9 @@ from handcli.sim.world import Mismatch
 
 @cli_errors
 def twiddle(
-    output: Path = typer.Option(..., "-o", "--output", help="The .mcap log to write."),
+    log_out: Path = log_option("The MCAP log to record the run to (required: it is "
+                               "what twiddle makes)."),
+    output: Path = deprecated_output_option("twiddle"),
     sim: bool = typer.Option(False, "--sim", help="Run on the built-in simulator (the "
                              "default when no --port/--camera is given)."),
     hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 "
@@ -92,14 +103,18 @@ def twiddle(
     palm_tag_id: int = live_options.PALM_TAG_ID,
     palm_tag_size: float = live_options.PALM_TAG_SIZE,
     safe_state: str = live_options.SAFE_STATE,
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --log."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     world: str = world_option(),
     config_file: Path = config_option(),
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
 ) -> None:
-    """Twiddle a grasped object with small random motor moves and record an MCAP log."""
+    """Twiddle a grasped object with small random motor moves and record an MCAP log.
+
+    Writes: --log FILE, the recording (every command, frame and event); stdout: what
+    was recorded (steps, frames, refused moves).
+    """
 
     live = port is not None or camera is not None
     if live and sim:
@@ -128,19 +143,23 @@ def twiddle(
         raise InputError(f"--steps: expected a number of steps > 0, found {steps}")
     if not (0.0 < amplitude <= 0.5):
         raise InputError(f"--amplitude: expected a move in (0, 0.5] rad, found {amplitude}")
-    if output.exists() and not overwrite:
-        raise InputError(f"-o {output}: file exists; pass --overwrite to replace it")
-    if output.is_dir():
-        raise InputError(f"-o {output}: is a directory, expected a file name")
+    output, deprecation = log_from_deprecated_output("twiddle", output, log_out)
+    if output is None:
+        raise InputError("--log: expected the MCAP file to record the run to "
+                         "(e.g. --log run.mcap), found none")
+    check_output_path(output, "--log" if log_out is not None else "-o", overwrite)
     shown = (view, view_options.view_port(view, view_port))
+    def announce() -> None:  # once the world or the hardware is up: no error after it
+        announce_recording(output, deprecation=deprecation)
+
     if live:
-        _run_live(live_setup, output, cfg, steps, seed, overwrite, json_out, shown)
+        _run_live(live_setup, output, cfg, steps, seed, overwrite, json_out, shown, announce)
         return
     if not sim:
         print("handcli: no --port/--camera given: running on the simulator (--sim)",
               file=sys.stderr, flush=True)
     _run_sim(output, hand_name, cfg, steps, seed, no_palm_tag, calibration, overwrite,
-             json_out, shown)
+             json_out, shown, announce)
 
 
 TWIDDLE_FLAGS = {"twiddle.amplitude": "--amplitude", "twiddle.window": "--window",
@@ -155,7 +174,8 @@ TWIDDLE_FLAGS = {"twiddle.amplitude": "--amplitude", "twiddle.window": "--window
 
 def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
              no_palm_tag: bool, calibration: Path | None, overwrite: bool,
-             json_out: bool, shown: tuple[bool, int] = (False, 0)) -> None:
+             json_out: bool, shown: tuple[bool, int] = (False, 0),
+             announce: Callable[[], None] = lambda: None) -> None:
     """Twiddle the model world and record the log (and show it with --view)."""
     hand = load_hand(hand_name)
     amplitude = cfg.twiddle.amplitude
@@ -179,6 +199,7 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
         raise InputError(f"--calibration {calibration}: the grasp's motor positions "
                          f"{np.round(world.u0, 3).tolist()} rad are outside its safe range")
     rng = np.random.default_rng([seed, 1])
+    announce()
     hand_yaml = Path(hand.source).read_text(encoding="utf-8") if hand.source else ""
     meta = {"object": world.object.name, "seed": str(seed), "steps": str(steps),
             "amplitude_rad": repr(amplitude), "window_rad": repr(win), "backend": "sim",
@@ -207,7 +228,7 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
         else:
             summary = record_twiddle(world, writer, steps, amplitude, rng, window=win,
                                      u_range=u_range)
-    out = {"output": str(output), "backend": "sim", "hand": hand.name,
+    out = {"log": str(output), "output": str(output), "backend": "sim", "hand": hand.name,
            "object": world.object.name, "seed": seed, "amplitude_rad": amplitude,
            "window_rad": win, **summary.to_dict()}
     if json_out:
@@ -230,7 +251,8 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
 
 
 def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
-              overwrite: bool, json_out: bool, shown: tuple[bool, int] = (False, 0)) -> None:
+              overwrite: bool, json_out: bool, shown: tuple[bool, int] = (False, 0),
+              announce: Callable[[], None] = lambda: None) -> None:
     """Twiddle on live hardware (or the virtual bus + camera) and record the log (and
     show it with --view)."""
     noise, amplitude = cfg.world.noise, cfg.twiddle.amplitude
@@ -251,6 +273,7 @@ def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
             open_live(setup, hand, timing=timing, seed=seed, object_name=cfg.world.object,
                       no_mismatch=cfg.world.mismatch == Mismatch.none(), window=win) as run:
         backend = run.backend
+        announce()
         with live_log_writer(run, output, hand, meta, overwrite) as log_writer:
             writer = with_view(log_writer, viewer)
             try:
@@ -258,7 +281,8 @@ def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
                                          u_range=backend.u_range)
             finally:
                 run.safe_stop(writer)
-    out = {"output": str(output), "backend": run.backend_name, "hand": hand.name,
+    out = {"log": str(output), "output": str(output), "backend": run.backend_name,
+           "hand": hand.name,
            "port": setup.port, "camera": setup.camera, "seed": seed,
            "amplitude_rad": amplitude, "window_rad": win, "motors": run.motors,
            "safe_stop": backend.stopped, **backend.describe(), **summary.to_dict()}

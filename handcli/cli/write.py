@@ -7,9 +7,12 @@ controller to each in turn, never commanding a finger motor outside the safe win
 Live: ``--port PORT --camera CAM`` (each may be ``virtual``) with the rest from the
 setup file, as ``handcli twiddle``.
 
-Error per waypoint = distance from the waypoint to the TRUE POM position at the end of
-the waypoint's iterations when the backend knows the truth (``--sim``, the virtual
-bus), else to the PERCEIVED POM (hardware); the output says which (``error_source``).
+A waypoint is reached when the POM estimate the controller steers by (the fused POM)
+is within ``--tol`` of it. When the backend knows the truth (``--sim``, the virtual
+bus) the distance to the TRUE POM stands beside it, and the waypoints whose true error
+exceeds the tolerance are flagged; on hardware only the perceived error is known
+(``error_source`` says which ``error_mm`` is). ``-o FILE`` is the old spelling of
+``--log FILE`` (one more version, with a note on stderr).
 
 Exit codes: 0 done (unreachable waypoints are reported, not an error), 2 bad input,
 4 device fault, 130 interrupted (motion stopped, the log closed).
@@ -21,6 +24,7 @@ import contextlib
 import itertools
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +45,12 @@ from handcli.cli.common import (
     world_option,
 )
 from handcli.cli.estimate_check import check_saved_estimate
+from handcli.cli.recording import (
+    announce_recording,
+    deprecated_output_option,
+    log_from_deprecated_output,
+    log_option,
+)
 from handcli.control.placement import DEFAULT_MARGIN
 from handcli.control.plot import plot_writing
 from handcli.description import load_hand
@@ -77,40 +87,71 @@ WRITE_FLAGS = {"control.controller": "--controller", "control.max_iter": "--max-
 
 
 def _progress(quiet: bool, n: int):  # -> Callable[[WaypointOutcome], None]
+    """Progress on stderr: which waypoint is done, in how many moves (the errors and
+    the verdicts are the result, on stdout)."""
     console = err_console()
 
     def show(o) -> None:
-        if quiet:
-            return
-        r = o.result
-        state = "reached" if r.reached else ("UNREACHABLE" if not r.reachable else "not reached")
-        line = (f"waypoint {o.index + 1:>3}/{n}  {o.error_m * 1e3:6.3f} mm  "
-                f"{r.iterations:>2} it  {state}")
-        if o.pen_up:
-            line += "  (pen up)"
-        if r.reason and not r.reached:
-            line += f"  {r.reason}"
-        console.print(line)
+        if not quiet:
+            console.print(f"writing: waypoint {o.index + 1}/{n} done "
+                          f"({o.result.iterations} moves)")
 
     return show
 
 
+def _verdict(r) -> str:
+    return "reached" if r.reached else ("unreachable" if not r.reachable else "not reached")
+
+
+def honest_summary(result, tol_m: float) -> dict:
+    """What ``reached`` means and where the truth disagrees, for the output.
+
+    A waypoint is reached when the POM estimate the controller steers by (the fused
+    POM: the last perception fused with the model's prediction) is within ``tol_m``
+    of it. Where a ground truth exists (a simulated world), the true error stands
+    beside it and the waypoints whose true error exceeds the tolerance are listed
+    (numbered from 1, as on stderr). Returns the keys added to the summary."""
+    has_truth = any(o.true_error_m is not None for o in result.outcomes)
+    over = [o.index + 1 for o in result.outcomes
+            if o.true_error_m is not None and o.true_error_m > tol_m]
+    steered = [o.perceived_error_m for o in result.outcomes]
+    return {"tol_mm": tol_m * 1e3, "reached_on": "the fused POM the controller steers by",
+            "steered_mean_error_mm": float(np.mean(steered)) * 1e3 if steered else None,
+            "true_error_over_tol": over if has_truth else None,
+            "true_error_over_tol_reached": [k for k in over
+                                            if result.outcomes[k - 1].result.reached]}
+
+
 def _print_table(result, summary: dict) -> None:
-    src = summary["error_source"]
-    print(f"{'#':>3} {'stroke':>6} {'pen':>4} {'error mm':>9} {'iter':>4}  result   ({src} POM)")
+    truth = summary["error_source"] == "true"
+    tol = summary["tol_mm"]
+    print(f"{'#':>3} {'stroke':>6} {'pen':>4} {'steered mm':>10}"
+          + (f" {'true mm':>8}" if truth else "") + f" {'moves':>5}  result")
     for o in result.outcomes:
         r = o.result
-        state = "reached" if r.reached else ("unreachable" if not r.reachable else "not reached")
-        tail = f"  {r.reason}" if r.reason and not r.reached else ""
-        print(f"{o.index + 1:>3} {o.stroke:>6} {'up' if o.pen_up else '':>4} "
-              f"{o.error_m * 1e3:>9.3f} {r.iterations:>4}  {state}{tail}")
-    mean = summary["mean_error_mm"]
-    print(f"{summary['text']!r}: {summary['reached']}/{summary['waypoints']} waypoints "
-          f"reached, {summary['unreachable']} unreachable; error mean "
-          f"{mean:.3f} mm, max {summary['max_error_mm']:.3f} mm ({src}); "
-          f"{summary['mean_iterations']:.2f} iterations per waypoint")
+        flag = ""
+        if truth and o.true_error_m is not None and o.true_error_m * 1e3 > tol:
+            flag = f"  true error > {tol:.3g} mm"
+        tail = f"  ({r.reason})" if r.reason and not r.reached else ""
+        print(f"{o.index + 1:>3} {o.stroke + 1:>6} {'up' if o.pen_up else '':>4} "
+              f"{o.perceived_error_m * 1e3:>10.3f}"
+              + (f" {o.true_error_m * 1e3:>8.3f}" if truth and o.true_error_m is not None
+                 else "") + f" {r.iterations:>5}  {_verdict(r)}{tail}{flag}")
+    n, reached = summary["waypoints"], summary["reached"]
+    print(f"{summary['text']!r}: {reached}/{n} waypoints reached ({summary['unreachable']} "
+          f"unreachable): within {tol:.3g} mm on the fused POM the controller steers by "
+          f"(steered error mean {summary['steered_mean_error_mm']:.3f} mm); "
+          f"{summary['mean_iterations']:.2f} moves per waypoint")
+    if truth:
+        over = summary["true_error_over_tol"]
+        print(f"truth (simulated world): error mean {summary['mean_error_mm']:.3f} mm, "
+              f"max {summary['max_error_mm']:.3f} mm; {len(over)}/{n} waypoints off by "
+              f"more than {tol:.3g} mm" + (f" (#{', #'.join(map(str, over))})" if over
+                                           else ""))
+    else:
+        print("no ground truth here: the errors are the perceived POM's")
     if summary["compute_ms_per_iteration_median"] is not None:
-        print(f"compute per iteration (Jacobian + step + tracking), median "
+        print(f"compute per move (Jacobian + step + tracking), median "
               f"{summary['compute_ms_per_iteration_median']:.2f} ms")
 
 
@@ -175,8 +216,9 @@ def write(
     late_amplitude: float = late_amplitude_option(),
     particles: int = typer.Option(None, "--particles", hidden=True,
                                   help="Estimation particles (default 10000 / 1000)."),
-    output: Path = typer.Option(None, "-o", "--output", help="Write the MCAP log here "
-                                "(estimation and writing; none without -o)."),
+    log_out: Path = log_option("Record the run (estimation and writing) to this MCAP "
+                               "log (default: a temporary file, deleted)."),
+    output: Path = deprecated_output_option("write"),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
     plot: Path = typer.Option(None, "--plot", help="Draw waypoints vs the POM's path "
                               "(true in simulation, perceived live) and the error per "
@@ -190,7 +232,12 @@ def write(
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
 ) -> None:
-    """Write TEXT with the POM: Jacobian control through letter waypoints (Algorithm 3)."""
+    """Write TEXT with the POM: Jacobian control through letter waypoints (Algorithm 3).
+
+    Writes: stdout, the table of waypoints (reached or not on the fused POM the
+    controller steers by, and the true error beside it in a simulated world);
+    --log FILE, the MCAP recording; --plot FILE, the figure. stderr: progress.
+    """
 
 
     cfg = load_config(config_file, {
@@ -202,9 +249,11 @@ def write(
     check_late_amplitude(late_amplitude)
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, found {seed}")
+    log_name = "-o" if output is not None else "--log"
+    output, deprecation = log_from_deprecated_output("write", output, log_out)
     check_distinct_paths({"--estimate": estimate_path, "--config": config_file},
-                         {"-o": output, "--plot": plot})
-    for p, name in ((output, "-o"), (plot, "--plot")):
+                         {log_name: output, "--plot": plot})
+    for p, name in ((output, log_name), (plot, "--plot")):
         if p is not None and p.is_dir():
             raise InputError(f"{name} {p}: is a directory, expected a file name")
         if p is not None and p.exists() and not overwrite:
@@ -235,6 +284,8 @@ def write(
     opts = dict(text=text, cfg=cfg, seed=seed, output=output, overwrite=overwrite,
                 quiet=quiet, path2d=path2d,
                 shown=(view, view_options.view_port(view, view_port)))
+    # said once the world or the hardware is up, so that a bad option fails in one line
+    opts["announce"] = lambda: announce_recording(output, quiet, deprecation)
     if live:
         summary, result = _run_live(live_setup, estimate_path, force, **opts)
     else:
@@ -271,11 +322,18 @@ def _show_iteration(quiet: bool):  # -> Callable[[IterationRecord], None]
     return show
 
 
-def _warn_unconverged(res) -> None:
+def _warn_unconverged(res, quiet: bool = False) -> None:
+    """Say how the estimate ended: not converged (a warning), or converged at an
+    iteration before the last one shown (the later moves took the motors back to the
+    grasp's start, so that the text is placed from there)."""
     if not res.converged:
         err_console().print(f"handcli: warning: the estimate did not converge in "
                             f"{res.iterations} iterations (largest std "
                             f"{max(res.std):.4f} rad); writing from it anyway")
+    elif len(res.per_iteration) > res.iterations and not quiet:
+        err_console().print(f"estimate: converged at iteration {res.iterations}; "
+                            f"iterations {res.iterations + 1}-{len(res.per_iteration)} "
+                            "took the motors back to the grasp's start")
 
 
 def _placement_info(pl, place: str, quiet: bool) -> dict:
@@ -319,9 +377,14 @@ def placement_warnings(pl) -> list[str]:
     return []
 
 
-def _finish(result, est_info: dict, extra: dict) -> dict:
+def _finish(result, est_info: dict, extra: dict, tol_m: float) -> dict:
     s = result.summary()
     s["estimate"] = est_info
+    s.update(honest_summary(result, tol_m))
+    for o, d in zip(result.outcomes, s["per_waypoint"], strict=True):
+        d["number"] = o.index + 1
+        d["true_error_over_tol"] = (None if o.true_error_m is None
+                                    else bool(o.true_error_m > tol_m))
     s.update(extra)
     return s
 
@@ -333,8 +396,8 @@ def _meta(text: str, cfg: Config, seed: int) -> dict[str, str]:
 
 
 def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path | None,
-             overwrite: bool, quiet: bool, path2d, shown: tuple[bool, int] = (False, 0)
-             ) -> tuple[dict, WriteResult]:
+             overwrite: bool, quiet: bool, path2d, shown: tuple[bool, int] = (False, 0),
+             announce: Callable[[], object] = lambda: None) -> tuple[dict, WriteResult]:
     """Estimate and write on the model world (regrasping on worlds of other seeds; shown
     with --view)."""
     hand = load_hand(hand_name)
@@ -347,6 +410,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
 
     grasps = worlds()
     first = next(grasps)
+    announce()
     if output is not None and output.exists() and overwrite:
         output.unlink()
 
@@ -364,23 +428,26 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
             grasp = choose_grasp(itertools.chain([first], grasps), cfg, rng, writer, path2d,
                                  true_pom=lambda b: (lambda: b.pom_in_hand),
                                  on_iteration=_show_iteration(quiet), on_regrasp=regrasp_note)
-            _warn_unconverged(grasp.estimate)
+            _warn_unconverged(grasp.estimate, quiet)
             placement = _placement_info(grasp.placement, cfg.writing.place, quiet)
             result = write_path(grasp, text, path2d, _progress(quiet, len(path2d.points)))
         finally:
             writer.close()
     res = grasp.estimate
     est = {"converged": res.converged, "iterations": res.iterations,
+           "iterations_shown": len(res.per_iteration),
            "max_abs_error_rad": res.max_abs_error_rad,
            "particles": res.settings.n_particles, "regrasps": grasp.regrasps}
     return _finish(result, est, {"backend": "sim", "controller": cfg.control.controller,
                                  "placement": placement,
-                                 "log": None if output is None else str(output)}), result
+                                 "log": None if output is None else str(output)},
+                   cfg.control.tol), result
 
 
 def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: str,
               cfg: Config, seed: int, output: Path | None, overwrite: bool, quiet: bool,
-              path2d, shown: tuple[bool, int] = (False, 0)) -> tuple[dict, WriteResult]:
+              path2d, shown: tuple[bool, int] = (False, 0),
+              announce: Callable[[], object] = lambda: None) -> tuple[dict, WriteResult]:
     """Estimate (or load the estimate) and write on live hardware or the virtual bus."""
     hand = load_hand(setup.hand or "model_o")
     saved = load_estimate(estimate_path, hand) if estimate_path is not None else None
@@ -401,6 +468,7 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
             if check["forced"]:
                 print(f"handcli: warning: --force: writing from {estimate_path} although "
                       f"{check['refused'][0]}", file=sys.stderr, flush=True)
+        announce()
         log_path = stack.enter_context(recording_path(output, "handcli-write-"))
         writer = with_view(stack.enter_context(live_log_writer(run, log_path, hand, meta,
                                                                overwrite)), viewer)
@@ -412,7 +480,7 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
                                      u_range=lambda b: b.u_range,
                                      on_iteration=_show_iteration(quiet))
                 res = grasp.estimate
-                _warn_unconverged(res)
+                _warn_unconverged(res, quiet)
                 est = {"converged": res.converged, "iterations": res.iterations,
                        "max_abs_error_rad": res.max_abs_error_rad,
                        "particles": res.settings.n_particles}
@@ -432,7 +500,8 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
     return _finish(result, est, {"backend": run.backend_name,
                                  "controller": cfg.control.controller,
                                  "placement": placement,
-                                 "log": None if output is None else str(output)}), result
+                                 "log": None if output is None else str(output)},
+                   cfg.control.tol), result
 
 
 def _plot(png: Path, result, summary: dict) -> None:

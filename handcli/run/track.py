@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from handcli.errors import InputError
 from handcli.estimation.session import EstimateResult, IterationRecord, StepData
-from handcli.estimation.tracking import Tracker, TrackRecord
+from handcli.estimation.tracking import REJUVENATION_STD, Tracker, TrackRecord, model_share
 from handcli.run.backend import Backend
 from handcli.run.config import Config
 from handcli.run.online import estimate_online, observation_of
@@ -79,7 +79,8 @@ def track_online(backend: Backend, cfg: Config, rng: np.random.Generator,
     if anchor is None:
         raise InputError("the POM tag was not seen after estimation")
     tracker = Tracker(hand, est.particles, anchor, settings, rng, cfg.tracking.particles,
-                      weights=est.weights, point=est.mean)
+                      weights=est.weights, point=est.mean, rejuvenation_std=REJUVENATION_STD,
+                      model_std=model_share(est.std, est.std_filter))
     run = TrackRun(est, tracker)
     fi = hand.finger_columns
     u_prev = np.asarray(now.frames[-1].motor_position, dtype=float)[fi]
@@ -104,7 +105,7 @@ def track_online(backend: Backend, cfg: Config, rng: np.random.Generator,
         u_new = np.asarray(last.motor_position, dtype=float)[fi]
         rec = tracker.step(StepData(u_new - u_prev, obs, last.c_true, u_new))
         recorder.joint_estimate(tl.t_end_ns, hand.joint_names, tracker.mean(),
-                                tracker.pf.std())
+                                tracker.std())
         recorder.flush()
         if on_step is not None:
             on_step(rec)
