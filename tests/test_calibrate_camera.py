@@ -114,7 +114,7 @@ def test_too_few_views_and_unusable_images(board_dir, tmp_path):
     (["--dictionary", "DICT_NOPE"], "--dictionary DICT_NOPE"),
     (["--squares", "nine"], "--squares nine"),
     (["--marker-size", "0.05"], "--marker-size"),
-    ([], "exactly one of --images DIR or --camera N"),
+    ([], "exactly one of --images DIR or --camera CAMERA"),
 ])
 def test_calibrate_camera_bad_options(tmp_path, args, message):
     base = {"--images": str(tmp_path), "--board": "charuco", "--squares": "9x6",
@@ -180,7 +180,7 @@ def test_calibrate_extrinsics(tmp_path):
         out = tmp_path / "ext.yaml"
         res = runner.invoke(app, ["calibrate", "extrinsics", *imgs, "--intrinsics",
                                   str(intr_file), "--palm-tag-in-hand", pose_arg, *extra,
-                                  "-o", str(out), "--json"])
+                                  "-o", str(out), "--overwrite", "--json"])
         assert res.exit_code == 0, res.output
         camera_in_hand = load_camera_in_hand(out)
         dp, da = pose_error(camera_in_hand, truth)

@@ -76,3 +76,45 @@ def test_installed_wheel_finds_shipped_hands(wheel: Path, tmp_path: Path) -> Non
                           cwd=elsewhere, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "ok: t42 (hand t42, 2 fingers)"
+
+
+SAMPLE_FILES = {"model_o_C.mcap": "sample_logs", "t42_MC.mcap": "sample_logs",
+                "tags_model_o.png": "samples", "tags_model_o.yaml": "samples"}
+
+
+def test_wheel_contains_the_samples(wheel: Path) -> None:
+    """The sample logs and the sample tag image are package data, byte for byte the
+    repository's files (force-included, not copied in git)."""
+    with zipfile.ZipFile(wheel) as z:
+        for name, folder in SAMPLE_FILES.items():
+            assert z.read(f"handcli/samples/{name}") == (REPO / folder / name).read_bytes()
+
+
+def test_installed_wheel_reaches_the_samples_by_name(wheel: Path, tmp_path: Path) -> None:
+    site = tmp_path / "site"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
+         str(site), str(wheel)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def cli(*args: str) -> dict:
+        p = subprocess.run([sys.executable, "-m", "handcli.cli.app", *args, "--json"],
+                           cwd=elsewhere, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout)
+
+    listed = cli("samples", "list")["samples"]
+    assert [s["name"] for s in listed] == ["model_o_C", "t42_MC", "tags_model_o"]
+    for s in listed:
+        for f in s["files"]:
+            assert Path(f).resolve().is_relative_to((site / "handcli" / "samples").resolve())
+    assert cli("log", "info", "--sample", "model_o_C")["hand"] == "model_o"
+    tags = cli("tags", "--sample", "tags_model_o")["images"][0]["tags"]
+    assert [t["id"] for t in tags] == [0, 1]
+    copied = cli("samples", "copy", "t42_MC", str(elsewhere))["files"]
+    assert [Path(f).name for f in copied] == ["t42_MC.mcap"]
+    assert (elsewhere / "t42_MC.mcap").read_bytes() == (REPO / "sample_logs" / "t42_MC.mcap"
+                                                        ).read_bytes()

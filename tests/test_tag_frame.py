@@ -153,7 +153,7 @@ def test_decimate_finds_the_same_poses(scene):
     poses, _img, d = scene
     r = _tags([str(d / "two.png"), "-i", str(d / "cam.yaml"), "--decimate", "2", "--json"])
     assert r.exit_code == 0, r.output
-    tags = json.loads(r.stdout)[0]["tags"]
+    tags = json.loads(r.stdout)["images"][0]["tags"]
     assert [t["id"] for t in tags] == [5, 33]
     for t in tags:
         est = pose_from_pq(t["position"], t["quaternion_xyzw"])
@@ -167,7 +167,7 @@ def test_twelve_bit_data_in_a_16_bit_png_is_scaled_and_said(scene):
     cv2.imwrite(str(d / "d12.png"), (img.astype(np.uint16) * 16))      # 12-bit values
     r = _tags([str(d / "d12.png"), "-i", str(d / "cam.yaml"), "--json"])
     assert r.exit_code == 0, r.output
-    assert [t["id"] for t in json.loads(r.stdout)[0]["tags"]] == [5, 33]
+    assert [t["id"] for t in json.loads(r.stdout)["images"][0]["tags"]] == [5, 33]
     assert "16-bit image whose values stay below 4096 (12-bit data in a 16-bit file?)" \
         in r.stderr and "scaled by 1/16" in r.stderr
     full = img.astype(np.uint16) * 257                                   # true 16-bit

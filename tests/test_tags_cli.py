@@ -36,7 +36,7 @@ def test_json_shape_and_poses(scene):
     res = runner.invoke(app, ["tags", str(img), str(empty), "--intrinsics", str(intr),
                               "--tag-size", "0.05", "--json"])
     assert res.exit_code == 0, res.output
-    out = json.loads(res.stdout)
+    out = json.loads(res.stdout)["images"]
     assert [o["image"] for o in out] == [str(img), str(empty)]
     assert out[1]["tags"] == []
     tags = out[0]["tags"]
@@ -62,7 +62,7 @@ def test_real_photo_json(apriltag_photos):
                               f"{apriltag_photos / 'test_info.yaml'}#sample_test",
                               "--tag-size", "0.065", "--json"])
     assert res.exit_code == 0, res.output
-    assert [t["id"] for t in json.loads(res.stdout)[0]["tags"]] == [60, 82, 318, 328, 387]
+    assert [t["id"] for t in json.loads(res.stdout)["images"][0]["tags"]] == [60, 82, 318, 328, 387]
 
 
 @pytest.mark.parametrize("case,message", [
@@ -100,4 +100,4 @@ def test_exit_codes(scene, tmp_path, case, message):
     assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and lines[0].startswith("handcli: error:")
-    assert res.stdout == ""
+    assert json.loads(res.stdout)["error"] == lines[0].removeprefix("handcli: error: ")

@@ -41,6 +41,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                 "Validate the model on a log: predict the pose from the motor moves alone."),
     "view": ("handcli.cli.view", "view",
              "Replay a log into the live 3-D view (Foxglove WebSocket)."),
+    "samples": ("handcli.cli.samples", "app",
+                "List the shipped sample files (logs, a tag image); copy them out."),
     "config": ("handcli.cli.config", "app",
                "Show the configuration tree: every setting, its default and meaning."),
     "scan": ("handcli.cli.scan", "scan", "Find every servo on a bus: id, model, baud, mode."),

@@ -18,7 +18,13 @@ import typer
 
 from handcli import __version__
 from handcli.cli import live_options
-from handcli.cli.common import cli_errors, err_console, print_json, sigint_as_keyboard_interrupt
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    err_console,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
 from handcli.cli.motor_common import default_max_close
 from handcli.description import load_hand
 from handcli.devices.calibration import (
@@ -54,6 +60,8 @@ def hand(
                                   "hand-description YAML path (default model_o, or the "
                                   "setup's)."),
     output: Path = typer.Option(..., "-o", "--output", help="Calibration YAML to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file "
+                                   "(and --extrinsics-out)."),
     current_threshold: float = typer.Option(0.1, "--current-threshold", metavar="A",
                                             help="Load current (above the slack baseline) "
                                             "that means the tendon is taut, A."),
@@ -107,6 +115,7 @@ def hand(
         raise InputError(f"{output}: expected a file path for the calibration, found a directory")
     if not output.parent.is_dir():
         raise InputError(f"{output}: the directory {output.parent} does not exist")
+    check_output_path(output, "-o", overwrite)
 
     lab = resolve_setup(setup, hand=hand_name, port=port, baud=baud, safe_state=safe_state)
     if lab.port is None:

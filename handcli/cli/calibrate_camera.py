@@ -20,9 +20,14 @@ import numpy as np
 import typer
 import yaml
 
-from handcli.cli.common import cli_errors, print_json, sigint_as_keyboard_interrupt
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    print_json,
+    sigint_as_keyboard_interrupt,
+)
 from handcli.cli.tags import check_tag_size
-from handcli.devices.camera import IMAGE_SUFFIXES, CameraDevice, read_gray
+from handcli.devices.camera import IMAGE_SUFFIXES, open_source, read_gray
 from handcli.devices.intrinsics import (
     BoardDetector,
     BoardSpec,
@@ -59,26 +64,40 @@ def _progress(message: str) -> None:
 @cli_errors
 def camera(
     images: Path = typer.Option(None, "--images", help="Folder of board images."),
-    camera_index: int = typer.Option(None, "--camera", help="Capture views from this camera "
-                                     "index instead."),
+    camera_index: str = typer.Option(None, "--camera", help="Capture views from this camera "
+                                     "instead: a camera index, a video file or a folder of "
+                                     "images (as the live commands take it)."),
     board: str = typer.Option("charuco", "--board", help="charuco or chessboard."),
     squares: str = typer.Option("9x6", "--squares", help="Board size in squares, COLSxROWS."),
     square_size: float = typer.Option(..., "--square-size", help="Side of a square, m."),
-    marker_size: float = typer.Option(0.0, "--marker-size", help="Side of an ArUco marker "
-                                      "(ChArUco), m."),
+    marker_size: float = typer.Option(None, "--marker-size", help="Side of an ArUco marker "
+                                      "of the ChArUco board, m (required with --board "
+                                      "charuco: print sizes vary, e.g. 0.75 x the square)."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary",
                                    help="ArUco dictionary of the ChArUco board."),
     output: Path = typer.Option(..., "-o", "--output", help="Intrinsics YAML to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
     views: int = typer.Option(20, "--views", help="With --camera: views to capture."),
     interval: float = typer.Option(1.0, "--interval", help="With --camera: least time "
                                    "between two captured views, s."),
     min_views: int = typer.Option(5, "--min-views", help="Fewest usable views accepted."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Calibrate camera intrinsics and distortion from board views."""
+    """Calibrate camera intrinsics and distortion from board views.
+
+    Writes: -o FILE, the intrinsics YAML (every --intrinsics option reads it); stdout,
+    the fit and its RMS reprojection error.
+    """
 
     if (images is None) == (camera_index is None):
-        raise InputError("calibrate camera: give exactly one of --images DIR or --camera N")
+        raise InputError("calibrate camera: give exactly one of --images DIR or --camera "
+                         "CAMERA")
+    check_output_path(output, "-o", overwrite)
+    if board == "charuco" and marker_size is None:
+        raise InputError("--marker-size: expected the side of the ChArUco board's ArUco "
+                         f"markers in m (0 < size < --square-size {square_size}), found "
+                         "none; measure it on the print (or use --board chessboard)")
+    marker_size = 0.0 if marker_size is None else marker_size
     for name, v in (("--min-views", min_views), ("--views", views)):
         if v < 1:
             raise InputError(f"{name}: expected a number of views >= 1, found {v}")
@@ -103,7 +122,7 @@ def camera(
                 found.append(view)
     else:
         source = f"--camera {camera_index}"
-        with sigint_as_keyboard_interrupt(), CameraDevice(camera_index) as cam:
+        with sigint_as_keyboard_interrupt(), open_source(camera_index) as cam:
             found, size = capture_board_views(cam, detector, views, interval)
     assert size is not None
     intr = calibrate_intrinsics(found, size[0], size[1], min_views=min_views, source=source)
@@ -112,7 +131,7 @@ def camera(
                                        "marker_size": spec.marker_size,
                                        "dictionary": spec.dictionary},
                              "views": len(found)})
-    if as_json:
+    if json_out:
         print_json({"output": str(output), "views": len(found), **intr.to_dict()})
     else:
         print(f"wrote {output}: fx {intr.fx:.2f} fy {intr.fy:.2f} cx {intr.cx:.2f} "
@@ -204,7 +223,8 @@ def palm_tag_defaults(text: str) -> tuple[int | None, float | None]:
 def extrinsics(
     images: list[Path] = typer.Argument(None, help="Images of the palm tag."),
     folder: Path = typer.Option(None, "--images", help="Folder of images of the palm tag."),
-    camera_index: int = typer.Option(None, "--camera", help="Capture from this camera index."),
+    camera_index: str = typer.Option(None, "--camera", help="Capture from this camera: an "
+                                     "index, a video file or a folder of images."),
     frames: int = typer.Option(30, "--frames", help="With --camera: frames to average."),
     intrinsics: str = typer.Option(..., "--intrinsics", "-i", help="Camera intrinsics YAML."),
     palm_tag_in_hand: str = typer.Option(..., "--palm-tag-in-hand",
@@ -216,9 +236,15 @@ def extrinsics(
     palm_tag_size: float = typer.Option(None, "--palm-tag-size", help="Palm tag size, m "
                                         "(default: from the --palm-tag-in-hand YAML)."),
     output: Path = typer.Option(..., "-o", "--output", help="Extrinsics YAML to write."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Camera-to-hand transform from the tag on the palm, averaged over the views."""
+    """Camera-to-hand transform from the tag on the palm, averaged over the views.
+
+    Writes: -o FILE, the extrinsics YAML (camera_in_hand, for --extrinsics); stdout, the
+    pose and its spread over the views.
+    """
+    check_output_path(output, "-o", overwrite)
 
 
     palm_in_hand = parse_pose_arg(palm_tag_in_hand)
@@ -232,8 +258,8 @@ def extrinsics(
     intr = load_intrinsics(intrinsics)
     paths = _images(images, folder) if (images or folder) else []
     if bool(paths) == (camera_index is not None):
-        raise InputError("calibrate extrinsics: give images (or --images DIR) or --camera N, "
-                         "not both or neither")
+        raise InputError("calibrate extrinsics: give images (or --images DIR) or --camera "
+                         "CAMERA, not both or neither")
     detector = TagDetector()
     seen = []
     if paths:
@@ -247,7 +273,7 @@ def extrinsics(
             seen += [d.tag_in_camera for d in found]
         source = "images"
     else:
-        with sigint_as_keyboard_interrupt(), CameraDevice(camera_index) as cam:
+        with sigint_as_keyboard_interrupt(), open_source(camera_index) as cam:
             for _ in range(frames):
                 frame = cam.read()
                 if frame is None:
@@ -268,7 +294,7 @@ def extrinsics(
         "palm_tag": {"id": int(tag_id), "size": float(size)}, "views": len(seen),
         "spread": spread})
     p, q = pq_from_pose(camera_in_hand)
-    if as_json:
+    if json_out:
         print_json({"output": str(output), "views": len(seen), "position": p,
                     "quaternion_xyzw": q, **spread})
     else:

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import typer
 
-from handcli.cli.common import cli_errors, print_json
+from handcli.cli.common import check_output_path, cli_errors, print_json
 from handcli.description import load_hand
 from handcli.devices.intrinsics import save_camera_in_hand
 from handcli.errors import InputError
@@ -45,9 +45,9 @@ _OPTIONS: list[tuple[str, Any, Any]] = [
                               "or model (pulleys, contacts, springs).")),
     ("prior_scale", float, typer.Option(1.0, "--prior-scale", help="With --from-log: "
                                         "multiply every parameter's prior std.")),
-    ("sigma_p", float, typer.Option(0.0005, "--sigma-p", metavar="M",
+    ("sigma_p", float, typer.Option(0.0005, "--sigma-pos", "--sigma-p", metavar="M",
                                     help="With --from-log: per-frame position noise, m.")),
-    ("sigma_r", float, typer.Option(0.01, "--sigma-r", metavar="RAD",
+    ("sigma_r", float, typer.Option(0.01, "--sigma-rot", "--sigma-r", metavar="RAD",
                                     help="With --from-log: per-frame rotation noise, rad.")),
     ("max_obs", int, typer.Option(300, "--max-obs", help="With --from-log: observations "
                                   "per log the fit uses (evenly spaced).")),
@@ -70,8 +70,8 @@ def hand_from_log(logs: list[Path], hand_name: str, output: Path, *, fit: str = 
         raise InputError("--from-log: expected at least one LOG, found none")
     if fit not in ("all", "model"):
         raise InputError(f"--fit: expected all or model, found {fit!r}")
-    for name, v in (("--prior-scale", prior_scale), ("--sigma-p", sigma_p),
-                    ("--sigma-r", sigma_r)):
+    for name, v in (("--prior-scale", prior_scale), ("--sigma-pos", sigma_p),
+                    ("--sigma-rot", sigma_r)):
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, found {v}")
     if max_obs < 10:
@@ -159,6 +159,8 @@ def extend_hand_command(app: typer.Typer, name: str = "hand") -> None:
         if mine["from_log"] or mine["logs"]:
             if not mine["from_log"]:
                 raise InputError("LOG arguments: give --from-log to fit the hand from logs")
+            check_output_path(kw["output"], "-o", kw["overwrite"])
+            check_output_path(mine["extrinsics_out"], "--extrinsics-out", kw["overwrite"])
             return hand_from_log(list(mine["logs"] or []), kw["hand_name"], kw["output"],
                                  fit=mine["fit"], prior_scale=mine["prior_scale"],
                                  sigma_p=mine["sigma_p"], sigma_r=mine["sigma_r"],
@@ -170,6 +172,9 @@ def extend_hand_command(app: typer.Typer, name: str = "hand") -> None:
     combined.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
     combined.__annotations__ = {p.name: p.annotation for p in params}
     combined.__doc__ = ("Find each finger motor's zero on the servo bus (--port), or fit "
-                        "the hand description from recorded motion (--from-log LOG...).")
+                        "the hand description from recorded motion (--from-log LOG...)."
+                        "\n\nWrites: -o FILE, the calibration YAML (with --from-log: the "
+                        "fitted hand description); --extrinsics-out FILE, the fitted "
+                        "camera_in_hand; stdout, what was found.")
     combined.__name__ = name
     info.callback = combined

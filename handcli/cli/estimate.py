@@ -33,6 +33,7 @@ from handcli.cli.common import (
     world_option,
 )
 from handcli.cli.recording import announce_recording, log_option
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample
 from handcli.description import load_hand, parse_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import EXIT_MODEL_MISMATCH, EXIT_NOT_CONVERGED, InputError
@@ -115,6 +116,7 @@ ESTIMATE_FLAGS = {"particles": "--particles", "filter.prior": "--prior",
 def estimate(
     log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log "
                                     "(omit with --sim or --sample)."),
+    sample_name: str = SAMPLE_LOG,
     hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or "
                                   "a YAML path (default: the one stored in the log)."),
     particles: int = typer.Option(None, "--particles", help="Number of particles (default "
@@ -196,8 +198,7 @@ def estimate(
     write; --log FILE, the MCAP recording of an online run; --plot FILE, the figure.
     stderr: one line per iteration.
     """
-
-
+    log_path = log_or_sample(log_path, sample_name)
     check_distinct_paths({"LOG": log_path, "--config": config_file},
                          {"-o": output, "--log": log_out, "--plot": plot})
     for p, name in ((output, "-o"), (log_out, "--log"), (plot, "--plot")):

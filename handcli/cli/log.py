@@ -16,6 +16,7 @@ import typer
 
 from handcli.cli import log_import as _log_import
 from handcli.cli.common import cli_errors, print_json
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample, required_log
 from handcli.logs.reader import read_log
 
 app = typer.Typer(
@@ -56,10 +57,16 @@ def summarize(log: Any) -> dict[str, Any]:
 @app.command("info")
 @cli_errors
 def info(
-    log_path: str = typer.Argument(..., metavar="LOG", help="A handcli .mcap log."),
+    log_path: str = typer.Argument(None, metavar="LOG", help="A handcli .mcap log (or "
+                                   "--sample)."),
+    sample_name: str = SAMPLE_LOG,
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Summarise a log: hand, duration, topics, ground truth, steps, recovery."""
+    """Summarise a log: hand, duration, topics, ground truth, steps, recovery.
+
+    Writes: stdout, the summary.
+    """
+    log_path = str(required_log(log_or_sample(log_path, sample_name)))
 
     log = read_log(log_path)
     s = summarize(log)

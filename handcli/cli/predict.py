@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from handcli.cli.common import cli_errors, print_json
+from handcli.cli.common import check_output_path, cli_errors, print_json
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample, required_log
 from handcli.description import load_hand
 from handcli.devices.intrinsics import load_camera_in_hand
 from handcli.errors import InputError
@@ -25,7 +26,9 @@ from handcli.run.recorded import plot_prediction, predict_log
 
 @cli_errors
 def predict(
-    log_path: Path = typer.Argument(..., metavar="LOG", help="A handcli .mcap log."),
+    log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli .mcap log (or "
+                                    "--sample)."),
+    sample_name: str = SAMPLE_LOG,
     hand_name: str = typer.Option(..., "--hand", help="Shipped hand name or a hand YAML."),
     split: float = typer.Option(0.5, "--split", help="Fraction of the log's observations "
                                 "the fits use; the rest is predicted."),
@@ -35,16 +38,22 @@ def predict(
                                     help="A known camera_in_hand (the YAML of 'calibrate "
                                     "extrinsics' or of 'calibrate hand --from-log "
                                     "--extrinsics-out'), not fitted."),
-    sigma_p: float = typer.Option(0.0005, "--sigma-p", metavar="M",
+    sigma_p: float = typer.Option(0.0005, "--sigma-pos", "--sigma-p", metavar="M",
                                   help="Per-frame position noise of the poses, m."),
-    sigma_r: float = typer.Option(0.01, "--sigma-r", metavar="RAD",
+    sigma_r: float = typer.Option(0.01, "--sigma-rot", "--sigma-r", metavar="RAD",
                                   help="Per-frame rotation noise of the poses, rad."),
-    plot: Path = typer.Option(None, "--plot", metavar="PNG",
+    plot: Path = typer.Option(None, "--plot", metavar="FILE",
                               help="Plot the errors over time to this PNG."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --plot."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Predict the object's pose from the motor moves alone; compare with baselines."""
-    for name, v in (("--sigma-p", sigma_p), ("--sigma-r", sigma_r)):
+    """Predict the object's pose from the motor moves alone; compare with baselines.
+
+    Writes: stdout, the prediction errors; --plot FILE, the figure.
+    """
+    log_path = required_log(log_or_sample(log_path, sample_name))
+    check_output_path(plot, "--plot", overwrite)
+    for name, v in (("--sigma-pos", sigma_p), ("--sigma-rot", sigma_r)):
         if not (np.isfinite(v) and v > 0):
             raise InputError(f"{name}: expected a positive number, found {v}")
     if plot is not None and not plot.parent.is_dir():

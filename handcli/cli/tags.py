@@ -18,6 +18,7 @@ from pathlib import Path
 import typer
 
 from handcli.cli.common import cli_errors, err_console, out_console, print_json
+from handcli.cli.samples import sample
 from handcli.devices.camera import read_gray_noted
 from handcli.devices.intrinsics import load_intrinsics
 from handcli.devices.tags import TagDetector
@@ -39,20 +40,45 @@ def check_tag_size(tag_size: float, option: str = "--tag-size") -> float:
 
 @cli_errors
 def tags(
-    images: list[Path] = typer.Argument(..., help="Image files to look for tags in."),
-    intrinsics: str = typer.Option(..., "--intrinsics", "-i",
+    images: list[Path] = typer.Argument(None, metavar="IMAGE", help="Image files to look "
+                                        "for tags in (or --sample)."),
+    sample_name: str = typer.Option(None, "--sample", metavar="NAME", help="The shipped "
+                                    "sample tag image (tags_model_o) with its intrinsics "
+                                    "and POM tag size, in place of IMAGE, -i and --tag-size "
+                                    "(each may still be given)."),
+    intrinsics: str = typer.Option(None, "--intrinsics", "-i",
                                    help="Camera intrinsics YAML (ours, or plain K + width + "
-                                        "height; FILE#GROUP picks a group)."),
-    tag_size: float = typer.Option(..., "--tag-size", help="Side of the tag's black square, m."),
+                                        "height; FILE#GROUP picks a group); required "
+                                        "without --sample."),
+    tag_size: float = typer.Option(None, "--tag-size", help="Side of the tag's black "
+                                   "square, m; required without --sample."),
     ids: list[int] = typer.Option(None, "--id", help="Only these tag ids (repeatable)."),
     decimate: float = typer.Option(1.0, "--decimate", metavar="FACTOR",
                                    help="Find the tags on an image this many times smaller "
                                    "(>= 1; 2 is about 4x faster; corners are refined on "
                                    "the full image)."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON list on stdout."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout: "
+                                  "{images: [{image, tags: [{id, position, "
+                                  "quaternion_xyzw}]}]}."),
 ) -> None:
-    """Print the tag36h11 tags found in IMAGES with their poses in the camera frame."""
+    """Print the tag36h11 tags found in IMAGE... with their poses in the camera frame.
 
+    Writes: stdout, each image's tags.
+    """
+    if sample_name is not None:
+        s = sample(sample_name, "tag image")
+        images = list(images or []) or [s.paths()[0]]
+        intrinsics = intrinsics if intrinsics is not None else str(s.paths()[1])
+        tag_size = tag_size if tag_size is not None else s.tag_size
+    if not images:
+        raise InputError("IMAGE: expected at least one image file (or --sample NAME), "
+                         "found none")
+    if intrinsics is None:
+        raise InputError("--intrinsics: expected the camera's intrinsics YAML (or "
+                         "--sample NAME), found none")
+    if tag_size is None:
+        raise InputError("--tag-size: expected the side of the tag's black square in m "
+                         "(or --sample NAME), found none")
     check_tag_size(tag_size)
     if not (math.isfinite(decimate) and 1.0 <= decimate <= 16.0):
         raise InputError(f"--decimate {decimate}: expected a factor from 1 to 16")
@@ -81,10 +107,11 @@ def tags(
                           "reprojection_error_px": d.reprojection_error_px,
                           "decision_margin": d.decision_margin})
         results.append({"image": str(path), "tags": found})
-    if as_json:
-        print_json([{"image": r["image"],
-                     "tags": [{k: t[k] for k in ("id", "position", "quaternion_xyzw")}
-                              for t in r["tags"]]} for r in results])
+    if json_out:
+        print_json({"images": [{"image": r["image"],
+                                "tags": [{k: t[k] for k in ("id", "position",
+                                                            "quaternion_xyzw")}
+                                         for t in r["tags"]]} for r in results]})
         return
     out = out_console()
     for r in results:

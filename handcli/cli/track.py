@@ -31,6 +31,7 @@ from handcli.cli.common import (
     world_option,
 )
 from handcli.cli.recording import announce_recording, log_option
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample
 from handcli.description import load_hand, parse_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import InputError
@@ -79,6 +80,7 @@ TRACK_FLAGS = {"tracking.particles": "--particles", "twiddle.frames": "--frames"
 def track(
     log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log (omit "
                                     "with --sim or --sample)."),
+    sample_name: str = SAMPLE_LOG,
     hand_name: str = typer.Option(None, "--hand", help="Hand description (default: the "
                                   "log's)."),
     estimate_path: Path = typer.Option(None, "--estimate", help="An estimate file written by "
@@ -129,8 +131,7 @@ def track(
     and how often the reported std covers it); --log FILE, the MCAP recording of an
     online run. stderr: one line per move, refused moves flagged.
     """
-
-
+    log_path = log_or_sample(log_path, sample_name)
     cfg = load_config(config_file, {
         "tracking.particles": particles, "twiddle.frames": frames,
         "twiddle.amplitude": amplitude, "twiddle.late_amplitude": late_amplitude,

@@ -17,6 +17,7 @@ from pathlib import Path
 import typer
 
 from handcli.cli.common import cli_errors, print_json
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample, required_log
 from handcli.cli.view_options import DEFAULT_PORT
 from handcli.description import load_hand, parse_hand
 from handcli.errors import HandDescriptionError, InputError
@@ -26,7 +27,9 @@ from handcli.run.view import LiveView, replay
 
 @cli_errors
 def view(
-    log_path: Path = typer.Argument(..., metavar="LOG", help="A handcli MCAP log."),
+    log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log (or "
+                                    "--sample)."),
+    sample_name: str = SAMPLE_LOG,
     speed: float = typer.Option(1.0, "--speed", metavar="X", help="Replay X times as fast "
                                 "as recorded (0: as fast as the view takes it)."),
     view_port: int = typer.Option(DEFAULT_PORT, "--view-port", metavar="PORT",
@@ -41,7 +44,11 @@ def view(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress on stderr."),
 ) -> None:
-    """Replay a log into the live 3-D view (Foxglove WebSocket), every recorded step."""
+    """Replay a log into the live 3-D view (Foxglove WebSocket), every recorded step.
+
+    Writes: nothing; stdout, what was replayed.
+    """
+    log_path = required_log(log_or_sample(log_path, sample_name))
     if not math.isfinite(speed) or speed < 0:
         raise InputError(f"--speed: expected a finite number >= 0, found {speed}")
     if not 0 <= view_port <= 65535:
