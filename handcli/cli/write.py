@@ -434,7 +434,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
         finally:
             writer.close()
     res = grasp.estimate
-    est = {"converged": res.converged, "iterations": res.iterations,
+    est = {"converged": res.converged, "status": res.status, "iterations": res.iterations,
            "iterations_shown": len(res.per_iteration),
            "max_abs_error_rad": res.max_abs_error_rad,
            "particles": res.settings.n_particles, "regrasps": grasp.regrasps}
@@ -481,7 +481,8 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
                                      on_iteration=_show_iteration(quiet))
                 res = grasp.estimate
                 _warn_unconverged(res, quiet)
-                est = {"converged": res.converged, "iterations": res.iterations,
+                est = {"converged": res.converged, "status": res.status,
+                       "iterations": res.iterations,
                        "max_abs_error_rad": res.max_abs_error_rad,
                        "particles": res.settings.n_particles}
             else:
@@ -504,15 +505,32 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
                    cfg.control.tol), result
 
 
+def plot_title(summary: dict) -> str:
+    """The write plot's title: the text, the estimate's status (converged, not
+    converged, model mismatch; or the saved estimate's file), what was reached on the
+    steered POM and, with a ground truth, how many waypoints are off by more than the
+    tolerance."""
+    est = summary.get("estimate", {})
+    status = {"converged": "estimate converged", "not_converged": "estimate NOT converged",
+              "model_mismatch": "estimate: MODEL MISMATCH"}.get(
+        est.get("status", ""), f"estimate from {est['file']}" if "file" in est else
+        "estimate converged" if est.get("converged") else "estimate NOT converged")
+    src = "true" if summary["error_source"] == "true" else "perceived"
+    line = (f"{summary['text']!r} ({summary['controller']}), {status}: "
+            f"{summary['reached']}/{summary['waypoints']} reached on the steered POM")
+    over = summary.get("true_error_over_tol")
+    if over is not None:
+        line += f", {len(over)} off by more than {summary['tol_mm']:g} mm in truth"
+    return line + f"; bars: the {src} error"
+
+
 def _plot(png: Path, result, summary: dict) -> None:
-
-
     path = result.true_path if result.true_path is not None else result.perceived_path
     errs = np.array([o.error_m for o in result.outcomes])
+    steered = np.array([o.perceived_error_m for o in result.outcomes])
     its = np.array([o.result.iterations for o in result.outcomes])
     reached = np.array([o.result.reached for o in result.outcomes], dtype=bool)
     n = len(result.outcomes)
-    src = "true" if result.true_path is not None else "perceived"
     plot_writing(png, result.waypoints_in_hand[:n], path, errs, result.pen_up[:n], its,
-                 reached, title=f"{summary['text']!r} ({summary['controller']}): "
-                 f"commanded waypoints vs the {src} POM path")
+                 reached, title=plot_title(summary), steered_errors_m=steered,
+                 tol_m=summary["tol_mm"] * 1e-3)

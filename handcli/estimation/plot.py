@@ -1,5 +1,11 @@
 """Fig. 8-style plot of an estimation run: each joint's estimate with its spread
-against the truth over the iterations, and the largest error (when known)."""
+against the truth over the iterations, and the largest error (when known).
+
+One legend for the figure (in the panel the joints leave free, else below the
+panels), integer iteration ticks, a log axis labelled in plain numbers (0.01, 0.1),
+and the run's status (converged, not converged, model mismatch) in the title.
+matplotlib (Agg backend) is imported inside :func:`estimation_figure` only.
+"""
 
 from __future__ import annotations
 
@@ -8,26 +14,41 @@ from typing import Any
 
 import numpy as np
 
+STATUS_WORDS = {"converged": "converged", "not_converged": "not converged",
+                "model_mismatch": "model mismatch"}
+"""The title's word for each :attr:`EstimateResult.status`."""
 
-def plot_estimation(result: Any, path: str | Path) -> None:
-    """Write a PNG: one panel per joint (estimate +- 2 std, truth, bound when known) and a
-    bottom panel with the largest |error| and the largest std per iteration."""
+
+def _plain_number(v: float, _pos: Any = None) -> str:
+    """A log-axis tick as a plain number: 0.01, 0.1, 1 (not 10^-2 or 6x10^-2)."""
+    return f"{v:g}"
+
+
+def estimation_figure(result: Any):  # -> matplotlib.figure.Figure
+    """The figure of :func:`plot_estimation` (for a caller, or a test, to inspect).
+
+    Panels: one per joint (estimate and the band estimate +- 2 std, truth when known),
+    then the largest |error| and the largest std per iteration on a log axis with
+    the convergence threshold. Returns the matplotlib Figure (the caller closes it).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
     recs = [r for r in result.per_iteration if r.mean is not None]
     names = result.hand.joint_names
     n = len(names)
-    it = np.array([r.iteration for r in recs])
+    it = np.array([r.iteration for r in recs], dtype=int)
     mean = np.array([r.mean for r in recs]) if recs else np.zeros((0, n))
     std = np.array([r.std for r in recs]) if recs else np.zeros((0, n))
     truth = np.array([r.truth if r.truth is not None else np.full(n, np.nan) for r in recs]) \
         if recs else np.zeros((0, n))
     cols = 2
     rows = (n + 1) // cols + 1
-    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.2 * rows), sharex=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.3 * rows), sharex=True,
+                             layout="constrained")
     axes = np.atleast_2d(axes)
     for j, name in enumerate(names):
         ax = axes[j // cols, j % cols]
@@ -38,25 +59,48 @@ def plot_estimation(result: Any, path: str | Path) -> None:
             ax.plot(it, truth[:, j], color="tab:red", label="truth")
         ax.set_title(name, fontsize=9)
         ax.set_ylabel("rad")
-        if j == 0:
-            ax.legend(fontsize=7, loc="best")
     bottom = axes[-1, 0]
     err = [r.max_abs_error_rad for r in recs]
     if any(e is not None for e in err):
         bottom.plot(it, [np.nan if e is None else e for e in err], "o-", color="tab:red",
-                    label="max |error|")
+                    label="largest |error|")
     bottom.plot(it, std.max(axis=1) if len(std) else [], "s-", color="tab:blue",
-                label="max std")
+                label="largest std")
     bottom.axhline(result.settings.converge_std, color="gray", ls="--", lw=0.8,
-                   label="convergence (0.01 rad)")
+                   label=f"convergence ({result.settings.converge_std:g} rad)")
     bottom.set_yscale("log")
-    bottom.set_xlabel("iteration")
-    bottom.legend(fontsize=7)
+    bottom.yaxis.set_major_locator(LogLocator(base=10))
+    bottom.yaxis.set_major_formatter(FuncFormatter(_plain_number))
+    bottom.yaxis.set_minor_formatter(NullFormatter())
+    bottom.set_ylabel("rad")
+    bottom.set_title("largest error and std", fontsize=9)
+    for ax in axes.flat:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    for ax in axes[-1]:
+        ax.set_xlabel("iteration")
+        ax.tick_params(labelbottom=True)
     for k in range(n, (rows - 1) * cols):
         axes[k // cols, k % cols].axis("off")
-    axes[-1, 1].axis("off")
-    fig.suptitle(f"{result.hand.name}: {'converged' if result.converged else 'not converged'} "
-                 f"after {result.iterations} iterations", fontsize=10)
-    fig.tight_layout()
+    # one legend for the figure: every panel's entries once, where a panel is free
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, h)
+    spare = axes[-1, 1]
+    spare.axis("off")
+    spare.legend(list(handles.values()), list(handles), loc="center", fontsize=8,
+                 frameon=False)
+    status = STATUS_WORDS.get(getattr(result, "status", ""),
+                              "converged" if result.converged else "not converged")
+    fig.suptitle(f"{result.hand.name}: {status} after {result.iterations} iterations",
+                 fontsize=10)
+    return fig
+
+
+def plot_estimation(result: Any, path: str | Path) -> None:
+    """Write the figure of :func:`estimation_figure` as a PNG to ``path``."""
+    fig = estimation_figure(result)   # selects the Agg backend first
+    import matplotlib.pyplot as plt
+
     fig.savefig(path, dpi=110)
     plt.close(fig)
