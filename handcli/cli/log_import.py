@@ -74,9 +74,9 @@ def import_command(
                                          "calibrated zero (tendon just taut) [0]."),
     frame: str = typer.Option(None, "--frame", help="The poses' frame: tracker|camera "
                               "[tracker]."),
-    steps: str = typer.Option(None, "--steps", metavar="change|SECONDS",
-                              help="A twiddle step at every motor change, or every SECONDS "
-                              "[change]."),
+    steps: str = typer.Option(None, "--steps", metavar="SECONDS",
+                              help="A twiddle step every SECONDS, or 'change': one at every "
+                              "motor change [change]."),
     delimiter: str = typer.Option(None, "--delimiter", help="CSV delimiter, or 'auto' [,]."),
     skip_bad_rows: bool = typer.Option(False, "--skip-bad-rows",
                                        help="Drop unparsable rows (and count them) "

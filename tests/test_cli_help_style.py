@@ -1,0 +1,107 @@
+"""Every command's --help: one metavar style, plain usage lines, an example line, and
+the same option spelled, typed and defaulted alike on every command that has it."""
+
+from __future__ import annotations
+
+import collections
+import re
+
+import pytest
+from typer._click.core import Context
+from typer.core import TyperArgument, TyperGroup, TyperOption
+from typer.testing import CliRunner
+
+from handcli.cli.app import COMMANDS, app, load_command
+from handcli.cli.style import EXAMPLES
+
+runner = CliRunner()
+METAVAR = re.compile(r"^[A-Z][A-Z0-9_]*(?:[,=|][A-Z0-9_+\-]+)*$")
+
+
+def _leaves(cmd, path):
+    if isinstance(cmd, TyperGroup):
+        for name, sub in cmd.commands.items():
+            yield from _leaves(sub, [*path, name])
+    else:
+        yield path, cmd
+
+
+LEAVES = [(" ".join(p), c) for name in COMMANDS for p, c in _leaves(load_command(name),
+                                                                     [name])]
+
+
+@pytest.mark.parametrize("path", [p for p, _ in LEAVES])
+def test_help_usage_metavars_and_example(path: str) -> None:
+    res = runner.invoke(app, [*path.split(), "--help"])
+    assert res.exit_code == 0, res.output
+    text = res.stdout
+    usage = text.splitlines()[0]
+    assert usage.startswith("Usage: ") and "[[" not in usage and "{" not in usage, usage
+    assert "<" not in text.split("Options:")[-1].split("  ")[0]
+    assert re.search(r"Example:\s+handcli " + re.escape(path.split()[0]), text), text
+    assert not re.search(r"<(str|int|float|path|list)", text), text    # typer's labels
+    cmd = dict(LEAVES)[path]
+    ctx = Context(cmd, info_name=path)
+    for p in cmd.params:
+        if getattr(p, "hidden", False) or (isinstance(p, TyperOption) and p.is_flag):
+            continue
+        mv = p.display_name_raw if isinstance(p, TyperArgument) else p.display_type_rich(ctx)
+        assert METAVAR.match(mv or ""), f"{path} {p.name}: metavar {mv!r}"
+
+
+def test_every_command_has_an_example_that_names_it() -> None:
+    assert set(EXAMPLES) >= {p for p, _ in LEAVES}
+    for path, line in EXAMPLES.items():
+        assert line.startswith(f"handcli {path}"), line
+
+
+SHARED = ("--camera", "--port", "--baud", "--hand", "--seed", "--particles", "--pom-tag-id",
+          "--pom-tag-size", "--palm-tag-id", "--palm-tag-size", "--tag-size", "--log",
+          "--output", "--overwrite", "--json", "--setup", "--calibration", "--intrinsics",
+          "--extrinsics", "--config", "--world", "--object", "--sample", "--sigma-pos",
+          "--sigma-rot", "--amplitude", "--view-port", "--plot", "--estimate")
+
+
+def test_shared_options_agree_across_commands() -> None:
+    """The same option has the same metavar, value type and default everywhere (the
+    defaults of --particles differ by command and are said in the help; scan's --baud
+    takes several rates; hands urdf -o takes '-' for stdout, so a string)."""
+    seen = collections.defaultdict(dict)
+    for path, cmd in LEAVES:
+        ctx = Context(cmd, info_name=path)
+        for p in cmd.params:
+            if not isinstance(p, TyperOption) or getattr(p, "hidden", False):
+                continue
+            for opt in p.opts:
+                if opt in SHARED:
+                    seen[opt][path] = (p.display_type_rich(ctx), p.is_flag,
+                                       str(p.type_descriptor.annotation))
+    for opt, where in seen.items():
+        kinds = {v for k, v in where.items() if not (opt == "--baud" and k == "scan")
+                 and not (opt == "--output" and k == "hands urdf")}
+        assert len(kinds) == 1, f"{opt}: {where}"
+    assert seen["--camera"]["calibrate camera"] == seen["--camera"]["estimate"]
+    for path, cmd in LEAVES:
+        for p in cmd.params:
+            if isinstance(p, TyperOption) and "--seed" in p.opts:
+                assert p.default == 0, path
+            if isinstance(p, TyperOption) and "--overwrite" in p.opts:
+                assert p.default is False, path
+
+
+WRITERS = ("calibrate hand", "calibrate camera", "calibrate extrinsics", "hands urdf",
+           "twiddle", "estimate", "track", "write", "log import", "predict", "samples copy")
+
+
+@pytest.mark.parametrize("path", WRITERS)
+def test_every_command_that_writes_a_file_takes_overwrite(path: str) -> None:
+    cmd = dict(LEAVES)[path]
+    assert any("--overwrite" in getattr(p, "opts", ()) for p in cmd.params), path
+
+
+def test_charuco_without_a_marker_size_is_one_clear_line(tmp_path) -> None:
+    res = runner.invoke(app, ["calibrate", "camera", "--images", str(tmp_path),
+                              "--square-size", "0.03", "-o", str(tmp_path / "c.yaml")])
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handcli: error: --marker-size: expected")
