@@ -53,14 +53,16 @@ from handcli.sim.world import Mismatch
 def _table_printer(has_truth: bool, quiet: bool):  # -> Callable[[IterationRecord], None]
     console = err_console()
     if not quiet:
-        head = f"{'iter':>4} {'ESS':>8} {'max std':>9} {'particles':>9} {'stages':>6}"
-        console.print(head + (f" {'max err':>9}" if has_truth else ""))
+        head = (f"{'iter':>4} {'ESS':>8} {'max std':>9} {'particle std':>12} "
+                f"{'stages':>6}")
+        console.print(head + (f" {'max err':>9}" if has_truth else "")
+                      + "   (rad; particle std: the particles' own, before refinement)")
 
     def show(rec) -> None:
         if quiet:
             return
         line = (f"{rec.iteration:>4} {rec.ess:>8.0f} {rec.max_std:>9.4f} "
-                f"{rec.particle_max_std:>9.4f} {rec.stages:>6}")
+                f"{rec.particle_max_std:>12.4f} {rec.stages:>6}")
         if has_truth and rec.max_abs_error_rad is not None:
             line += f" {rec.max_abs_error_rad:>9.4f}"
         if not rec.observed:
