@@ -154,9 +154,9 @@ def test_track_after_a_converged_estimate(converged):
     assert js["max_abs_error_rad_median"] < 0.06
     res = run("track", MODEL_O_LOG, "--estimate", out, "--start", 25)
     assert res.exit_code == 0, res.stderr
-    assert res.stdout.startswith("tracked 5 steps with 100 particles: latency median")
+    assert res.stdout.startswith("tracked 5 of 5 moves with 100 particles: latency median")
     assert "tracking error" in res.stdout
-    assert res.stderr.count("step ") == 5
+    assert res.stderr.count("move ") == 5
 
 
 def test_estimate_online_sim(workdir):

@@ -474,4 +474,5 @@ def test_usage_errors_exit_2_without_traceback(argv: tuple[str, ...]) -> None:
     res = runner.invoke(app, list(argv))
     assert res.exit_code == 2, res.output
     assert "Traceback" not in res.output and "Traceback" not in res.stderr
-    assert res.stderr.strip().splitlines()[-1].startswith("Error: ")
+    # click's own line, or ours for an argument a --sample option may stand in for
+    assert res.stderr.strip().splitlines()[-1].startswith(("Error: ", "handcli: error: "))

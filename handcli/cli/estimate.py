@@ -317,7 +317,6 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
     hand = load_hand(hand_name)
     settings = cfg.filter_for(hand)
     world = make_world(hand, cfg.world, seed)
-    announce_recording(log_out, quiet)
     if log_out is not None and log_out.exists() and overwrite:
         log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
@@ -327,6 +326,7 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
                 sim_model=world.sim_model(),
                 metadata={"twiddle": cfg.twiddle.strategy, **twiddle_metadata(cfg.twiddle),
                           "seed": str(seed), **config_metadata(cfg)}) as writer:
+        announce_recording(log_out, quiet)
         result = estimate_online(world, settings, rng, with_view(writer, viewer),
                                  twiddle=cfg.twiddle, estimation=cfg.estimation,
                                  on_iteration=_table_printer(True, quiet))

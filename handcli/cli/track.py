@@ -157,6 +157,8 @@ def track(
     if log_out is not None and live_setup is None and not sim:
         raise InputError(f"--log {log_out}: only an online run (--sim or live hardware) "
                          "records a log; tracking LOG records nothing")
+    if steps <= 0:
+        raise InputError(f"--steps: expected a number > 0, found {steps}")
     if live_setup is None and sim == (log_path is not None):
         raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
                          "(or a setup file) for live hardware")
@@ -242,7 +244,6 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
     --log, shown with --view)."""
     hand = load_hand(hand_name)
     world = make_world(hand, cfg.world, seed)
-    announce_recording(log_out, quiet)
     if log_out is not None and log_out.exists() and overwrite:
         log_out.unlink()
     with live_view(shown[0], hand, shown[1], quiet) as viewer, \
@@ -250,6 +251,7 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
                 sim_model=world.sim_model(), metadata=_meta(cfg, seed)) as writer:
+        announce_recording(log_out, quiet)
         run = track_online(world, cfg, rng, with_view(writer, viewer), steps, on_step=show,
                            on_refused=refused)
     _warn_unconverged(run)

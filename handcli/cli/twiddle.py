@@ -199,7 +199,6 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
         raise InputError(f"--calibration {calibration}: the grasp's motor positions "
                          f"{np.round(world.u0, 3).tolist()} rad are outside its safe range")
     rng = np.random.default_rng([seed, 1])
-    announce()
     hand_yaml = Path(hand.source).read_text(encoding="utf-8") if hand.source else ""
     meta = {"object": world.object.name, "seed": str(seed), "steps": str(steps),
             "amplitude_rad": repr(amplitude), "window_rad": repr(win), "backend": "sim",
@@ -220,6 +219,7 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
     with live_view(shown[0], hand, shown[1]) as viewer, sigint_as_keyboard_interrupt(), \
             LogWriter(output, hand_yaml=hand_yaml, metadata=meta, overwrite=overwrite,
                       calibration_yaml=cal_text, sim_model=world.sim_model()) as log_writer:
+        announce()
         writer = with_view(log_writer, viewer)
         if bar is not None:
             with bar:

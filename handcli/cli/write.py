@@ -410,7 +410,6 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
 
     grasps = worlds()
     first = next(grasps)
-    announce()
     if output is not None and output.exists() and overwrite:
         output.unlink()
 
@@ -424,6 +423,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
         writer = with_view(LogWriter(
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
             sim_model=first.sim_model(), metadata=_meta(text, cfg, seed)), viewer)
+        announce()
         try:
             grasp = choose_grasp(itertools.chain([first], grasps), cfg, rng, writer, path2d,
                                  true_pom=lambda b: (lambda: b.pom_in_hand),
