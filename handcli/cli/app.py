@@ -57,6 +57,7 @@ from typer.core import TyperGroup  # noqa: E402
 
 from handcli import __version__  # noqa: E402
 from handcli.cli.common import error_object  # noqa: E402
+from handcli.cli.style import apply_style  # noqa: E402
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("handcli.cli.calibrate", "app",
@@ -76,6 +77,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                 "Validate the model on a log: predict the pose from the motor moves alone."),
     "view": ("handcli.cli.view", "view",
              "Replay a log into the live 3-D view (Foxglove WebSocket)."),
+    "samples": ("handcli.cli.samples", "app",
+                "List the shipped sample files (logs, a tag image); copy them out."),
     "config": ("handcli.cli.config", "app",
                "Show the configuration tree: every setting, its default and meaning."),
     "scan": ("handcli.cli.scan", "scan", "Find every servo on a bus: id, model, baud, mode."),
@@ -98,6 +101,7 @@ def load_command(name: str) -> click.Command:
         cmd = typer.main.get_command(single)
     cmd.name = name
     _arm(cmd)
+    apply_style(cmd, name)
     return cmd
 
 

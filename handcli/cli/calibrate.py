@@ -60,6 +60,8 @@ def hand(
                                   "hand-description YAML path (default model_o, or the "
                                   "setup's)."),
     output: Path = typer.Option(..., "-o", "--output", help="Calibration YAML to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file "
+                                   "(and --extrinsics-out)."),
     current_threshold: float = typer.Option(0.1, "--current-threshold", metavar="A",
                                             help="Load current (above the slack baseline) "
                                             "that means the tendon is taut, A."),
@@ -109,7 +111,7 @@ def hand(
     if max_slack > 1.0:
         raise InputError(f"--max-slack: expected at most 1.0 rad (a wrongly wound finger is "
                          f"unwound that far before it is noticed), found {max_slack}")
-    check_output_path(output, "-o", True)
+    check_output_path(output, "-o", overwrite)
 
     lab = resolve_setup(setup, hand=hand_name, port=port, baud=baud, safe_state=safe_state)
     if lab.port is None:

@@ -32,6 +32,8 @@ from handcli.cli.common import (
     sigint_as_keyboard_interrupt,
     world_option,
 )
+from handcli.cli.recording import announce_recording, log_option
+from handcli.cli.samples import SAMPLE_LOG, log_or_sample
 from handcli.description import load_hand, parse_hand
 from handcli.devices.setup import Setup, resolve_setup
 from handcli.errors import EXIT_MODEL_MISMATCH, EXIT_NOT_CONVERGED, InputError
@@ -52,14 +54,16 @@ from handcli.sim.world import Mismatch
 def _table_printer(has_truth: bool, quiet: bool):  # -> Callable[[IterationRecord], None]
     console = err_console()
     if not quiet:
-        head = f"{'iter':>4} {'ESS':>8} {'max std':>9} {'particles':>9} {'stages':>6}"
-        console.print(head + (f" {'max err':>9}" if has_truth else ""))
+        head = (f"{'iter':>4} {'ESS':>8} {'max std':>9} {'particle std':>12} "
+                f"{'stages':>6}")
+        console.print(head + (f" {'max err':>9}" if has_truth else "")
+                      + "   (rad; particle std: the particles' own, before refinement)")
 
     def show(rec) -> None:
         if quiet:
             return
         line = (f"{rec.iteration:>4} {rec.ess:>8.0f} {rec.max_std:>9.4f} "
-                f"{rec.particle_max_std:>9.4f} {rec.stages:>6}")
+                f"{rec.particle_max_std:>12.4f} {rec.stages:>6}")
         if has_truth and rec.max_abs_error_rad is not None:
             line += f" {rec.max_abs_error_rad:>9.4f}"
         if not rec.observed:
@@ -113,8 +117,9 @@ ESTIMATE_FLAGS = {"particles": "--particles", "filter.prior": "--prior",
 
 @cli_errors
 def estimate(
-    log_path: Path = typer.Argument(None, metavar="[LOG]", help="A handcli MCAP log "
-                                    "(omit with --sim)."),
+    log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli MCAP log "
+                                    "(omit with --sim or --sample)."),
+    sample_name: str = SAMPLE_LOG,
     hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or "
                                   "a YAML path (default: the one stored in the log)."),
     particles: int = typer.Option(None, "--particles", help="Number of particles (default "
@@ -162,8 +167,8 @@ def estimate(
     no_mismatch: bool = typer.Option(False, "--no-mismatch", help="--sim: the true hand is "
                                      "exactly the description and the calibration (motor "
                                      "zeros, camera-to-hand) exact."),
-    log_out: Path = typer.Option(None, "--log", help="--sim/live: record the run to this "
-                                 "MCAP log (default: a temporary file, deleted)."),
+    log_out: Path = log_option("--sim/live: record the run to this MCAP log (default: a "
+                               "temporary file, deleted)."),
     port: str = live_options.PORT,
     camera: str = live_options.CAMERA,
     setup: Path = live_options.SETUP,
@@ -176,8 +181,9 @@ def estimate(
     palm_tag_id: int = live_options.PALM_TAG_ID,
     palm_tag_size: float = live_options.PALM_TAG_SIZE,
     safe_state: str = live_options.SAFE_STATE,
-    output: Path = typer.Option(None, "-o", "--output", help="Write the estimate (for track "
-                                "and write) to this .npz file."),
+    output: Path = typer.Option(None, "-o", "--output", help="Save the estimate (the "
+                                "particles, mean and std) to this .npz file, for track and "
+                                "write."),
     plot: Path = typer.Option(None, "--plot", help="Draw the joint estimates with their "
                               "spread against the truth over iterations (like the paper's "
                               "Fig. 8) to this PNG."),
@@ -189,9 +195,13 @@ def estimate(
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
 ) -> None:
-    """Estimate the hand's joint angles with the particle filter (Algorithm 2)."""
+    """Estimate the hand's joint angles with the particle filter (Algorithm 2).
 
-
+    Writes: stdout, the estimate table; -o FILE, the estimate (.npz) for track and
+    write; --log FILE, the MCAP recording of an online run; --plot FILE, the figure.
+    stderr: one line per iteration.
+    """
+    log_path = log_or_sample(log_path, sample_name)
     check_distinct_paths({"LOG": log_path, "--config": config_file},
                          {"-o": output, "--log": log_out, "--plot": plot})
     for p, name, suffixes in ((output, "-o", None), (log_out, "--log", None),
@@ -237,6 +247,9 @@ def estimate(
     rng = np.random.default_rng(seed)
     note_first_compile(quiet)
     shown = (view, port)
+    if not online and log_out is not None:
+        raise InputError(f"--log {log_out}: only an online run (--sim or live hardware) "
+                         "records a log; estimating from LOG records nothing")
     if live_setup is not None:
         result = _online_live(live_setup, cfg, seed, log_out, overwrite, quiet, rng, shown)
     elif sim:
@@ -313,6 +326,7 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
                 sim_model=world.sim_model(), overwrite=overwrite,
                 metadata={"twiddle": cfg.twiddle.strategy, **twiddle_metadata(cfg.twiddle),
                           "seed": str(seed), **config_metadata(cfg)}) as writer:
+        announce_recording(log_out, quiet)
         result = estimate_online(world, settings, rng, with_view(writer, viewer),
                                  twiddle=cfg.twiddle, estimation=cfg.estimation,
                                  on_iteration=_table_printer(True, quiet))
@@ -339,6 +353,7 @@ def _online_live(setup: Setup, cfg: Config, seed: int, log_out: Path | None,
                 window=tw.half_window()) as run:
         meta = {"twiddle": tw.strategy, **twiddle_metadata(tw), "seed": str(seed),
                 **config_metadata(cfg)}
+        announce_recording(log_out, quiet)
         with live_log_writer(run, path, hand, meta, overwrite) as writer:
             try:
                 result = estimate_online(
