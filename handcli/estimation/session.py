@@ -461,13 +461,17 @@ class Estimation:
                     f"residual; the noise model explains at most {cfg.fit_gate:g}")
         return ""
 
-    def _reported_std(self) -> Array:
+    def _reported_std(self, fixed: Refined | None = None) -> Array:
         """The uncertainty reported with the point (2F,), rad: the std of the fit that
         gave it (with the hand's uncertain parameters when that fit ran), scaled by the
         square root of its cost per residual when above 1 (the data scatter more than
         the noise model says: the usual scaling of a least-squares covariance by the
         reduced chi-square; a rejected fit's cost scales the particles' std the same
-        way), and never below the Cramer-Rao bound of the same moves.
+        way); at least each whole-history fit of the step, used or rejected (with the
+        hand as described, ``fixed`` or this step's, and with its parameters fitted),
+        scaled the same way: when the model does not explain the data the particles
+        collapse, while a fit's std still carries what the moves leave unknown; and
+        never below the Cramer-Rao bound of the same moves.
         Convergence is still judged on the filter's std (:attr:`std`)."""
         std = self.std if self.std_model is None else np.maximum(self.std, self.std_model)
         # the fit that gave the point, or else the one that was rejected: its misfit is
@@ -476,6 +480,11 @@ class Estimation:
         if self.cfg.inflate_by_fit and fit is not None and fit.ok and \
                 np.isfinite(fit.cost_per_residual) and fit.cost_per_residual > 1.0:
             std = std * np.sqrt(fit.cost_per_residual)
+        if self.cfg.inflate_by_fit:
+            for f in (self.fixed_fit if fixed is None else fixed, self.model_fit):
+                if f is not None and f.ok and np.all(np.isfinite(f.std)) and \
+                        np.isfinite(f.cost_per_residual):
+                    std = np.maximum(std, f.std * np.sqrt(max(1.0, f.cost_per_residual)))
         if self.cfg.floor_at_bound and self.bound is not None:
             b = self.bound.std
             if b is not None and np.all(np.isfinite(b)):
@@ -654,10 +663,15 @@ class Estimation:
         self.records.append(rec)
         return rec
 
+    def _final_fixed_fit(self) -> Refined:
+        """The last step's fit with the hand as described: the estimate's own, or the
+        one run for the check when the particles were too wide for it."""
+        return self.fixed_fit if self.fixed_fit is not None else self._diagnostic_fit()
+
     def _fits_record(self) -> dict[str, dict[str, Any]]:
         """EstimateResult.fits: the particles' std and the last step's fits."""
         out: dict[str, dict[str, Any]] = {"particles": {"std": self.pf.std()}}
-        fixed = self.fixed_fit if self.fixed_fit is not None else self._diagnostic_fit()
+        fixed = self._final_fixed_fit()
         for key, f in (("hand_as_described", fixed), ("hand_fitted", self.model_fit)):
             if f is not None and f.ok and np.all(np.isfinite(f.std)):
                 out[key] = {"std": f.std, "cost_per_residual": float(f.cost_per_residual)}
@@ -669,7 +683,8 @@ class Estimation:
             hand=self.hand, converged=self.converged, iterations=len(self.records),
             status=self.status, status_reason=self.mismatch_reason() if self.settled else "",
             fit_cost=self._fit_cost(),
-            mean=self.mean, std=self.std_reported, std_filter=self.std.copy(),
+            mean=self.mean, std=self._reported_std(self._final_fixed_fit()),
+            std_filter=self.std.copy(),
             max_abs_error_rad=self.error,
             elapsed_s=time.perf_counter() - self.t0, per_iteration=self.records,
             particles=pf.particles, weights=pf.weights, settings=self.settings,
