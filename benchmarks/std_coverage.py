@@ -15,7 +15,9 @@ Worlds (``--worlds``):
 - ``model``: the model world with its default calibration errors, every object
   preset of both hands;
 - ``physics``: the MuJoCo world across the object presets, two friction values and
-  two tendon stiffnesses (``--frictions``, ``--stiffnesses``).
+  two tendon stiffnesses (``--frictions``, ``--stiffnesses``); the estimator assumes
+  the paper's inextensible tendon, or with ``--estimator-stiffness world`` the elastic
+  Gamma with the world's stiffness (as a lab that measured its tendon).
 
 Runs are independent and run in parallel with ``--jobs N`` (local processes) or on
 a Dask cluster with ``--scheduler ADDRESS`` (benchmarks/_parallel.py); the results
@@ -63,6 +65,11 @@ def run_one(spec: dict) -> dict:
         w = dataclasses.replace(w, physics=dataclasses.replace(
             w.physics, friction=spec["friction"], tendon_stiffness=spec["stiffness"]))
     cfg = dataclasses.replace(cfg, world=w)
+    if spec.get("estimator_stiffness") == "world" and spec["world"] == "physics":
+        # the estimator assumes the tendon stiffness the lab measured: the world's
+        cfg = dataclasses.replace(cfg, estimation=dataclasses.replace(
+            cfg.estimation, tendon_stiffness=spec["stiffness"],
+            spring_scale=w.physics.spring_scale))
     hand = load_hand(spec["hand"])
     t0 = time.process_time()
     world = make_world(hand, cfg.world, spec["seed"])
@@ -70,8 +77,8 @@ def run_one(spec: dict) -> dict:
     res = estimate_online(world, cfg.filter_for(hand), rng, NullRecorder(),
                           twiddle=cfg.twiddle, estimation=cfg.estimation)
     err = None if res.truth is None else (res.mean - res.truth)
-    out = {k: spec[k] for k in ("world", "hand", "object", "seed", "friction", "stiffness")
-           if k in spec}
+    out = {k: spec[k] for k in ("world", "hand", "object", "seed", "friction", "stiffness",
+                                "estimator_stiffness") if k in spec}
     out.update(status=res.status, iterations=res.iterations, refined=res.refined,
                fit_cost=res.fit_cost, cpu_s=time.process_time() - t0,
                std=res.std.tolist(),
@@ -87,11 +94,11 @@ def run_one(spec: dict) -> dict:
 
 
 def specs(worlds: list[str], runs: int, first_seed: int, frictions: list[float],
-          stiffnesses: list[float]) -> list[dict]:
+          stiffnesses: list[float], hands: tuple[str, ...] = tuple(OBJECTS)) -> list[dict]:
     """``runs`` run specifications per world, cycling through its variants."""
     out = []
     for world in worlds:
-        variants = [(h, o) for h, objs in OBJECTS.items() for o in objs]
+        variants = [(h, o) for h, objs in OBJECTS.items() if h in hands for o in objs]
         if world == "physics":
             variants = [(h, o, f, k) for (h, o) in variants for f in frictions
                         for k in stiffnesses]
@@ -151,15 +158,22 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--frictions", default="0.5,1.0")
     ap.add_argument("--stiffnesses", default="5e4,5e5")
+    ap.add_argument("--hands", default=",".join(OBJECTS), help="the hands whose objects "
+                    "are run")
     ap.add_argument("--config", default=None, help="a configuration file for every run")
+    ap.add_argument("--estimator-stiffness", choices=("rigid", "world"), default="rigid",
+                    help="physics world: the estimator's tendon (rigid: the paper's "
+                    "inextensible one; world: the elastic Gamma with the world's stiffness)")
     add_parallel_options(ap)
     add_json_option(ap, "every run and the summaries")
     a = ap.parse_args()
     worlds = [w for w in a.worlds.split(",") if w]
     todo = specs(worlds, a.runs, a.first_seed, [float(x) for x in a.frictions.split(",")],
-                 [float(x) for x in a.stiffnesses.split(",")])
+                 [float(x) for x in a.stiffnesses.split(",")],
+                 tuple(h for h in a.hands.split(",") if h))
     for s in todo:
         s["config"] = a.config
+        s["estimator_stiffness"] = a.estimator_stiffness
     t0 = time.perf_counter()
     rows: list[dict] = []
     with Runner(a.jobs, a.scheduler) as pool:

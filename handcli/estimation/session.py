@@ -91,6 +91,9 @@ class EstimationSettings:
                                   "fit, relative")
     model_when_rejected: bool = setting(True, doc="when the fit with the hand as described "
                                         "is rejected, try the fit with its parameters")
+    prior_when_unexplained: bool = setting(True, doc="report at least the prior's "
+                                           "spread when the estimate has not converged "
+                                           "and no whole-history fit explains the data")
     inflate_by_fit: bool = setting(True, doc="scale the reported std by the square root of "
                                    "the fit's cost per residual when it exceeds 1 (the "
                                    "data scatter more than the noise model says)")
@@ -373,6 +376,8 @@ class Estimation:
         self.pf = ParticleFilter(hand, settings, rng,
                                  motor_u=u0 if settings.prior == "tendon" else None)
         self.pf.observe_initial(initial)
+        # (2F,) rad: the prior's spread, what is known before any move
+        self.prior_std = self.pf.std()
         self.hist = History(initial, [], [])
         self.prior_u = u0 if settings.prior == "tendon" else None
         self.refine_estimate, self.refine_below = refine_estimate, refine_below
@@ -470,8 +475,11 @@ class Estimation:
         way); at least each whole-history fit of the step, used or rejected (with the
         hand as described, ``fixed`` or this step's, and with its parameters fitted),
         scaled the same way: when the model does not explain the data the particles
-        collapse, while a fit's std still carries what the moves leave unknown; and
-        never below the Cramer-Rao bound of the same moves.
+        collapse, while a fit's std still carries what the moves leave unknown; at
+        least the prior's spread when the estimate has not converged and no fit of
+        the step explains the data (every one ran and was rejected, or none could
+        run): the data then contradict the model, and the model's posterior is not
+        knowledge; and never below the Cramer-Rao bound of the same moves.
         Convergence is still judged on the filter's std (:attr:`std`)."""
         std = self.std if self.std_model is None else np.maximum(self.std, self.std_model)
         # the fit that gave the point, or else the one that was rejected: its misfit is
@@ -480,11 +488,15 @@ class Estimation:
         if self.cfg.inflate_by_fit and fit is not None and fit.ok and \
                 np.isfinite(fit.cost_per_residual) and fit.cost_per_residual > 1.0:
             std = std * np.sqrt(fit.cost_per_residual)
+        fits = [f for f in (self.fixed_fit if fixed is None else fixed, self.model_fit)
+                if f is not None and f.ok and np.all(np.isfinite(f.std)) and
+                np.isfinite(f.cost_per_residual)]
         if self.cfg.inflate_by_fit:
-            for f in (self.fixed_fit if fixed is None else fixed, self.model_fit):
-                if f is not None and f.ok and np.all(np.isfinite(f.std)) and \
-                        np.isfinite(f.cost_per_residual):
-                    std = np.maximum(std, f.std * np.sqrt(max(1.0, f.cost_per_residual)))
+            for f in fits:
+                std = np.maximum(std, f.std * np.sqrt(max(1.0, f.cost_per_residual)))
+        if self.cfg.prior_when_unexplained and self.status != "converged" and \
+                not any(f.cost_per_residual <= self.cfg.fit_gate for f in fits):
+            std = np.maximum(std, self.prior_std)
         if self.cfg.floor_at_bound and self.bound is not None:
             b = self.bound.std
             if b is not None and np.all(np.isfinite(b)):
