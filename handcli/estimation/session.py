@@ -479,7 +479,9 @@ class Estimation:
         least the prior's spread when the estimate has not converged and no fit of
         the step explains the data (every one ran and was rejected, or none could
         run): the data then contradict the model, and the model's posterior is not
-        knowledge; and never below the Cramer-Rao bound of the same moves.
+        knowledge; never above the prior's spread (or the filter's own std, if
+        larger): the joints' range bounds what is unknown; and never below the
+        Cramer-Rao bound of the same moves.
         Convergence is still judged on the filter's std (:attr:`std`)."""
         std = self.std if self.std_model is None else np.maximum(self.std, self.std_model)
         # the fit that gave the point, or else the one that was rejected: its misfit is
@@ -494,6 +496,8 @@ class Estimation:
         if self.cfg.inflate_by_fit:
             for f in fits:
                 std = np.maximum(std, f.std * np.sqrt(max(1.0, f.cost_per_residual)))
+        # the joints' range bounds what is unknown: never more than the prior's spread
+        std = np.minimum(std, np.maximum(self.prior_std, self.std))
         if self.cfg.prior_when_unexplained and self.status != "converged" and \
                 not any(f.cost_per_residual <= self.cfg.fit_gate for f in fits):
             std = np.maximum(std, self.prior_std)
