@@ -171,7 +171,8 @@ def test_a_failed_refinement_is_said_in_notes_records_and_json(model_o, monkeypa
     assert calls, "the refinement never ran"
     res = est.result()
     assert not res.refined
-    np.testing.assert_allclose(res.std, est.pf.std())
+    # no fit explains the data and the estimate has not converged: the prior's spread
+    np.testing.assert_allclose(res.std, np.maximum(est.pf.std(), est.prior_std))
     failed = [r for r in recs if "refinement failed" in r.note]
     assert len(failed) == len(calls)
     assert all("thumb_distal would reach" in r.note for r in failed)
@@ -195,3 +196,56 @@ def test_refinement_statuses_ok_rejected_not_run(model_o):
     _, est = _run(model_o, 2, EstimationSettings(refine_below=1e-9))
     r = est.result().to_json()["refinement"]
     assert r.startswith("not_run: the particles' largest std") and "refine_below" in r
+
+
+def test_the_refinement_starts_from_the_previous_c0_when_undoing_fails(model_o):
+    """A guess whose replayed past crosses a joint limit fails alone; given a start for
+    c_0 near the truth's (what the previous step's fit found), the same fit runs and
+    lands on the noise-free truth."""
+    cs, _, hist = _near_limit_run(model_o)
+    j = int(np.argmin(cs.min(axis=0)))
+    for off in (-0.03, 0.03):
+        guess = cs[-1].copy()
+        guess[j] += off
+        if not refine(model_o, hist, guess, SP, SR).ok:
+            break
+    else:
+        raise AssertionError("no guess failed the replay")
+    start = cs[0] + np.random.default_rng(3).normal(0.0, 0.005, model_o.d_c)
+    r = refine(model_o, hist, guess, SP, SR, c0_guess=start)
+    assert r.ok, r.reason
+    assert np.max(np.abs(r.c - cs[-1])) < 1e-6
+    assert np.max(np.abs(r.c0 - cs[0])) < 1e-6
+
+
+def test_the_reported_std_covers_every_fit_and_keeps_the_prior_when_none_fits(model_o):
+    """The reported std is at least each fit's std scaled by its reduced chi-square
+    (unless above the prior's spread), at most the prior's spread or the filter's std;
+    when every fit is rejected and the run has not converged it is the prior's spread,
+    which the particles alone would not report."""
+    _, est = _run(model_o, 4)
+    res = est.result()
+    cap = np.maximum(est.prior_std, res.std_filter)
+    assert set(res.fits) >= {"particles", "hand_as_described"}
+    for name, f in res.fits.items():
+        if name == "particles":
+            continue
+        scaled = np.asarray(f["std"]) * np.sqrt(max(1.0, f["cost_per_residual"]))
+        assert np.all(res.std >= np.minimum(scaled, cap) - 1e-12), name
+    assert np.all(res.std <= cap + 1e-12)
+    out = res.to_json()
+    assert set(out["fits"]["hand_as_described"]) == {"std", "cost_per_residual"}
+    assert set(out["fits"]["hand_as_described"]["std"]) == set(model_o.joint_names)
+    nothing_fits = EstimationSettings(fit_gate=1e-300, model_when_rejected=False)
+    _, est = _run(model_o, 4, nothing_fits)
+    res = est.result()
+    assert res.status != "converged"
+    np.testing.assert_allclose(res.std, np.maximum(est.prior_std, res.std_filter))
+    if res.status == "not_converged":      # and the point is the prior's mean
+        assert res.point == "prior"
+        np.testing.assert_array_equal(res.mean, est.prior_mean)
+        assert "the prior's mean and spread are reported" in res.notes[-1]
+        assert res.max_abs_error_rad == float(np.max(np.abs(est.prior_mean - res.truth)))
+    _, est = _run(model_o, 4, dataclasses.replace(nothing_fits,
+                                                  prior_when_unexplained=False))
+    assert np.any(est.result().std < 0.5 * est.prior_std)

@@ -264,7 +264,7 @@ class EstimateResult:
     steps_used: int = 0
     anchor_pose: Array | None = None
     std_with_model: Array | None = None
-    point: str = "plain"
+    point: str = "plain"           # "model", "plain", or "prior" (Estimation.result)
     status: str = "not_converged"
     status_reason: str = ""
     fit_cost: float | None = None   # the fixed-hand fit's cost per whitened residual
@@ -378,6 +378,7 @@ class Estimation:
         self.pf.observe_initial(initial)
         # (2F,) rad: the prior's spread, what is known before any move
         self.prior_std = self.pf.std()
+        self.prior_mean = self.pf.mean()
         self.hist = History(initial, [], [])
         self.prior_u = u0 if settings.prior == "tendon" else None
         self.refine_estimate, self.refine_below = refine_estimate, refine_below
@@ -490,22 +491,31 @@ class Estimation:
         if self.cfg.inflate_by_fit and fit is not None and fit.ok and \
                 np.isfinite(fit.cost_per_residual) and fit.cost_per_residual > 1.0:
             std = std * np.sqrt(fit.cost_per_residual)
-        fits = [f for f in (self.fixed_fit if fixed is None else fixed, self.model_fit)
-                if f is not None and f.ok and np.all(np.isfinite(f.std)) and
-                np.isfinite(f.cost_per_residual)]
+        fits = self._step_fits(fixed)
         if self.cfg.inflate_by_fit:
             for f in fits:
                 std = np.maximum(std, f.std * np.sqrt(max(1.0, f.cost_per_residual)))
         # the joints' range bounds what is unknown: never more than the prior's spread
         std = np.minimum(std, np.maximum(self.prior_std, self.std))
         if self.cfg.prior_when_unexplained and self.status != "converged" and \
-                not any(f.cost_per_residual <= self.cfg.fit_gate for f in fits):
+                not self._explained(fits):
             std = np.maximum(std, self.prior_std)
         if self.cfg.floor_at_bound and self.bound is not None:
             b = self.bound.std
             if b is not None and np.all(np.isfinite(b)):
                 std = np.maximum(std, b)
         return std
+
+    def _step_fits(self, fixed: Refined | None = None) -> list[Refined]:
+        """This step's whole-history fits that ran to a finite std and cost: with the
+        hand as described (``fixed``, or the step's own) and with its parameters."""
+        return [f for f in (self.fixed_fit if fixed is None else fixed, self.model_fit)
+                if f is not None and f.ok and np.all(np.isfinite(f.std)) and
+                np.isfinite(f.cost_per_residual)]
+
+    def _explained(self, fits: list[Refined]) -> bool:
+        """Whether one of ``fits`` explains the data (cost within ``fit_gate``)."""
+        return any(f.cost_per_residual <= self.cfg.fit_gate for f in fits)
 
     def _fit_cost(self) -> float | None:
         """The cost per whitened residual of this step's fixed-hand fit (run for the
@@ -694,21 +704,36 @@ class Estimation:
         return out
 
     def result(self) -> EstimateResult:
+        """The estimate after the last step. An estimate that has not converged and that
+        no whole-history fit explains (``estimation.prior_when_unexplained``) reports
+        the prior's mean and spread (point "prior"): the data contradict the model, so
+        its posterior is not knowledge, and a note says so."""
         pf = self.pf
+        fixed = self._final_fixed_fit()
+        mean, error = self.mean, self.error
+        point = "model" if (self.refined and self.std_model is not None) else "plain"
+        notes = list(self.notes)
+        if self.cfg.prior_when_unexplained and self.status == "not_converged" and \
+                not self._explained(self._step_fits(fixed)):
+            mean, point = self.prior_mean.copy(), "prior"
+            if self.truth is not None:
+                error = float(np.max(np.abs(mean - self.truth)))
+            notes.append("not converged, and no whole-history fit explains the "
+                         "observations: the prior's mean and spread are reported")
         return EstimateResult(
             hand=self.hand, converged=self.converged, iterations=len(self.records),
             status=self.status, status_reason=self.mismatch_reason() if self.settled else "",
             fit_cost=self._fit_cost(),
-            mean=self.mean, std=self._reported_std(self._final_fixed_fit()),
+            mean=mean, std=self._reported_std(fixed),
             std_filter=self.std.copy(),
-            max_abs_error_rad=self.error,
+            max_abs_error_rad=error,
             elapsed_s=time.perf_counter() - self.t0, per_iteration=self.records,
             particles=pf.particles, weights=pf.weights, settings=self.settings,
             refined=self.refined, crlb_std=None if self.bound is None else self.bound.std,
-            truth=self.truth, notes=self.notes, steps_used=len(self.records),
+            truth=self.truth, notes=notes, steps_used=len(self.records),
             anchor_pose=None if pf.anchor is None else pf.anchor.pose,
             std_with_model=self.std_model if self.refined else None,
-            point="model" if (self.refined and self.std_model is not None) else "plain",
+            point=point,
             u_end=self.u_end,
             refinement=self.refinement, model_refinement=self.model_refinement,
             fits=self._fits_record())
