@@ -1,4 +1,10 @@
-"""DynamixelHand through the real dynamixel_sdk against the servo emulator on a pty."""
+"""DynamixelHand through the real dynamixel_sdk against the servo emulator on a pty.
+
+No check depends on the wall clock: the emulated servos move on a simulated clock that
+only the test advances (:func:`settle`, :func:`advance`), and the SDK waits up to
+about 0.2 s (not its default 34 ms) for a status packet, so that a serving thread
+starved on a loaded machine still answers in time; retries are counted in packets.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +12,8 @@ import errno
 import fcntl
 import math
 import os
-import time
 
+import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 import serial
@@ -28,6 +34,7 @@ from handcli.devices.dynamixel import (
 )
 from handcli.devices.servo_emulator import (
     CURRENT_UNIT_A,
+    INST_SYNC_READ,
     RAD_PER_TICK,
     EmulatedBus,
     MotorPlantParams,
@@ -47,10 +54,27 @@ def make_cal(lo: float = 0.0, hi: float = 2.0) -> HandCalibration:
         for n, i, d in MOTORS}, source="cal.yaml")
 
 
+class SimClock:
+    """The emulated servos' time (s): it moves only when a test advances it."""
+
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+@pytest.fixture(autouse=True)
+def generous_reply_timeout(monkeypatch):
+    """The SDK's status-packet timeout is 2 x its USB latency timer + 2 ms (34 ms by
+    default); 100 ms of latency gives the emulator's serving thread 0.2 s to answer."""
+    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
+
+
 @pytest.fixture
 def bus():
     plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
-    with EmulatedBus([i for _n, i, _d in MOTORS], plant) as b:
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as b:
         yield b
     assert b.error is None
 
@@ -67,12 +91,20 @@ def sync(hand):
     hand.ping_all()
 
 
-def wait_until(pred, timeout=2.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+def advance(bus, dt_s):
+    """Move the emulated servos ``dt_s`` seconds of simulated time forward."""
+    with bus.lock:
+        bus.emulator.clock.now_s += dt_s
+        bus.emulator.tick()
+
+
+def settle(bus, pred, within_s=5.0, step_s=0.01):
+    """Advance the simulated clock in ``step_s`` steps until ``pred()`` holds; False if
+    it does not within ``within_s`` of simulated time."""
+    for _ in range(round(within_s / step_s)):
         if pred():
             return True
-        time.sleep(0.005)
+        advance(bus, step_s)
     return pred()
 
 
@@ -141,7 +173,7 @@ def test_command_applies_zero_and_direction(hand, bus):
         expected = round((ZEROS[n] + d * uk) / RAD_PER_TICK)
         assert bus.servo(i).goal_ticks == expected == t
     assert res.clamped == {}
-    assert wait_until(lambda: np.allclose(hand.read()[0], u, atol=1.5 * RAD_PER_TICK))
+    assert settle(bus, lambda: np.allclose(hand.read()[0], u, atol=1.5 * RAD_PER_TICK))
     pos, vel, cur = hand.read()
     assert pos.shape == vel.shape == cur.shape == (4,)
     # present raw position of "left" (direction -1) is below its zero
@@ -161,7 +193,7 @@ def test_velocity_and_current_signs_follow_direction(bus):
         h.set_current_based_position_mode()
         h.torque(True)
         h.command({"left": 0.3})  # closing 0.3 past its zero = taut point
-        assert wait_until(lambda: abs(h.read()[0][2] - 0.3) < 2 * RAD_PER_TICK)
+        assert settle(bus, lambda: abs(h.read()[0][2] - 0.3) < 2 * RAD_PER_TICK)
         _pos, _vel, cur = h.read()
         assert cur[2] == pytest.approx(2.0 * 0.3, abs=0.01)  # positive: resisting closing
         raw_cur = h.read_raw()[2]
@@ -266,7 +298,7 @@ def _engaged(hand, bus, u=(0.0, 0.4, 0.4, 0.4)):
     hand.set_current_based_position_mode()
     hand.torque(True)
     hand.command(np.array(u))
-    assert wait_until(lambda: np.allclose(hand.read()[0], u, atol=2 * RAD_PER_TICK))
+    assert settle(bus, lambda: np.allclose(hand.read()[0], u, atol=2 * RAD_PER_TICK))
 
 
 def _holding(bus, ids):
@@ -274,21 +306,24 @@ def _holding(bus, ids):
     for i in ids:
         s = bus.servo(i)
         assert s.torque_on, i
-        assert wait_until(lambda s=s: abs(s.goal_ticks - s.present_ticks) <= 1), i
+        assert settle(bus, lambda s=s: abs(s.goal_ticks - s.present_ticks) <= 1), i
 
 
 def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
     _engaged(hand, bus)
     bus.silence(3)
-    t0 = time.monotonic()
+    with bus.lock:
+        bus.emulator.instructions.clear()
     with pytest.raises(DeviceError) as exc:
         hand.read()
+    with bus.lock:
+        sync_reads = [i for i in bus.emulator.instructions if i[1] == INST_SYNC_READ]
     msg = str(exc.value)
     assert "\n" not in msg
     assert msg.startswith("no status packet from motor 'left' (id 3) on ")
     assert "after 3 tries" in msg and "holding: abduction, right, thumb" in msg
     assert "unreachable: left" in msg
-    assert time.monotonic() - t0 < 2.0  # bounded
+    assert len(sync_reads) == hand.retries == 3  # bounded: three tries, then the safe stop
     _holding(bus, [1, 2, 4])
 
 
@@ -346,12 +381,14 @@ def test_release_safe_state(bus):
 
 def test_stop_hold_and_release(hand, bus):
     _engaged(hand, bus)
-    hand.command({"right": 1.5})  # moving when Ctrl-C comes
-    time.sleep(0.05)
+    hand.command({"right": 1.5})
+    sync(hand)
+    advance(bus, 0.05)  # moving when Ctrl-C comes: 4.8 rad/s x 0.05 s of the 1.1 rad to go
     report = hand.stop()
     assert report == dict.fromkeys(ZEROS, "holding")
     _holding(bus, [1, 2, 3, 4])
-    assert bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"] < 1.5  # stopped short
+    stopped_at = bus.servo(2).goal_ticks * RAD_PER_TICK - ZEROS["right"]
+    assert 0.4 + 0.2 < stopped_at < 0.4 + 0.3  # stopped short, where it was
     # Ctrl-C in the middle of an SDK transaction leaves the port flagged in use
     hand._ph.readTx(hand._port, 2, 132, 4)  # a request whose reply is never read
     hand._port.is_using = True
