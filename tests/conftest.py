@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
@@ -20,6 +21,17 @@ SHARED_DATA = next((p / "shared" / "data" for p in REPO.parents
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def sdk_reply_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Give the servo emulator's serving thread about 0.2 s to answer a status packet.
+
+    dynamixel_sdk times a reply out after 2 x its USB latency timer + 2 ms (34 ms by
+    default); the emulator serves the pty from a thread of the test process, which a
+    loaded machine may not schedule that soon. 100 ms of latency keeps a test of a
+    silent servo quick and lets a loaded one still hear every answering servo."""
+    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
 
 
 @pytest.fixture

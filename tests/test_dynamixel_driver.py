@@ -13,7 +13,6 @@ import fcntl
 import math
 import os
 
-import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 import serial
@@ -42,6 +41,8 @@ from handcli.devices.servo_emulator import (
 )
 from handcli.errors import CalibrationError, DeviceError, InputError, SafetyError
 
+pytestmark = pytest.mark.usefixtures("sdk_reply_timeout")
+
 MOTORS = [("abduction", 1, 1), ("right", 2, 1), ("left", 3, -1), ("thumb", 4, 1)]
 ZEROS = {"abduction": math.pi, "right": 3.4, "left": 2.9, "thumb": 3.3}
 
@@ -62,13 +63,6 @@ class SimClock:
 
     def __call__(self) -> float:
         return self.now_s
-
-
-@pytest.fixture(autouse=True)
-def generous_reply_timeout(monkeypatch):
-    """The SDK's status-packet timeout is 2 x its USB latency timer + 2 ms (34 ms by
-    default); 100 ms of latency gives the emulator's serving thread 0.2 s to answer."""
-    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
 
 
 @pytest.fixture

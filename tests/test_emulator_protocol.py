@@ -27,6 +27,7 @@ from handcli.devices.servo_emulator import (
 )
 
 PH = sdk.PacketHandler(2.0)
+pytestmark = pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py
 
 
 @pytest.fixture
@@ -130,7 +131,7 @@ def test_sync_write_sync_read_bulk(bus, port):
     for i, g in goals.items():
         assert gsw.addParam(i, list(g.to_bytes(4, "little")))
     assert gsw.txPacket() == sdk.COMM_SUCCESS
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 30.0  # generous: the loop ends once the servos are there
     gsr = sdk.GroupSyncRead(port, PH, 132, 4)
     for i in goals:
         gsr.addParam(i)

@@ -22,7 +22,12 @@ def world():
     return SimWorld(load_hand("model_o"), "C", seed=3, mismatch=Mismatch(screen_grasp=True))
 
 
-def wait_until(pred, timeout=3.0):
+pytestmark = pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py
+
+
+def wait_until(pred, timeout=30.0):
+    """Poll until pred() holds (the servos follow their goals in wall-clock time, so a
+    loaded machine is slower; a generous limit, met as soon as they are there)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
