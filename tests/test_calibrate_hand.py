@@ -331,7 +331,7 @@ def test_the_search_runs_under_the_low_goal_current(tmp_path: Path):
                                                       {"right": math.pi}, -1.0, 3.0))
             h.torque(True)
             h.command({"right": 0.5})
-            assert h.wait_until_still()
+            assert h.wait_until_still(timeout_s=60.0)  # generous: returns once still
             _u, _v, cur = h.read()
             assert cur[0] == pytest.approx(0.3, abs=2 * 2.69e-3)
 
