@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 
 import typer
 
+from handcli import _jit
 from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
 from handcli.files import check_output
 
@@ -202,25 +203,33 @@ class recording_path:
             self.tmp.unlink(missing_ok=True)
 
 
+FIRST_COMPILE = "about 15-25 s on a quiet 2-core machine, longer when it is busy"
+"""How long the first estimate after install compiles (benchmarks/bench_startup.py)."""
+
+
 def note_first_compile(quiet: bool, model_dir: Any = None) -> bool:
-    """On stderr, say that the compiled kernels are being built, when this install has
-    no numba cache for them yet (the first run after ``pip install``: about 30-40 s on
-    a 2-core machine, then a few seconds). Returns whether the note was printed.
+    """Unless ``quiet``: when a kernel has to be compiled (numba's cache lacks it: the
+    first run after ``pip install``, or a new ``NUMBA_CACHE_DIR``), say so on stderr
+    with how long to expect, and at exit how long it took (:mod:`handcli._jit`).
+    Returns whether a note was printed now (never, without ``model_dir``: the note
+    comes with the first compile, if any).
 
-    The check looks for numba's index files next to the kernel modules (in
-    ``model_dir``, default the installed ``handcli/model``), where numba caches when
-    the package directory is writable; elsewhere it cannot tell, and says nothing.
+    With ``model_dir`` (a kernel package directory), the older check instead: print
+    the note now when that directory is writable and has no numba index file of the
+    Gamma kernel in its ``__pycache__``.
     """
-
-    model = Path(__file__).resolve().parent.parent / "model" if model_dir is None \
-        else Path(model_dir)
+    if model_dir is None:
+        if not quiet:
+            _jit.announce_compiles(FIRST_COMPILE)
+        return False
+    model = Path(model_dir)
     cache = model / "__pycache__"
     if quiet or not os.access(model, os.W_OK):
         return False
     if cache.is_dir() and any(cache.glob("_kernels._gamma3_*.nbi")):
         return False
-    print("handcli: first run of this install: compiling the numerical kernels (about "
-          "30-40 s, once)", file=sys.stderr, flush=True)
+    print(f"handcli: compiling the numerical kernels once ({FIRST_COMPILE})",
+          file=sys.stderr, flush=True)
     return True
 
 

@@ -16,8 +16,9 @@ The maths is exactly that of :func:`handcli.model.pom.propagate_pom` followed by
     ll   = -0.5 (dp^2 / sigma_p^2 + ang^2 / sigma_r^2)                  (eq. 11, log)
 
 ``inv`` is the rigid inverse (R^T), as :func:`handcli.model.se3.inv`. NaN in gives
-NaN out, as numpy does. A serial driver for small batches (tracking) and a parallel
-one (prange) from :data:`PARALLEL_MIN` particles on.
+NaN out, as numpy does. One compiled loop over a range of particles
+(:func:`_ll_rows`), on the calling thread for small batches (tracking), split over the
+cores from :data:`PARALLEL_MIN` particles on (:func:`handcli._jit.run_rows`).
 
 Layering: only the hand-object likelihood is here; the generic weighting kernels (ESS,
 tempering exponent, systematic resampling, the Liu-West move) are the SMC core's, in
@@ -29,15 +30,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-# The parallel driver from this many particles on (as the Gamma kernels). Measured on
-# the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
-# waiting): at 10,000 particles the serial loop takes 1.22 ms (frames) / 0.47 ms
-# (likelihood) and the parallel one 0.55 / 0.22 ms; a whole filter iteration went from
-# 21.0 to 19.2 ms (p90 19.6). With the work-queue layer the parallel launches had
-# 3-10x slower outliers, which is why this was once serial up to 200,000.
-PARALLEL_MIN = 2_000
+from handcli import _jit
+from handcli._jit import run_rows
+
+# Split over the cores from this many particles on (as the Gamma kernels; measured in
+# handcli.model._frame_kernels).
+PARALLEL_MIN = _jit.PARALLEL_MIN
 
 
 @njit(cache=True, inline="always")
@@ -110,49 +110,57 @@ def _constants(anchor_pose: np.ndarray, obs_pose: np.ndarray) -> np.ndarray:
     return k
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ll_rows(lo: int, hi: int, anchor_G: np.ndarray, G_new: np.ndarray, k: np.ndarray,
+             ip2: float, ir2: float, out: np.ndarray) -> None:
+    """out[lo:hi] = eq. 9 then eq. 11 for the particles lo..hi-1 (k: :func:`_constants`,
+    ip2, ir2: 1 / sigma^2)."""
+    for m in range(lo, hi):
+        out[m] = _one(anchor_G, G_new, m, k, ip2, ir2)
+
+
+def _ll(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
+        obs_pose: np.ndarray, sigma_p: float, sigma_r: float, split: bool) -> np.ndarray:
+    _jit.start()
+    M = anchor_G.shape[0]
+    out = np.empty(M)
+    k = _constants(anchor_pose, obs_pose)
+    ip2 = 1.0 / (sigma_p * sigma_p)
+    ir2 = 1.0 / (sigma_r * sigma_r)
+    if split:
+        run_rows(_ll_rows, M, anchor_G, G_new, k, ip2, ir2, out)
+    else:
+        _ll_rows(0, M, anchor_G, G_new, k, ip2, ir2, out)
+    return out
+
+
 def predict_ll_parallel(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
                         obs_pose: np.ndarray, sigma_p: float, sigma_r: float) -> np.ndarray:
-    """Eq. 9 then eq. 11 for every particle, in parallel.
+    """Eq. 9 then eq. 11 for every particle, split over the cores from
+    :data:`PARALLEL_MIN` particles on.
 
     Args:
-        anchor_G, G_new: (M, 4, 4) grasp_in_hand at the anchor and now (C-contiguous).
+        anchor_G, G_new: (M, 4, 4) grasp_in_hand at the anchor and now (C-contiguous
+            float64).
         anchor_pose, obs_pose: (4, 4) perceived POM then and now, hand frame.
         sigma_p, sigma_r: effective residual noise, m and rad.
     Returns:
         (M,) log-likelihoods.
     """
-    M = anchor_G.shape[0]
-    out = np.empty(M)
-    k = _constants(anchor_pose, obs_pose)
-    ip2 = 1.0 / (sigma_p * sigma_p)
-    ir2 = 1.0 / (sigma_r * sigma_r)
-    for m in prange(M):
-        out[m] = _one(anchor_G, G_new, m, k, ip2, ir2)
-    return out
+    return _ll(anchor_G, G_new, anchor_pose, obs_pose, sigma_p, sigma_r, True)
 
 
-@njit(cache=True, error_model="numpy")
 def predict_ll_serial(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
                       obs_pose: np.ndarray, sigma_p: float, sigma_r: float) -> np.ndarray:
-    """As :func:`predict_ll_parallel`, on one thread (small M)."""
-    M = anchor_G.shape[0]
-    out = np.empty(M)
-    k = _constants(anchor_pose, obs_pose)
-    ip2 = 1.0 / (sigma_p * sigma_p)
-    ir2 = 1.0 / (sigma_r * sigma_r)
-    for m in range(M):
-        out[m] = _one(anchor_G, G_new, m, k, ip2, ir2)
-    return out
+    """As :func:`predict_ll_parallel`, on the calling thread."""
+    return _ll(anchor_G, G_new, anchor_pose, obs_pose, sigma_p, sigma_r, False)
 
 
 def predict_ll(anchor_G: np.ndarray, G_new: np.ndarray, anchor_pose: np.ndarray,
                obs_pose: np.ndarray, sigma_p: float, sigma_r: float) -> np.ndarray:
-    """Dispatch on M (parallel from :data:`PARALLEL_MIN` particles on); arrays as in
-    :func:`predict_ll_parallel`, float64."""
-    fn = predict_ll_parallel if anchor_G.shape[0] >= PARALLEL_MIN else predict_ll_serial
-    return fn(np.ascontiguousarray(anchor_G, dtype=np.float64),
-              np.ascontiguousarray(G_new, dtype=np.float64),
-              np.ascontiguousarray(anchor_pose, dtype=np.float64),
-              np.ascontiguousarray(obs_pose, dtype=np.float64),
-              float(sigma_p), float(sigma_r))
+    """:func:`predict_ll_parallel` of the arrays as float64, C-contiguous."""
+    return predict_ll_parallel(np.ascontiguousarray(anchor_G, dtype=np.float64),
+                               np.ascontiguousarray(G_new, dtype=np.float64),
+                               np.ascontiguousarray(anchor_pose, dtype=np.float64),
+                               np.ascontiguousarray(obs_pose, dtype=np.float64),
+                               float(sigma_p), float(sigma_r))

@@ -14,9 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from handcli.model._kernels import _named_copy
+from handcli import _jit
+from handcli._jit import run_rows, writable
 
 
 @njit(cache=True, inline="always")
@@ -261,13 +262,18 @@ def _keep_previous(m: int, c_prev: np.ndarray, c_out: np.ndarray, T_out: np.ndar
         s_out[m, f] = 0.0
 
 
-def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.ndarray,
-               mode: int, one_sided: bool, base: np.ndarray, up: np.ndarray,
-               inward: np.ndarray, st: np.ndarray, L: float, r_m: float, r_p: float,
-               r_d: float, kp: float, kd: float, limits: np.ndarray, max_iter: int,
-               tol_h: float, tol_x: float, max_newton_step: float, max_joint_step: float,
-               limit_slack: float) -> tuple:
-    """The elastic-tendon Gamma for every particle (compliance._solve_numpy's maths).
+@njit(cache=True, nogil=True)
+def _compliant_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, w: np.ndarray,
+                    s_given: np.ndarray, mode: int, one_sided: bool, base: np.ndarray,
+                    up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float,
+                    r_m: float, r_p: float, r_d: float, kp: float, kd: float,
+                    limits: np.ndarray, max_iter: int, tol_h: float, tol_x: float,
+                    max_newton_step: float, max_joint_step: float, limit_slack: float,
+                    c_out: np.ndarray, T_out: np.ndarray, failed: np.ndarray,
+                    curv: np.ndarray, s_out: np.ndarray) -> None:
+    """The elastic-tendon Gamma for the particles lo..hi-1 (compliance._solve_numpy's
+    maths); writes the outputs below into c_out, T_out, failed, curv, s_out (allocated
+    by :func:`compliant`: failed all 1, curv all inf).
 
     Args:
         c_prev (M, 2F) rad, du (M, F) rad, w (M, F) tendon compliance 1/k, m/N (0: inf).
@@ -280,7 +286,7 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
         minimum, 5 any failure where c_prev itself is not a minimum), curvature (M,)
         rad, s_prev (M, F) m.
     """
-    M, n = c_prev.shape
+    n = c_prev.shape[1]
     F = n // 2
     P = F * (F - 1) // 2
     pf = np.empty(P, dtype=np.int64)
@@ -293,12 +299,7 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
             q += 1
     N = n + F + P
     alpha = kp / (r_p * r_p)
-    c_out = np.empty((M, n))
-    T_out = np.empty((M, F))
-    s_out = np.empty((M, F))
-    failed = np.ones(M, dtype=np.int8)     # REASON codes
-    curv = np.full(M, np.inf)
-    for m in prange(M):
+    for m in range(lo, hi):
         cen = np.empty((F, 3))
         d = np.empty((F, 2, 3))
         dd = np.empty((F, 3, 3))
@@ -488,15 +489,27 @@ def _compliant(c_prev: np.ndarray, du: np.ndarray, w: np.ndarray, s_given: np.nd
                 c_out[m, j] = c_prev[m, j]
             for f in range(F):
                 T_out[m, f] = T_init[f]
+
+
+def compliant(c_prev: np.ndarray, du: np.ndarray, *params: object) -> tuple:
+    """The elastic-tendon Gamma for every particle: :func:`_compliant_rows` over every
+    row, split over the cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
+
+    Args:
+        c_prev: (M, 2F) rad; du: (M, F) rad; params: the rest of
+            :func:`_compliant_rows`' inputs, from ``w`` to ``limit_slack``.
+    Returns:
+        c_new (M, 2F), T (M, F) N, failed (M,) int8 reason, curvature (M,) rad,
+        s_prev (M, F) m (see :func:`_compliant_rows`).
+    """
+    _jit.start()
+    M, n = c_prev.shape
+    F = n // 2
+    c_out = np.empty((M, n))
+    T_out = np.empty((M, F))
+    s_out = np.empty((M, F))
+    failed = np.ones(M, dtype=np.int8)     # REASON codes
+    curv = np.full(M, np.inf)
+    run_rows(_compliant_rows, M, writable(c_prev), writable(du),
+             *[writable(p) for p in params], c_out, T_out, failed, curv, s_out)
     return c_out, T_out, failed, curv, s_out
-
-
-# each variant under a name of its own: numba's cache is keyed by the name
-compliant_parallel = njit(cache=True, parallel=True)(_named_copy(_compliant, "_parallel"))
-compliant_serial = njit(cache=True)(_named_copy(_compliant, "_serial"))
-PARALLEL_MIN = 2000
-
-
-def compliant(*args):
-    """:func:`_compliant`, parallel for batches of at least PARALLEL_MIN particles."""
-    return (compliant_parallel if len(args[0]) >= PARALLEL_MIN else compliant_serial)(*args)

@@ -17,9 +17,9 @@ restricted to the first three contacts, the only ones eq. 5 uses:
 ``error_model="numpy"``: a degenerate grasp (coincident or colinear contacts) gives
 NaN, as the numpy code does, instead of raising ZeroDivisionError.
 
-Two drivers share one inlined per-particle body: a serial one for small batches (the
-tracker's 100 particles, one configuration in the controller) and a parallel one
-(prange over particles) from :data:`PARALLEL_MIN` particles on.
+One compiled loop over a range of particles (:func:`_frames_rows`); small batches (the
+tracker's 100 particles, one configuration in the controller) run it on the calling
+thread, large ones split over the cores (:func:`handcli._jit.run_rows`).
 """
 
 from __future__ import annotations
@@ -27,17 +27,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from handcli.model._kernels import _cs_from_angles, _named_copy
+from handcli import _jit
+from handcli._jit import run_rows
+from handcli.model._kernels import _cs_from_angles
 
-# The parallel driver from this many particles on (as the Gamma kernels). Measured on
-# the 2-core machine (benchmarks/bench_filter.py, components, OpenMP layer with passive
-# waiting): at 10,000 particles the serial loop takes 1.22 ms (frames) / 0.47 ms
-# (likelihood) and the parallel one 0.55 / 0.22 ms; a whole filter iteration went from
-# 21.0 to 19.2 ms (p90 19.6). With the work-queue layer the parallel launches had
-# 3-10x slower outliers, which is why this was once serial up to 200,000.
-PARALLEL_MIN = 2_000
+# Split over the cores from this many particles on (as the Gamma kernels). Measured on
+# the 2-core machine (benchmarks/bench_filter.py, components): at 10,000 particles one
+# thread takes 1.22 ms (frames) / 0.47 ms (likelihood) and two 0.55 / 0.22 ms.
+PARALLEL_MIN = _jit.PARALLEL_MIN
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -119,10 +118,12 @@ def _frame_one(c: np.ndarray, m: int, out: np.ndarray, finger: np.ndarray,
     out[m, 3, 3] = 1.0
 
 
-def _frames(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray, base: np.ndarray,
-            up: np.ndarray, inward: np.ndarray, axis: np.ndarray, st: np.ndarray,
-            L: float, given: bool) -> np.ndarray:
-    """Grasp frames (M, 4, 4) of configurations c (M, 2F), one particle per iteration.
+@njit(cache=True, nogil=True, error_model="numpy")
+def _frames_rows(lo: int, hi: int, c: np.ndarray, finger: np.ndarray, lateral: np.ndarray,
+                 base: np.ndarray, up: np.ndarray, inward: np.ndarray, axis: np.ndarray,
+                 st: np.ndarray, L: float, given: bool, out: np.ndarray) -> None:
+    """Grasp frames out[lo:hi] (of (M, 4, 4)) of configurations c[lo:hi] (of (M, 2F)),
+    one particle per iteration.
 
     Args:
         c: (M, 2F) joint angles [th_p1, th_d1, ...], rad (C-contiguous float64); with
@@ -132,25 +133,31 @@ def _frames(c: np.ndarray, finger: np.ndarray, lateral: np.ndarray, base: np.nda
         base, up, inward, axis: (F, 3) finger geometry, m and unit vectors.
         st: (F, 2) contact in the distal link frame [along, inward], m.
         L: proximal link length, m.
-    Returns:
-        (M, 4, 4) grasp_in_hand poses.
+        out: (M, 4, 4) grasp_in_hand poses, written.
     """
-    M = c.shape[0]
-    out = np.empty((M, 4, 4))
-    for m in prange(M):
+    for m in range(lo, hi):
         _frame_one(c, m, out, finger, lateral, base, up, inward, axis, st, L, given)
+
+
+def grasp_frames_parallel(c: np.ndarray, *params: object) -> np.ndarray:
+    """(M, 4, 4) grasp frames by :func:`_frames_rows` (arguments from ``c`` to
+    ``given``), split over the cores from :data:`handcli._jit.PARALLEL_MIN` rows on."""
+    _jit.start()
+    out = np.empty((c.shape[0], 4, 4))
+    run_rows(_frames_rows, c.shape[0], c, *params, out)
     return out
 
 
-grasp_frames_parallel = njit(cache=True, parallel=True, error_model="numpy")(
-    _named_copy(_frames, "_parallel"))
-""":func:`_frames` with particles spread over all cores (``prange``)."""
-grasp_frames_serial = njit(cache=True, error_model="numpy")(_named_copy(_frames, "_serial"))
-"""The same on one thread (small M)."""
+def grasp_frames_serial(c: np.ndarray, *params: object) -> np.ndarray:
+    """The same on the calling thread."""
+    _jit.start()
+    out = np.empty((c.shape[0], 4, 4))
+    _frames_rows(0, c.shape[0], c, *params, out)
+    return out
 
 
 def grasp_frames(hand, c: np.ndarray) -> np.ndarray:
-    """Dispatch on M: the parallel driver from :data:`PARALLEL_MIN` particles on.
+    """Split over the cores from :data:`PARALLEL_MIN` particles on.
 
     Args:
         hand: a :class:`~handcli.model.hand.HandModel` with at least 3 contacts.
@@ -168,8 +175,7 @@ def grasp_frames_cs(hand, cs: np.ndarray) -> np.ndarray:
 
 
 def _dispatch(hand, c: np.ndarray, given: bool) -> np.ndarray:
-    fn = grasp_frames_parallel if c.shape[0] >= PARALLEL_MIN else grasp_frames_serial
-    return fn(np.ascontiguousarray(c, dtype=np.float64),
+    return grasp_frames_parallel(np.ascontiguousarray(c, dtype=np.float64),
               np.ascontiguousarray(hand.contact_finger, dtype=np.int64),
               np.ascontiguousarray(hand.contact_lateral, dtype=np.float64),
               np.ascontiguousarray(hand.base, dtype=np.float64),

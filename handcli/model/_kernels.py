@@ -17,10 +17,12 @@ evaluation. Tests compare the two and both against scipy SLSQP.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from handcli import _jit
+from handcli._jit import run_rows, writable
 
 _I6, _I12, _I20, _I30, _I42, _I56, _I72, _I90 = (1.0 / 6.0, 1.0 / 12.0, 1.0 / 20.0,
                                                  1.0 / 30.0, 1.0 / 42.0, 1.0 / 56.0,
@@ -148,13 +150,17 @@ def _accept(c_prev: np.ndarray, m: int, out: np.ndarray, good: bool, limits: np.
     return not good
 
 
-def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
-           inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
-           r_d: float, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
-           limits: np.ndarray, limit_slack: float, max_joint_step: float,
-           max_newton_step: float, x_init: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Gamma for three fingers, one particle per loop iteration, all in registers.
+@njit(cache=True, nogil=True)
+def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.ndarray,
+                 up: np.ndarray, inward: np.ndarray, contact_st: np.ndarray, L: float,
+                 r_m: float, r_p: float, r_d: float, max_iter: int, tol_h: float,
+                 tol_x: float, min_pivot: float, limits: np.ndarray, limit_slack: float,
+                 max_joint_step: float, max_newton_step: float, x_init: np.ndarray,
+                 out: np.ndarray, failed: np.ndarray, curv: np.ndarray, cs: np.ndarray
+                 ) -> None:
+    """Gamma for three fingers on the rows [lo, hi), one particle per loop iteration,
+    all in registers; writes out, failed, curv and cs (allocated by :func:`gamma3`:
+    failed all True, curv all 0).
 
     Args:
         c_prev: (M, 6) joint angles [th_p1, th_d1, ...], rad.
@@ -178,12 +184,8 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
     """
     M = c_prev.shape[0]
     rho = r_p / r_d
-    out = np.empty((M, 6))
-    failed = np.ones(M, dtype=np.bool_)
-    curv = np.zeros(M)
-    cs = np.empty((M, 12))
     st = contact_st
-    for m in prange(M):
+    for m in range(lo, hi):
         if _bad_input(c_prev, du, m, out):
             curv[m] = np.inf
             _cs_of(out, m, cs)
@@ -264,7 +266,6 @@ def _gamma3(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
             cs[m, 0], cs[m, 1], cs[m, 2], cs[m, 3] = cx0, sx0, cf0, sf0
             cs[m, 4], cs[m, 5], cs[m, 6], cs[m, 7] = cx1, sx1, cf1, sf1
             cs[m, 8], cs[m, 9], cs[m, 10], cs[m, 11] = cx2, sx2, cf2, sf2
-    return out, failed, curv, cs
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -284,30 +285,27 @@ def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
             _cs_from_angles(c, m, f)
 
 
-def _named_copy(fn, suffix: str):
-    """The same Python function under another name. numba's on-disk cache is keyed by
-    the function's qualified name and not by the ``parallel`` flag, so two dispatchers
-    of one function share cache entries and whichever compiled first serves both:
-    each variant needs a name of its own."""
-    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
-                           fn.__defaults__, fn.__closure__)
-    g.__qualname__ = fn.__qualname__ + suffix
-    g.__doc__ = fn.__doc__
-    return g
+def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gamma for three fingers: :func:`_gamma3_rows` over every row, split over the
+    cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
 
-
-gamma3_parallel = njit(cache=True, parallel=True)(_named_copy(_gamma3, "_parallel"))
-"""The kernel with particles spread over all cores (``prange``)."""
-gamma3_serial = njit(cache=True)(_named_copy(_gamma3, "_serial"))
-"""The same kernel on one thread: for small batches (the tracker's 100 particles, the
-controller's Jacobian, the refinement), where starting the thread pool costs more than
-the work (measured 0.2-20 ms per call on a loaded machine against 0.06 ms)."""
-PARALLEL_MIN = 2000
-
-
-def gamma3(*args):
-    """:func:`_gamma3`, parallel for batches of at least PARALLEL_MIN particles."""
-    return (gamma3_parallel if len(args[0]) >= PARALLEL_MIN else gamma3_serial)(*args)
+    Args:
+        c_prev: (M, 6) joint angles, rad; du: (M, 3) motor increments, rad; params:
+            the rest of :func:`_gamma3_rows`' inputs, from ``base`` to ``x_init``.
+    Returns:
+        c_new (M, 6), failed (M,), curvature (M,), cs (M, 12) (see
+        :func:`_gamma3_rows`).
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 6))
+    failed = np.ones(M, dtype=np.bool_)
+    curv = np.zeros(M)
+    cs = np.empty((M, 12))
+    run_rows(_gamma3_rows, M, writable(c_prev), writable(du),
+             *[writable(p) for p in params], out, failed, curv, cs)
+    return out, failed, curv, cs
 
 
 @njit(cache=True, inline="always")
@@ -336,15 +334,20 @@ def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarra
             d2u * up[f, 2] + d2n * inward[f, 2])
 
 
-def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray,
-            inward: np.ndarray, contact_st: np.ndarray, L: float, r_m: float, r_p: float,
-            r_d: float, k_p: float, k_d: float, max_iter: int, tol_h: float, tol_x: float,
-            min_pivot: float, limits: np.ndarray, limit_slack: float, max_joint_step: float,
-            max_newton_step: float, min_reduced_hessian: float, tol_stationary: float,
-            check_minimum: bool, convexify: bool
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Gamma for two fingers (the T42): Newton on the KKT system of
-    min E(x) s.t. h(x) = 0, one particle per loop iteration.
+@njit(cache=True, nogil=True)
+def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.ndarray,
+                 up: np.ndarray, inward: np.ndarray, contact_st: np.ndarray, L: float,
+                 r_m: float, r_p: float, r_d: float, k_p: float, k_d: float,
+                 max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
+                 limits: np.ndarray, limit_slack: float, max_joint_step: float,
+                 max_newton_step: float, min_reduced_hessian: float,
+                 tol_stationary: float, check_minimum: bool, convexify: bool,
+                 out: np.ndarray, failed: np.ndarray, curv: np.ndarray,
+                 not_min: np.ndarray) -> None:
+    """Gamma for two fingers (the T42) on the rows [lo, hi): Newton on the KKT system
+    of min E(x) s.t. h(x) = 0, one particle per loop iteration; writes out, failed,
+    curv and not_min (allocated by :func:`gamma2`: failed all True, curv and not_min
+    all 0).
 
     The same iteration as the numpy path of :func:`handcli.model.motion._gamma_once`
     (exact Lagrangian Hessian, Cramer's rule on the 3x3 KKT matrix, trust region),
@@ -375,17 +378,12 @@ def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
         that converged to a feasible stationary point (inside the limits, no jump)
         and failed only the second-order test.
     """
-    M = c_prev.shape[0]
     rho = r_p / r_d
     kdiag = k_p + rho * rho * k_d
     qmin = min_reduced_hessian * kdiag
     gmax = tol_stationary * kdiag
-    out = np.empty((M, 4))
-    failed = np.ones(M, dtype=np.bool_)
-    not_min = np.zeros(M, dtype=np.bool_)
-    curv = np.zeros(M)
     st = contact_st
-    for m in prange(M):
+    for m in range(lo, hi):
         if _bad_input(c_prev, du, m, out):
             curv[m] = np.inf
             continue
@@ -508,13 +506,25 @@ def _gamma2(c_prev: np.ndarray, du: np.ndarray, base: np.ndarray, up: np.ndarray
                 not_min[m] = _inside(c_prev, m, out, limits, limit_slack, max_joint_step)
                 good = False
         failed[m] = _accept(c_prev, m, out, good, limits, limit_slack, max_joint_step)
+
+
+def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gamma for two fingers: :func:`_gamma2_rows` over every row, split over the
+    cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
+
+    Args:
+        c_prev: (M, 4) joint angles, rad; du: (M, 2) motor increments, rad; params:
+            the rest of :func:`_gamma2_rows`' inputs, from ``base`` to ``convexify``.
+    Returns:
+        c_new (M, 4), failed (M,), curvature (M,), not_min (M,).
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 4))
+    failed = np.ones(M, dtype=np.bool_)
+    curv = np.zeros(M)
+    not_min = np.zeros(M, dtype=np.bool_)
+    run_rows(_gamma2_rows, M, writable(c_prev), writable(du),
+             *[writable(p) for p in params], out, failed, curv, not_min)
     return out, failed, curv, not_min
-
-
-gamma2_parallel = njit(cache=True, parallel=True)(_named_copy(_gamma2, "_parallel"))
-gamma2_serial = njit(cache=True)(_named_copy(_gamma2, "_serial"))
-
-
-def gamma2(*args):
-    """:func:`_gamma2`, parallel for batches of at least PARALLEL_MIN particles."""
-    return (gamma2_parallel if len(args[0]) >= PARALLEL_MIN else gamma2_serial)(*args)

@@ -1,0 +1,183 @@
+"""What the compiled (numba) kernels share: one compiled loop per kernel, run over
+row ranges on a few threads, and a start-up of numba that does not import scipy.
+
+Why one compiled loop per kernel (not a serial and a ``parallel=True`` pair): numba
+compiles each variant and each argument signature on first use, and a ``prange``
+variant of the Gamma kernel took about 4x the compile time of the plain loop (measured
+with an empty cache on the 2-core machine: 51-59 s against 14-15 s of CPU time per
+signature), so the first run after install spent most of its time compiling a second
+copy of the same maths. Each kernel is instead one plain loop over a row range
+``[lo, hi)``, compiled with ``nogil=True``; :func:`run_rows` splits a large batch into
+one range per core and runs them on Python threads (the loop releases the GIL), and
+runs a small batch (tracking, the controller, the refinement, the simulated world) on
+the calling thread, with no thread hand-off at all. Every particle is computed by the
+same machine code whichever thread runs it, so the results do not depend on the split.
+
+Why the arrays are made writable (:func:`writable`): numba compiles a separate
+signature for a read-only array (``np.broadcast_to`` returns one), which doubled the
+compile time of the Gamma kernel.
+
+Why scipy is kept out of numba's start-up (:func:`_start_without_scipy`): the first
+compile or cache load in a process initialises numba's CPU target, whose numpy support
+checks for a BLAS by importing ``scipy.linalg`` (about 0.3 s of CPU on this machine,
+most of numba's start-up, for a check none of handcli's kernels needs: they call no
+BLAS routine). The check runs once with that import blocked, then the flag it sets is
+put back as it would have been, so code compiled later in the process is unaffected.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import types
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from concurrent.futures import ThreadPoolExecutor
+
+PARALLEL_MIN = 2000
+"""Batches of at least this many rows are split over the cores (fewer: one thread).
+The rows' work is 0.1-0.4 us each; below a few thousand the hand-off to another thread
+(tens of us, milliseconds on a loaded machine) costs more than it saves."""
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def n_threads() -> int:
+    """Threads a large batch is split over: numba's thread count (``NUMBA_NUM_THREADS``,
+    default the number of cores)."""
+    from numba import config
+
+    return max(1, int(config.NUMBA_NUM_THREADS))
+
+
+def _executor(n: int) -> ThreadPoolExecutor:
+    from concurrent.futures import ThreadPoolExecutor
+
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=max(1, n - 1),
+                                       thread_name_prefix="handcli-kernel")
+        return _pool
+
+
+def run_rows(kernel: Callable[..., Any], M: int, *args: Any) -> None:
+    """``kernel(lo, hi, *args)`` over the rows ``[0, M)``: on the calling thread for
+    M < :data:`PARALLEL_MIN`, otherwise split into one contiguous range per thread (the
+    first range on the calling thread). The kernel writes its outputs into arrays among
+    ``args``; each row's output depends only on that row's inputs."""
+    n = n_threads() if M >= PARALLEL_MIN else 1
+    if n <= 1:
+        kernel(0, M, *args)
+        return
+    bounds = [M * i // n for i in range(n + 1)]
+    pool = _executor(n)
+    futures = [pool.submit(kernel, bounds[i], bounds[i + 1], *args) for i in range(1, n)]
+    try:
+        kernel(bounds[0], bounds[1], *args)
+    finally:
+        for f in futures:
+            f.result()
+
+
+def writable(a: Any) -> Any:
+    """a itself, or a writable copy of a read-only array (one compiled signature)."""
+    flags = getattr(a, "flags", None)
+    if flags is not None and not flags.writeable:
+        return a.copy()
+    return a
+
+
+def named_copy(fn: types.FunctionType, suffix: str) -> types.FunctionType:
+    """The same Python function under another name. numba's on-disk cache is keyed by
+    the function's qualified name and not by the compile options, so two dispatchers
+    of one function would share cache entries: each needs a name of its own."""
+    g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
+                           fn.__defaults__, fn.__closure__)
+    g.__qualname__ = fn.__qualname__ + suffix
+    g.__doc__ = fn.__doc__
+    return g
+
+
+def _start_without_scipy() -> None:
+    """Initialise numba's CPU target now, with ``scipy.linalg`` kept out of its BLAS
+    check when nothing has imported it yet (see the module docstring)."""
+    from numba.core.registry import cpu_target
+
+    blocked = "scipy.linalg" not in sys.modules and "scipy.linalg.cython_blas" \
+        not in sys.modules
+    if blocked:
+        sys.modules["scipy.linalg.cython_blas"] = None  # type: ignore[assignment]
+    try:
+        cpu_target.target_context.refresh()
+    finally:
+        if blocked:
+            del sys.modules["scipy.linalg.cython_blas"]
+    if blocked:
+        arraymath = sys.modules.get("numba.np.arraymath")
+        if arraymath is not None and not getattr(arraymath, "_HAVE_BLAS", True):
+            # as numba would have found it: np.dot and friends import scipy when
+            # they are first compiled, as before
+            import importlib.util
+
+            arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
+
+
+_started = False
+
+
+def start() -> None:
+    """Initialise numba once per process before the first kernel is compiled or
+    loaded from the cache (cheap after the first call)."""
+    global _started
+    if not _started:
+        _started = True
+        _start_without_scipy()
+
+
+_note: dict[str, Any] = {"on": False, "said": False, "t0": 0.0, "about": ""}
+
+
+def _first_compile(event: Any) -> None:
+    """On the first compile (a kernel missing from the cache), say on stderr what is
+    happening and about how long it takes; at exit, how long it took. Loading a cached
+    kernel is no compile and says nothing."""
+    if _note["said"] or not _note["on"]:
+        return
+    import atexit
+    import time
+
+    _note["said"] = True
+    _note["t0"] = time.perf_counter()
+    print(f"handcli: compiling the numerical kernels once ({_note['about']}); later "
+          "runs load them from numba's cache...", file=sys.stderr, flush=True)
+    atexit.register(_said_done)
+
+
+def _said_done() -> None:
+    import time
+
+    print(f"handcli: the kernels were compiled in {time.perf_counter() - _note['t0']:.0f} "
+          "s, once", file=sys.stderr, flush=True)
+
+
+def announce_compiles(about: str) -> None:
+    """From now on in this process, the first kernel that numba has to compile (not
+    load from its cache) prints a note on stderr: ``about`` says how long to expect
+    (e.g. "about 15 s on a quiet 2-core machine")."""
+    from numba.core import event
+
+    class _Note(event.Listener):
+        def on_start(self, e: Any) -> None:
+            _first_compile(e)
+
+        def on_end(self, e: Any) -> None:
+            pass
+
+    _note["about"] = about
+    if not _note["on"]:
+        _note["on"] = True
+        event.register("numba:compile", _Note())
