@@ -62,6 +62,10 @@ def check_value(path: str, value: Any, meta: Mapping[str, Any]) -> None:
                              f"{_shown(value)}")
         return
     lo, hi = meta.get("lo"), meta.get("hi")
+    if isinstance(value, tuple | list) and (lo is not None or hi is not None):
+        for i, item in enumerate(value):   # a pair or a vector: every item in the range
+            check_value(f"{path}[{i}]", item, {**meta, "optional": False})
+        return
     if isinstance(value, bool):
         if lo is not None or hi is not None or meta.get("integer"):
             raise InputError(f"{path}: expected a number, found {_shown(value)}")
@@ -76,13 +80,65 @@ def check_value(path: str, value: Any, meta: Mapping[str, Any]) -> None:
         raise InputError(f"{path}: expected a finite number, found {_shown(value)}")
     if meta.get("integer") and float(value) != int(value):
         raise InputError(f"{path}: expected a whole number, found {_shown(value)}")
-    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-        rel = ">" if meta.get("lo_open") else ">="
-        what = f"a number {rel} {lo:g}" + (f" and <= {hi:g}" if hi is not None else "")
-        raise InputError(f"{path}: expected {what}, found {_shown(value)}")
-    if hi is not None and value > hi:
-        what = f"a number <= {hi:g}" + (f" and >= {lo:g}" if lo is not None else "")
-        raise InputError(f"{path}: expected {what}, found {_shown(value)}")
+    if meta.get("zero") and value == 0:
+        return
+    low = lo is not None and (value < lo or (meta.get("lo_open") and value == lo))
+    if low or (hi is not None and value > hi):
+        raise InputError(f"{path}: expected {describe_range(meta)}, found {_shown(value)}")
+
+
+def describe_range(meta: Mapping[str, Any]) -> str:
+    """The range of ``meta`` in words: ``a whole number in 1..10000``, ``a number > 0 and
+    <= 0.5``, ``0 or a number >= 0.01``."""
+    lo, hi = meta.get("lo"), meta.get("hi")
+    whole = bool(meta.get("integer"))
+    kind = "a whole number" if whole else "a number"
+    if whole and lo is not None and hi is not None and not meta.get("lo_open"):
+        what = f"{kind} in {int(lo)}..{int(hi)}"
+    else:
+        parts = []
+        if lo is not None:
+            parts.append(f"{'>' if meta.get('lo_open') else '>='} {lo:g}")
+        if hi is not None:
+            parts.append(f"<= {hi:g}")
+        what = f"{kind} {' and '.join(parts)}" if parts else f"a finite {kind[2:]}"
+    if meta.get("zero"):
+        what = f"0 or {what}"
+    if meta.get("infinite"):
+        what += " (or inf)"
+    return what
+
+
+def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           integer: bool = False, zero: bool = False) -> dict[str, Any]:
+    """The range of a number that is not a setting (a command-line option of its own),
+    in the same form as :func:`setting`'s metadata, for :func:`check_value`.
+
+    Args:
+        lo, hi: inclusive bounds (``lo_open``: lo itself excluded); both required to be
+            finite numbers: NaN and infinities are always refused.
+        integer: the value must be a whole number.
+        zero: 0 is allowed as well (it means "off" or "as fast as possible") even
+            though it is below ``lo``.
+    """
+    return {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": None, "integer": integer,
+            "optional": True, "infinite": False, "zero": zero, "doc": ""}
+
+
+def field_metadata(obj: Any, path: str) -> Mapping[str, Any]:
+    """The :func:`setting` metadata of the field at dotted ``path`` of a settings
+    dataclass (or instance), e.g. ``field_metadata(Config, "twiddle.amplitude")``."""
+    head, _, rest = path.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    if head not in fields:
+        raise KeyError(path)
+    f = fields[head]
+    if rest:
+        inner = getattr(obj, head, None) if not isinstance(obj, type) else None
+        if inner is None:
+            inner = f.default_factory() if f.default_factory is not _MISSING else f.default
+        return field_metadata(inner, rest)
+    return f.metadata
 
 
 def validate(obj: Any, prefix: str = "") -> None:
@@ -135,7 +191,20 @@ def from_mapping(cls: type, data: Mapping[str, Any] | None, prefix: str = "",
             changes[key] = from_mapping(type(cur), value, path + ".", cur)
         else:
             changes[key] = _coerce(path, value, cur)
-    return dataclasses.replace(obj, **changes)
+    try:
+        return dataclasses.replace(obj, **changes)
+    except InputError as exc:   # the class's own check: name the key by its path
+        raise InputError(_named(str(exc), prefix, names)) from None
+
+
+def _named(message: str, prefix: str, names: Mapping[str, Any]) -> str:
+    """``message`` of a settings class's own check (``"noise dwell_s: ..."``) with its
+    head replaced by the field's path (``"world.noise.dwell_s: ..."``)."""
+    head, sep, rest = message.partition(":")
+    words = head.split()
+    if sep and words and words[-1].partition("[")[0] in names:
+        return f"{prefix}{words[-1]}:{rest}"
+    return message
 
 
 def to_mapping(obj: Any) -> dict[str, Any]:
