@@ -56,7 +56,7 @@ from typer._click import exceptions as click_exc  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
 
 from handcli import __version__  # noqa: E402
-from handcli.cli.common import error_object  # noqa: E402
+from handcli.cli.common import error_object, with_option_ranges  # noqa: E402
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "calibrate": ("handcli.cli.calibrate", "app",
@@ -97,18 +97,19 @@ def load_command(name: str) -> click.Command:
         single.command(name=name)(obj)
         cmd = typer.main.get_command(single)
     cmd.name = name
-    _arm(cmd)
+    _arm(cmd, name)
     return cmd
 
 
-def _arm(cmd: click.Command) -> None:
-    """Run every command function of ``cmd`` (a group's, recursively) under
-    :func:`_armed`."""
+def _arm(cmd: click.Command, path: str) -> None:
+    """Run every command function of ``cmd`` (subcommand ``path``; a group's,
+    recursively) under :func:`_armed`, its options' ranges checked first."""
     subcommands = getattr(cmd, "commands", None)
     if subcommands:
-        for sub in subcommands.values():
-            _arm(sub)
+        for name, sub in subcommands.items():
+            _arm(sub, f"{path} {name}")
     elif cmd.callback is not None and not getattr(cmd.callback, "_handcli_armed", False):
+        with_option_ranges(path, cmd)
         cmd.callback = _armed(cmd.callback)
 
 

@@ -22,6 +22,7 @@ import typer
 
 from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
 from handcli.files import check_output
+from handcli.settings import check_value, number
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -264,3 +265,110 @@ def check_late_amplitude(late: float | None) -> None:
     if late is not None and not (0.0 <= late <= 1.0):
         raise InputError("--late-amplitude: expected a move in [0, 1.0] rad (0: off), "
                          f"found {late}")
+
+
+# --- the range of every number an option brings ------------------------------------------
+
+_BAUD = number(lo=9600, hi=4_500_000, integer=True)       # then devices.setup.check_baud
+_SERVO_ID = number(lo=0, hi=252, integer=True)            # Dynamixel protocol 2.0 ids
+_TAG_ID = number(lo=0, hi=586, integer=True)              # tag36h11
+_TAG_SIZE = number(lo=1e-3, hi=1.0)                       # m
+_SEED = number(lo=0, hi=2**32 - 1, integer=True)          # a 32-bit seed
+_CAMERA_INDEX = number(lo=0, hi=255, integer=True)
+_TCP_PORT = number(lo=0, hi=65535, integer=True)
+_SIGMA_P = number(lo=1e-6, hi=1.0)                        # as filter.sigma_p, m
+_SIGMA_R = number(lo=1e-5, hi=3.2)                        # as filter.sigma_r, rad
+
+OPTION_RANGES: dict[str, str | dict[str, Any]] = {
+    # options that set a configuration setting: the setting's own range (handcli.settings
+    # metadata), checked by handcli.run.config.load_config for flags and files alike
+    "estimate --particles": "particles", "write --particles": "particles",
+    "track --particles": "tracking.particles",
+    "estimate --sigma-pos": "filter.sigma_p", "estimate --sigma-rot": "filter.sigma_r",
+    "--amplitude": "twiddle.amplitude", "--late-amplitude": "twiddle.late_amplitude",
+    "estimate --max-steps": "twiddle.max_steps", "twiddle --window": "twiddle.window",
+    "twiddle --frame-rate": "world.noise.frame_rate", "twiddle --settle": "world.noise.settle_s",
+    "twiddle --dwell": "world.noise.dwell_s", "twiddle --tag-noise-pos":
+    "world.noise.tag_pos_sigma", "twiddle --tag-noise-rot": "world.noise.tag_rot_sigma",
+    "twiddle --motor-noise": "world.noise.motor_sigma", "twiddle --dropout":
+    "world.noise.dropout", "write --max-iter": "control.max_iter", "write --tol": "control.tol",
+    "write --spacing": "writing.spacing", "write --height": "writing.height",
+    "write --window": "writing.window", "write --regrasps": "writing.max_regrasps",
+    # options of their own: checked here, before the command's function runs
+    "--seed": _SEED, "--baud": _BAUD, "--pom-tag-id": _TAG_ID, "--palm-tag-id": _TAG_ID,
+    "--pom-tag-size": _TAG_SIZE, "--palm-tag-size": _TAG_SIZE, "--view-port": _TCP_PORT,
+    "twiddle --steps": number(lo=1, hi=10_000, integer=True),
+    "track --steps": number(lo=1, hi=10_000, integer=True),
+    "track --start": number(lo=0, hi=10**9, integer=True),
+    "calibrate hand --current-threshold": number(lo=0.005, hi=0.6),            # A
+    "calibrate hand --current-limit": number(lo=0.01, hi=0.92),                # A, the cap
+    "calibrate hand --speed": number(lo=0.01, hi=2.0),                         # rad/s
+    "calibrate hand --search": number(lo=0.01, hi=20.0),                       # rad
+    "calibrate hand --max-slack": number(lo=0.01, hi=1.0),                     # rad
+    "calibrate hand --max-close": number(lo=0.01, hi=20.0),                    # rad
+    "calibrate hand --abduction-range": number(lo=0.01, hi=3.2),               # rad
+    "calibrate hand --prior-scale": number(lo=1e-3, hi=1e3),
+    "calibrate hand --sigma-p": _SIGMA_P, "calibrate hand --sigma-r": _SIGMA_R,
+    "calibrate hand --max-obs": number(lo=10, hi=100_000, integer=True),
+    "calibrate camera --camera": _CAMERA_INDEX, "calibrate extrinsics --camera": _CAMERA_INDEX,
+    "calibrate camera --square-size": number(lo=1e-4, hi=1.0),                 # m
+    "calibrate camera --marker-size": number(lo=0.0, hi=1.0),                  # m; 0: derived
+    "calibrate camera --views": number(lo=1, hi=1000, integer=True),
+    "calibrate camera --interval": number(lo=0.0, hi=60.0),                    # s
+    "calibrate camera --min-views": number(lo=1, hi=1000, integer=True),
+    "calibrate extrinsics --frames": number(lo=1, hi=10_000, integer=True),
+    "tags --tag-size": _TAG_SIZE, "tags --id": _TAG_ID,
+    "tags --decimate": number(lo=1.0, hi=16.0),
+    "log import --ticks-per-turn": number(lo=1.0, hi=2.0**32),
+    "predict --split": number(lo=0.01, hi=1.0),
+    "predict --sigma-p": _SIGMA_P, "predict --sigma-r": _SIGMA_R,
+    "view --speed": number(lo=0.01, hi=1e6, zero=True),                        # x recorded
+    "scan --baud": _BAUD,
+    "motors set-id --id": _SERVO_ID, "motors set-id --new-id": _SERVO_ID,
+    "motors set-baud --id": _SERVO_ID, "motors set-baud --new-baud": _BAUD,
+    "motors home --speed": number(lo=0.01, hi=1.0),                            # rad/s
+    "grasp --current": number(lo=0.01, hi=0.92),                               # A, the cap
+    "grasp --speed": number(lo=0.01, hi=1.0),                                  # rad/s
+}
+"""The range of every int and float option: ``"COMMAND --flag"`` (``"calibrate hand
+--speed"``) or ``"--flag"`` (every command's) -> a dotted configuration path (the
+setting's range applies; :func:`handcli.run.config.load_config` checks it) or a
+:func:`handcli.settings.number` range (checked by :func:`check_option_ranges`).
+tests/test_option_ranges.py fails for an int or float option missing here."""
+
+
+def option_range(command: str, flag: str) -> str | dict[str, Any] | None:
+    """The entry of :data:`OPTION_RANGES` for ``flag`` of ``command`` ("calibrate hand")."""
+    return OPTION_RANGES.get(f"{command} {flag}", OPTION_RANGES.get(flag))
+
+
+def check_option_ranges(command: str, options: dict[str, Any]) -> None:
+    """Raise InputError naming the option when a value given to one of ``command``'s
+    options (``{flag: value}``; None: not given; a list: each item) is outside its
+    :data:`OPTION_RANGES` range. Options set through a setting are left to the
+    configuration's validation."""
+    for flag, value in options.items():
+        meta = option_range(command, flag)
+        if value is None or not isinstance(meta, dict):
+            continue
+        for v in value if isinstance(value, list | tuple) else (value,):
+            check_value(flag, v, meta)
+
+
+def with_option_ranges(command: str, cmd: Any) -> None:
+    """Check the ranges of click command ``cmd``'s int and float options (subcommand
+    ``command``) before its function runs: one line naming the option, exit 2."""
+    flags = {p.name: max(p.opts, key=len) for p in cmd.params
+             if getattr(p, "param_type_name", "") == "option"}
+    callback = cmd.callback
+
+    @functools.wraps(callback)
+    def checked(*args: Any, **kwargs: Any) -> Any:
+        try:
+            check_option_ranges(command, {flags[k]: v for k, v in kwargs.items()
+                                          if k in flags})
+        except InputError as exc:
+            raise fail(str(exc), exc.exit_code, bool(kwargs.get("json_out"))) from None
+        return callback(*args, **kwargs)
+
+    cmd.callback = checked
