@@ -83,7 +83,7 @@ class ControlSettings:
                               doc="damped least squares, or the paper's J^T step")
     max_iter: int = setting(10, lo=1, hi=1000, integer=True,
                             doc="moves per waypoint at most (the paper: 10)")
-    tol: float = setting(WRITE_TOL, lo=0.0, hi=0.05, lo_open=True,
+    tol: float = setting(WRITE_TOL, lo=1e-6, hi=0.05,
                          doc="a waypoint is reached within this distance, m")
     tol_rot: float = setting(0.01, lo=0.0, hi=3.2, lo_open=True,
                              doc="angle tolerance of SE(3) goals, rad")
@@ -95,7 +95,7 @@ class ControlSettings:
                                  doc="the J^T step's gain (none: chosen per step)")
     max_step: float = setting(DEFAULT_MAX_STEP, lo=0.0, hi=3.0, lo_open=True,
                               doc="largest move of any motor per iteration, rad")
-    eps: float = setting(1e-4, lo=0.0, hi=0.1, lo_open=True,
+    eps: float = setting(1e-4, lo=1e-7, hi=0.1,
                          doc="finite-difference step of the Jacobian, rad")
     unreachable_factor: float = setting(5.0, lo=1.0, hi=1e6,
                                         doc="a goal predicted to end this many tolerances "

@@ -116,7 +116,7 @@ class FilterSettings:
                                 "of observed POM translation")
     gate_kappa_r: float = setting(0.1, lo=0.0, hi=10.0,
                                   doc="the same per rad of observed POM rotation")
-    tendon_slack: float = setting(0.05, lo=0.0, hi=10.0, lo_open=True,
+    tendon_slack: float = setting(0.05, lo=1e-4, hi=10.0,
                                   doc="the tendon prior's band, rad")
     box: PriorBox = field(default_factory=PriorBox)
 

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from handcli.errors import InputError
 from handcli.model.compliance import MAX_TIP_FORCE, sample_stretch_band
 from handcli.model.hand import HandModel
+from handcli.settings import setting
 
 Array = NDArray[np.float64]
 
@@ -30,8 +31,18 @@ Array = NDArray[np.float64]
 class PriorBox:
     """Joint-angle box: proximal [p_lo, p_hi], distal [d_lo, d_hi], rad."""
 
-    proximal: tuple[float, float] = (0.0, 1.4)
-    distal: tuple[float, float] = (0.0, 1.2)
+    proximal: tuple[float, float] = setting((0.0, 1.4), lo=-3.2, hi=3.2,
+                                            doc="the box's proximal range [lo, hi], rad")
+    distal: tuple[float, float] = setting((0.0, 1.2), lo=-3.2, hi=3.2,
+                                          doc="the box's distal range [lo, hi], rad")
+
+    def check(self, prefix: str = "") -> None:
+        """Each range is a pair [lo, hi] with lo <= hi (called by settings.validate)."""
+        for name in ("proximal", "distal"):
+            v = getattr(self, name)
+            if len(v) != 2 or not v[0] <= v[1]:
+                raise InputError(f"{prefix}{name}: expected a pair [lo, hi] with lo <= hi, "
+                                 f"found {list(v)}")
 
     def clipped(self, hand: HandModel) -> PriorBox:
         lim = hand.limits

@@ -82,11 +82,11 @@ class EstimationSettings:
                                 "re-anchoring counts against convergence")
     floor_at_bound: bool = setting(True, doc="never report a std below the Cramer-Rao "
                                    "bound of the same moves")
-    contact_prior: float = setting(0.003, lo=0.0, hi=0.05, lo_open=True,
+    contact_prior: float = setting(0.003, lo=1e-5, hi=0.05,
                                    doc="prior std of each fingertip contact point in the "
                                    "hand-parameter fit, m (where an object touches a round "
                                    "tip is known to a few mm)")
-    pulley_prior: float = setting(0.03, lo=0.0, hi=1.0, lo_open=True,
+    pulley_prior: float = setting(0.03, lo=1e-4, hi=1.0,
                                   doc="prior std of the pulley ratios in the hand-parameter "
                                   "fit, relative")
     model_when_rejected: bool = setting(True, doc="when the fit with the hand as described "

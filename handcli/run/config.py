@@ -48,10 +48,10 @@ CONFIG_METADATA_KEY = "config"
 class WritingSettings:
     """How the text is laid out and where the motors may go while writing."""
 
-    height: float = setting(0.012, lo=0.0, hi=0.2, lo_open=True,
+    height: float = setting(0.012, lo=1e-3, hi=0.2,
                             doc="letter (cap) height, m; 12 mm fits most Model O grasps "
                             "with a 1 rad window, the paper's 18 mm often does not")
-    spacing: float = setting(0.006, lo=0.0, hi=0.1, lo_open=True,
+    spacing: float = setting(0.006, lo=1e-4, hi=0.1,
                              doc="distance between waypoints, m (the paper: 6 mm)")
     window: float = setting(1.0, lo=0.0, hi=3.0, lo_open=True,
                             doc="half-width of the safe motor window around each finger "

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from handcli.errors import InputError
+from handcli.settings import setting, validate
 
 DEFAULT_TIP_RADIUS = 0.0098
 """Fingertip round radius, m, when nothing else says (the OpenHand fingertip, about 9.8 mm)."""
@@ -81,34 +82,35 @@ class PhysicsParams:
             where it was before the move (along gravity), m.
     """
 
-    tendon_stiffness: float = 2.0e5
-    tendon_damping_s: float = 0.002
-    spring_scale: float = 1.0
-    joint_damping_s: float = 0.01
-    armature: float = 2.0e-5
-    link_mass: tuple[float, float] = (0.02, 0.015)
-    tip_radius: float = DEFAULT_TIP_RADIUS
-    tip_half_width: float | None = None
-    link_radius: float | None = None
+    tendon_stiffness: float = setting(2.0e5, lo=1e3, hi=MAX_TENDON_STIFFNESS)
+    tendon_damping_s: float = setting(0.002, lo=0.0, hi=1.0)
+    spring_scale: float = setting(1.0, lo=1e-3, hi=1e3)
+    joint_damping_s: float = setting(0.01, lo=0.0, hi=1.0)
+    armature: float = setting(2.0e-5, lo=1e-9, hi=1e-2)
+    link_mass: tuple[float, float] = setting((0.02, 0.015), lo=1e-4, hi=1.0)
+    tip_radius: float = setting(DEFAULT_TIP_RADIUS, lo=1e-4, hi=0.05)
+    tip_half_width: float | None = setting(None, lo=0.0, hi=0.05, lo_open=True, optional=True)
+    link_radius: float | None = setting(None, lo=1e-4, hi=0.05, optional=True)
     link_collisions: bool = True
-    friction: float = 1.0
-    torsional_friction: float = 0.002
-    contact_timeconst: float | None = None
-    object_mass: float | None = None
-    object_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    grip_force: float = 8.0
-    close_speed: float = 3.0
-    hold_s: float = 0.1
-    timestep: float | None = None
-    noslip_iterations: int = 10
-    rest_joint_speed: float = 0.005
-    rest_object_speed: float = 0.0005
-    rest_hold_s: float = 0.02
-    max_settle_s: float = 2.0
-    drop_distance: float = 0.01
+    friction: float = setting(1.0, lo=1e-3, hi=10.0)
+    torsional_friction: float = setting(0.002, lo=0.0, hi=0.1)
+    contact_timeconst: float | None = setting(None, lo=1e-4, hi=1.0, optional=True)
+    object_mass: float | None = setting(None, lo=1e-3, hi=10.0, optional=True)
+    object_offset: tuple[float, float, float] = setting((0.0, 0.0, 0.0), lo=-0.1, hi=0.1)
+    gravity: tuple[float, float, float] = setting((0.0, 0.0, -9.81), lo=-100.0, hi=100.0)
+    grip_force: float = setting(8.0, lo=0.01, hi=100.0)
+    close_speed: float = setting(3.0, lo=0.01, hi=50.0)
+    hold_s: float = setting(0.1, lo=0.0, hi=10.0)
+    timestep: float | None = setting(None, lo=1e-5, hi=0.002, optional=True)
+    noslip_iterations: int = setting(10, lo=0, hi=1000, integer=True)
+    rest_joint_speed: float = setting(0.005, lo=1e-6, hi=10.0)
+    rest_object_speed: float = setting(0.0005, lo=1e-7, hi=10.0)
+    rest_hold_s: float = setting(0.02, lo=0.0, hi=10.0)
+    max_settle_s: float = setting(2.0, lo=0.01, hi=60.0)
+    drop_distance: float = setting(0.01, lo=1e-4, hi=1.0)
 
     def __post_init__(self) -> None:
+        validate(self, "physics ")  # the ranges above (finite, physically sensible)
         for name in ("tendon_stiffness", "spring_scale", "armature", "tip_radius", "friction",
                      "grip_force", "close_speed", "rest_joint_speed",
                      "rest_object_speed", "max_settle_s", "drop_distance"):
