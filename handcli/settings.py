@@ -82,6 +82,11 @@ def check_value(path: str, value: Any, meta: Mapping[str, Any]) -> None:
         raise InputError(f"{path}: expected a whole number, found {_shown(value)}")
     if meta.get("zero") and value == 0:
         return
+    values = meta.get("values")
+    if values and value not in values:
+        what = meta.get("what") or "one of"
+        raise InputError(f"{path}: expected {what} ({', '.join(str(v) for v in values)}), "
+                         f"found {_shown(value)}")
     low = lo is not None and (value < lo or (meta.get("lo_open") and value == lo))
     if low or (hi is not None and value > hi):
         raise InputError(f"{path}: expected {describe_range(meta)}, found {_shown(value)}")
@@ -92,7 +97,7 @@ def describe_range(meta: Mapping[str, Any]) -> str:
     <= 0.5``, ``0 or a number >= 0.01``."""
     lo, hi = meta.get("lo"), meta.get("hi")
     whole = bool(meta.get("integer"))
-    kind = "a whole number" if whole else "a number"
+    kind = meta.get("what") or ("a whole number" if whole else "a number")
     if whole and lo is not None and hi is not None and not meta.get("lo_open"):
         what = f"{kind} in {int(lo)}..{int(hi)}"
     else:
@@ -101,7 +106,7 @@ def describe_range(meta: Mapping[str, Any]) -> str:
             parts.append(f"{'>' if meta.get('lo_open') else '>='} {lo:g}")
         if hi is not None:
             parts.append(f"<= {hi:g}")
-        what = f"{kind} {' and '.join(parts)}" if parts else f"a finite {kind[2:]}"
+        what = f"{kind} {' and '.join(parts)}" if parts else f"{kind} (finite)"
     if meta.get("zero"):
         what = f"0 or {what}"
     if meta.get("infinite"):
@@ -110,7 +115,8 @@ def describe_range(meta: Mapping[str, Any]) -> str:
 
 
 def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-           integer: bool = False, zero: bool = False) -> dict[str, Any]:
+           integer: bool = False, zero: bool = False,
+           values: Sequence[float] | None = None, what: str = "") -> dict[str, Any]:
     """The range of a number that is not a setting (a command-line option of its own),
     in the same form as :func:`setting`'s metadata, for :func:`check_value`.
 
@@ -120,9 +126,14 @@ def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = 
         integer: the value must be a whole number.
         zero: 0 is allowed as well (it means "off" or "as fast as possible") even
             though it is below ``lo``.
+        values: the only numbers allowed (e.g. the baud rates a servo knows), within
+            [lo, hi].
+        what: what the number is, for the message ("a tag edge length, m"); default
+            "a number" ("a whole number").
     """
     return {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": None, "integer": integer,
-            "optional": True, "infinite": False, "zero": zero, "doc": ""}
+            "optional": True, "infinite": False, "zero": zero, "doc": "",
+            "values": tuple(values) if values else None, "what": what}
 
 
 def field_metadata(obj: Any, path: str) -> Mapping[str, Any]:

@@ -90,7 +90,7 @@ def test_set_id_and_set_baud_write_eeprom_only_when_confirmed() -> None:
     assert bus.servo(2).table[8] == 3 and bus.servo(1).table[8] == 1
     r = run("motors", "set-baud", "--port", "virtual", "--id", "2", "--new-baud", "1234",
             "--yes")
-    assert r.exit_code == 2 and "--new-baud: expected one of" in r.stderr
+    assert r.exit_code == 2 and "--new-baud: expected a Dynamixel baud rate" in r.stderr
 
 
 def test_set_id_refuses_under_a_load(monkeypatch) -> None:

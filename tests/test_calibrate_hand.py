@@ -383,9 +383,9 @@ def test_cli_text_output_and_options(tmp_path: Path):
     (["--port", "/dev/ttyUSB9"], 4, "no such serial port /dev/ttyUSB9"),
     (["--port", "virtual", "--hand", "model_z"], 2, "unknown hand 'model_z'"),
     (["--port", "virtual", "--current-threshold", "-1"], 2, "--current-threshold: expected a "
-     "positive number"),
+     "number >= 0.005"),
     (["--port", "virtual", "--current-limit", "0.12"], 2, "--current-limit: expected more than"),
-    (["--port", "virtual", "--speed", "9"], 2, "--speed: expected at most 2.0"),
+    (["--port", "virtual", "--speed", "9"], 2, "--speed: expected a number >= 0.01 and <= 2,"),
     (["--port", "virtual", "--safe-state", "drop"], 2, "--safe-state: expected hold or release"),
     (["--port", "virtual", "-o", "/nonexistent/dir/c.yaml"], 2, "does not exist"),
     (["--port", "virtual", "--speed", "2", "--search", "0.2"], 4, "no load above 0.1 A"),

@@ -308,7 +308,7 @@ def test_track_bad_inputs_exit_2(extra, word):
 
 
 @pytest.mark.parametrize("extra,word", [
-    (["--start", "30"], "0..29"), (["--start", "-1"], "0..29"),
+    (["--start", "30"], "0..29"), (["--start", "-1"], "--start: expected a step in 0.."),
     (["--frames", "bogus"], "--frames"), (["--hand", "t42"], "'t42'"),
 ])
 def test_track_bad_options_with_an_estimate(converged, extra, word):

@@ -29,7 +29,8 @@ from pathlib import Path
 import pytest
 
 from handcli.cli import app as app_module
-from handcli.cli.common import option_range
+from handcli.cli.common import BAUD_RATES, check_option_ranges, option_range
+from handcli.devices import setup
 from handcli.errors import InputError
 from handcli.run.config import Config, describe, load_config
 from handcli.settings import check_value, field_metadata
@@ -85,6 +86,13 @@ def _refused(meta, typ: type, text: str) -> bool:
     except InputError:
         return True
     return False
+
+
+def test_the_baud_rates_are_the_setup_files() -> None:
+    assert BAUD_RATES == setup.BAUD_RATES
+    with pytest.raises(InputError, match=r"--baud: expected a Dynamixel baud rate \(9600, "
+                       r"19200, .*found 1234"):
+        check_option_ranges("scan", {"--baud": [57600, 1234]})
 
 
 def test_the_sweep_finds_the_options() -> None:

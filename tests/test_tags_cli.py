@@ -70,8 +70,8 @@ def test_real_photo_json(apriltag_photos):
     ("unreadable_image", "not a readable image"),
     ("bad_intrinsics", "key K"),
     ("missing_intrinsics", "not found"),
-    ("size_zero", "--tag-size 0.0"),
-    ("size_huge", "--tag-size 3.0"),
+    ("size_zero", "--tag-size: expected a tag edge length"),
+    ("size_huge", "--tag-size: expected a tag edge length"),
     ("size_mismatch", "does not match the intrinsics"),
 ])
 def test_exit_codes(scene, tmp_path, case, message):

@@ -154,7 +154,7 @@ def test_default_backend_is_the_simulator(tmp_path: Path):
 @pytest.mark.parametrize("args,message", [
     (["--steps", "0"], "--steps: expected a number of steps in 1..10000, found 0"),
     (["--amplitude", "0"], "--amplitude: expected a number > 0 and <= 0.5, found 0.0"),
-    (["--amplitude", "0.6"], "--amplitude: expected a number <= 0.5 and >= 0, found 0.6"),
+    (["--amplitude", "0.6"], "--amplitude: expected a number > 0 and <= 0.5, found 0.6"),
     (["--object", "banana"], "object: unknown object 'banana'; expected one of C, SC, TTP, TP"),
     (["--object", "LC"], "is a t42 object, not for hand model_o"),
     (["--hand", "nohand"], "unknown hand 'nohand'"),

@@ -269,10 +269,14 @@ def check_late_amplitude(late: float | None) -> None:
 
 # --- the range of every number an option brings ------------------------------------------
 
-_BAUD = number(lo=9600, hi=4_500_000, integer=True)       # then devices.setup.check_baud
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
+              1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000, 4500000)
+"""The Dynamixel X series' baud rates (as handcli.devices.setup.BAUD_RATES)."""
+_BAUD = number(lo=9600, hi=4_500_000, integer=True, values=BAUD_RATES,
+               what="a Dynamixel baud rate")
 _SERVO_ID = number(lo=0, hi=252, integer=True)            # Dynamixel protocol 2.0 ids
 _TAG_ID = number(lo=0, hi=586, integer=True)              # tag36h11
-_TAG_SIZE = number(lo=1e-3, hi=1.0)                       # m
+_TAG_SIZE = number(lo=1e-3, hi=1.0, what="a tag edge length, m,")
 _SEED = number(lo=0, hi=2**32 - 1, integer=True)          # a 32-bit seed
 _CAMERA_INDEX = number(lo=0, hi=255, integer=True)
 _TCP_PORT = number(lo=0, hi=65535, integer=True)
@@ -297,9 +301,9 @@ OPTION_RANGES: dict[str, str | dict[str, Any]] = {
     # options of their own: checked here, before the command's function runs
     "--seed": _SEED, "--baud": _BAUD, "--pom-tag-id": _TAG_ID, "--palm-tag-id": _TAG_ID,
     "--pom-tag-size": _TAG_SIZE, "--palm-tag-size": _TAG_SIZE, "--view-port": _TCP_PORT,
-    "twiddle --steps": number(lo=1, hi=10_000, integer=True),
-    "track --steps": number(lo=1, hi=10_000, integer=True),
-    "track --start": number(lo=0, hi=10**9, integer=True),
+    "twiddle --steps": number(lo=1, hi=10_000, integer=True, what="a number of steps"),
+    "track --steps": number(lo=1, hi=10_000, integer=True, what="a number of steps"),
+    "track --start": number(lo=0, hi=10**9, integer=True, what="a step"),
     "calibrate hand --current-threshold": number(lo=0.005, hi=0.6),            # A
     "calibrate hand --current-limit": number(lo=0.01, hi=0.92),                # A, the cap
     "calibrate hand --speed": number(lo=0.01, hi=2.0),                         # rad/s
