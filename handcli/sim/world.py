@@ -96,11 +96,11 @@ class NoiseModel:
     dropout: float = setting(0.0, lo=0.0, hi=0.99,
                              doc="probability that a frame misses a tag")
     frame_rate: float = setting(30.0, lo=0.5, hi=1000.0, doc="camera frames per second, Hz")
-    settle_s: float = setting(0.3, lo=0.0, hi=10.0, lo_open=True,
+    settle_s: float = setting(0.3, lo=1e-3, hi=10.0,
                               doc="time from a command to the settled event, s")
     dwell_s: float = setting(0.3, lo=0.0, hi=10.0,
                              doc="frames recorded after settled, s")
-    motion_s: float = setting(0.2, lo=0.0, hi=10.0, lo_open=True,
+    motion_s: float = setting(0.2, lo=1e-3, hi=10.0,
                               doc="the hand moves during the first motion_s of settle_s, s")
 
     def __post_init__(self) -> None:
