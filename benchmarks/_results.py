@@ -75,3 +75,12 @@ def write_document(path: str, script: str, result: dict) -> None:
     tmp = p.with_suffix(p.suffix + ".tmp")
     tmp.write_text(json.dumps(document(script, result), indent=1) + "\n", encoding="utf-8")
     tmp.replace(p)
+
+
+def emit(path: str | None, script: str, result: dict) -> None:
+    """The ``--json`` option's output: the result on stdout (``-``), as a document at
+    ``path``, or nothing (None)."""
+    if path == STDOUT:
+        print(json.dumps(result, indent=1))
+    elif path:
+        write_document(path, script, result)

@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import copy
 import functools
-import json
 import os
 import sys
 import time
@@ -51,7 +50,7 @@ from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
-from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
+from _results import add_json_option, emit  # benchmarks/_results.py
 
 import handcli.estimation.session as session_mod
 import handcli.run.online as online_mod
@@ -250,10 +249,7 @@ def main() -> None:
     print(f"tracker_step         cpu median {v['cpu']['median_ms']:.2f} p90 "
           f"{v['cpu']['p90_ms']:.2f} ms", file=sys.stderr)
     print(f"load average {load[0]:.1f} before, {os.getloadavg()[0]:.1f} after", file=sys.stderr)
-    if a.json == STDOUT:
-        print(json.dumps(result, indent=1))
-    elif a.json:
-        write_document(a.json, __file__, result)
+    emit(a.json, __file__, result)
 
 
 if __name__ == "__main__":

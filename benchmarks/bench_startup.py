@@ -27,7 +27,6 @@ after install) and then once more warm, and records what it said on stderr.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import resource
@@ -38,7 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
+from _results import add_json_option, emit  # benchmarks/_results.py
 
 REPO = Path(__file__).resolve().parent.parent
 SAMPLE_LOG = REPO / "sample_logs" / "model_o_C.mcap"
@@ -166,10 +165,7 @@ def main() -> None:
               file=sys.stderr)
     print(f"load average {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after "
           f"({os.cpu_count()} cores)", file=sys.stderr)
-    if a.json == STDOUT:
-        print(json.dumps(result, indent=1))
-    elif a.json:
-        write_document(a.json, __file__, result)
+    emit(a.json, __file__, result)
 
 
 if __name__ == "__main__":

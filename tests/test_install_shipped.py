@@ -36,6 +36,19 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return wheels[0]
 
 
+def _install_elsewhere(wheel: Path, tmp_path: Path) -> tuple[Path, Path, dict[str, str]]:
+    """Install the wheel into a fresh folder: that folder, a working folder outside the
+    repository, and the environment that imports the installed copy."""
+    site = tmp_path / "site"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
+         str(site), str(wheel)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    return site, elsewhere, {**os.environ, "PYTHONPATH": str(site)}
+
+
 def test_wheel_contains_shipped_hands(wheel: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "handcli/hands/model_o.yaml" in names
@@ -49,14 +62,7 @@ def test_wheel_contains_shipped_hands(wheel: Path) -> None:
 
 
 def test_installed_wheel_finds_shipped_hands(wheel: Path, tmp_path: Path) -> None:
-    site = tmp_path / "site"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
-         str(site), str(wheel)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    elsewhere = tmp_path / "elsewhere"
-    elsewhere.mkdir()
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    site, elsewhere, env = _install_elsewhere(wheel, tmp_path)
     script = (
         "import json, handcli\n"
         "from handcli.description import shipped_hands, shipped_hands_dir, load_hand\n"
@@ -91,14 +97,7 @@ def test_wheel_contains_the_samples(wheel: Path) -> None:
 
 
 def test_installed_wheel_reaches_the_samples_by_name(wheel: Path, tmp_path: Path) -> None:
-    site = tmp_path / "site"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
-         str(site), str(wheel)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    elsewhere = tmp_path / "elsewhere"
-    elsewhere.mkdir()
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    site, elsewhere, env = _install_elsewhere(wheel, tmp_path)
 
     def cli(*args: str) -> dict:
         p = subprocess.run([sys.executable, "-m", "handcli.cli.app", *args, "--json"],
