@@ -50,7 +50,9 @@ def test_scan_finds_each_servo_at_its_own_baud(monkeypatch) -> None:
     hook(monkeypatch, leftovers)
     r = run("scan", "--port", "virtual", "--baud", "57600", "--baud", "1000000", "--json")
     assert r.exit_code == 0, r.output
-    found = {f["id"]: f for f in json.loads(r.stdout)}
+    out = json.loads(r.stdout)
+    assert out["port"] == "virtual"
+    found = {f["id"]: f for f in out["servos"]}
     assert sorted(found) == [1, 2, 3, 4]
     assert {i: f["baud"] for i, f in found.items()} == {1: 57600, 2: 57600, 3: 1000000,
                                                         4: 57600}
@@ -291,4 +293,4 @@ def test_setup_motor_ids_rename_the_hand_and_reach_the_bus(tmp_path: Path) -> No
     (tmp_path / "handcli.yaml").write_text("port: virtual\nmotor_ids: {right: 12, thumb: 14}\n")
     r = run("scan", "--setup", str(tmp_path / "handcli.yaml"), "--baud", "57600", "--json")
     assert r.exit_code == 0, r.output
-    assert [f["id"] for f in json.loads(r.stdout)] == [1, 3, 12, 14]
+    assert [f["id"] for f in json.loads(r.stdout)["servos"]] == [1, 3, 12, 14]

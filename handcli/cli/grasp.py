@@ -48,12 +48,13 @@ def grasp(
                                 "rad/s (at most 1)."),
     output: Path = typer.Option(None, "-o", "--output", help="Write the grasp's start "
                                 "(motor positions) to this YAML file."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
     json_out: bool = json_option(),
 ) -> None:
     """Close the fingers on an object until each has contact, and hold (or --open)."""
     if not (0 < speed <= 1.0):
         raise InputError(f"--speed: expected a speed in (0, 1] rad/s, found {speed}")
-    check_output_path(output, "-o", True)
+    check_output_path(output, "-o", overwrite)
     ms = motor_setup(setup, hand_name, port, baud, calibration, safe_state,
                      need_calibration=not release)
     console = err_console()

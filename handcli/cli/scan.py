@@ -31,7 +31,7 @@ def scan(
                                   "servos to emulate (default model_o)."),
     bauds: list[int] = typer.Option(None, "--baud", help="Only these baud rates "
                                     "(repeatable; default: the common ones)."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON list on stdout."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Find every servo on the bus: id, model, firmware, baud, mode, torque, position."""
     rates = [check_baud("--baud", "", b) for b in bauds] if bauds else list(COMMON_BAUDS)
@@ -44,7 +44,7 @@ def scan(
                           f"{', '.join(str(b) for b in rates)} baud (check the power supply, "
                           "the wiring and the USB adapter)")
     if json_out:
-        print_json([f.to_dict() for f in found])
+        print_json({"port": str(ms.port), "servos": [f.to_dict() for f in found]})
         return
     print(f"{len(found)} servo(s) on {ms.port}:")
     print(f"{'id':>4} {'model':<12} {'fw':>3} {'baud':>8}  {'mode':<29} {'torque':<6} "
