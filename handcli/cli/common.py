@@ -321,7 +321,7 @@ OPTION_RANGES: dict[str, str | dict[str, Any]] = {
     "calibrate hand --max-close": number(lo=0.01, hi=20.0),                    # rad
     "calibrate hand --abduction-range": number(lo=0.01, hi=3.2),               # rad
     "calibrate hand --prior-scale": number(lo=1e-3, hi=1e3),
-    "calibrate hand --sigma-p": _SIGMA_P, "calibrate hand --sigma-r": _SIGMA_R,
+    "calibrate hand --sigma-pos": _SIGMA_P, "calibrate hand --sigma-rot": _SIGMA_R,
     "calibrate hand --max-obs": number(lo=10, hi=100_000, integer=True),
     "calibrate camera --camera": _CAMERA_INDEX, "calibrate extrinsics --camera": _CAMERA_INDEX,
     "calibrate camera --square-size": number(lo=1e-4, hi=1.0),                 # m
@@ -334,7 +334,7 @@ OPTION_RANGES: dict[str, str | dict[str, Any]] = {
     "tags --decimate": number(lo=1.0, hi=16.0),
     "log import --ticks-per-turn": number(lo=1.0, hi=2.0**32),
     "predict --split": number(lo=0.01, hi=1.0),
-    "predict --sigma-p": _SIGMA_P, "predict --sigma-r": _SIGMA_R,
+    "predict --sigma-pos": _SIGMA_P, "predict --sigma-rot": _SIGMA_R,
     "view --speed": number(lo=0.01, hi=1e6, zero=True),                        # x recorded
     "scan --baud": _BAUD,
     "motors set-id --id": _SERVO_ID, "motors set-id --new-id": _SERVO_ID,
