@@ -903,11 +903,13 @@ def test_a_full_disk_leaves_the_old_file_or_nothing(corpus: Path, tmp_path: Path
     assert sorted(os.listdir(tmp_path)) == ["est.npz"]  # no plot, no temporary file
 
     out = tmp_path / "tw.mcap"
-    p = _cli(["twiddle", "--sim", "--hand", "t42", "--steps", "3", "-o", str(out)],
+    p = _cli(["twiddle", "--sim", "--hand", "t42", "--steps", "3", "--log", str(out)],
              _fsize_limit(40_000))
     lines = _lines(p.stderr)
-    assert p.returncode == 7 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
-    assert lines[0].startswith(f"handcli: error: log {out}: cannot write it (the file size "
+    # where the run records (said once it starts), then the one error line
+    assert p.returncode == 7 and len(lines) == 2 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0] == f"handcli: recording the run to {out}"
+    assert lines[1].startswith(f"handcli: error: log {out}: cannot write it (the file size "
                                "limit was reached); the log is cut off at byte 40000")
     assert out.stat().st_size == 40_000
     log = read_log(out)

@@ -102,6 +102,8 @@ def required_log(log_path: Path | str | None) -> Path:
         raise InputError("LOG: expected a handcli MCAP log (a path, or --sample NAME: "
                          f"{', '.join(k for k, s in SAMPLES.items() if s.kind == 'log')}), "
                          "found none")
+    if str(log_path) == "":
+        raise InputError("LOG '': an empty path, expected a handcli MCAP log")
     return Path(log_path)
 
 
