@@ -159,7 +159,8 @@ def test_decimate_finds_the_same_poses(scene):
         est = pose_from_pq(t["position"], t["quaternion_xyzw"])
         assert np.degrees(geodesic_angle(est[:3, :3], poses[t["id"]][:3, :3])) < 1.5
     r = _tags([str(d / "two.png"), "-i", str(d / "cam.yaml"), "--decimate", "0.5"])
-    assert r.exit_code == 2 and "--decimate: expected a number >= 1 and <= 16, found 0.5" in r.stderr
+    assert r.exit_code == 2
+    assert "--decimate: expected a number >= 1 and <= 16, found 0.5" in r.stderr
 
 
 def test_twelve_bit_data_in_a_16_bit_png_is_scaled_and_said(scene):
