@@ -51,6 +51,6 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     t0 = time.perf_counter()
     print("handcli tests: compiling (or loading) the numerical kernels once, before the "
           "first test...", file=sys.stderr, flush=True)
-    warm_up()
+    warm_up(elastic=True)
     print(f"handcli tests: kernels ready in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr, flush=True)

@@ -18,17 +18,27 @@ import numpy as np
 from handcli.description import load_hand
 from handcli.estimation.filter import FilterSettings
 from handcli.estimation.tracking import warm_up as warm_up_tracker
+from handcli.model.compliance import compliant_gamma, equilibrium_tension
+from handcli.model.grasps import sample_grasps
 from handcli.run.online import estimate_online
 from handcli.run.policy import TwiddleSettings
 from handcli.run.recorder import NullRecorder
 from handcli.sim.world import SimWorld
 
 
-def warm_up(hands: tuple[str, ...] = ("model_o", "t42")) -> float:
-    """Run every kernel once on small inputs; returns the seconds it took."""
+def warm_up(hands: tuple[str, ...] = ("model_o", "t42"), elastic: bool = False) -> float:
+    """Run every kernel once on small inputs; returns the seconds it took.
+
+    ``elastic`` also compiles the elastic-tendon Gamma (:mod:`handcli.model.compliance`),
+    which an estimate uses only with a finite ``estimation.tendon_stiffness``.
+    """
     t0 = time.perf_counter()
     for name in hands:
         hand = load_hand(name)
+        if elastic:
+            grasps = sample_grasps(hand, np.random.default_rng(0), 4)
+            compliant_gamma(hand, grasps, np.full(hand.n_fingers, 0.05), 2.0e5)
+            equilibrium_tension(hand, grasps)
         warm_up_tracker(hand)
         world = SimWorld(hand, seed=0)
         estimate_online(world, FilterSettings(n_particles=200), np.random.default_rng(0),
