@@ -234,9 +234,11 @@ def main() -> None:
         print("handcli: error: interrupted", file=sys.stderr)
         sys.exit(130)
     # the work is done and reported: a Ctrl-C in the interpreter's teardown (the
-    # compiled kernels' thread pool shutting down) must not turn it into a signal death
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # compiled kernels' thread pool shutting down) must not turn it into a signal death;
+    # only in the handcli process: a program calling main() keeps its own handler (a
+    # SIGINT ignored there would be inherited by every process it starts)
+    if _cli_process():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.exit(code if isinstance(code, int) else 0)
 
 
