@@ -225,8 +225,11 @@ def test_ctrl_c_inside_a_record_lands_after_it(tmp_path: Path) -> None:
         cb.add_message = real
         w.close()
     """)
+    # the child starts with Ctrl-C at its default, as from a shell, whatever this
+    # process's own disposition is (an ignored SIGINT would be inherited)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["interrupted", "3"]
     log = read_log(path)
