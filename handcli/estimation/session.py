@@ -498,7 +498,7 @@ class Estimation:
         # the joints' range bounds what is unknown: never more than the prior's spread
         std = np.minimum(std, np.maximum(self.prior_std, self.std))
         if self.cfg.prior_when_unexplained and self.status != "converged" and \
-                not self._explained(fits):
+                not any(map(self._fits, fits)):
             std = np.maximum(std, self.prior_std)
         if self.cfg.floor_at_bound and self.bound is not None:
             b = self.bound.std
@@ -513,9 +513,6 @@ class Estimation:
                 if f is not None and f.ok and np.all(np.isfinite(f.std)) and
                 np.isfinite(f.cost_per_residual)]
 
-    def _explained(self, fits: list[Refined]) -> bool:
-        """Whether one of ``fits`` explains the data (cost within ``fit_gate``)."""
-        return any(f.cost_per_residual <= self.cfg.fit_gate for f in fits)
 
     def _fit_cost(self) -> float | None:
         """The cost per whitened residual of this step's fixed-hand fit (run for the
@@ -714,7 +711,7 @@ class Estimation:
         point = "model" if (self.refined and self.std_model is not None) else "plain"
         notes = list(self.notes)
         if self.cfg.prior_when_unexplained and self.status == "not_converged" and \
-                not self._explained(self._step_fits(fixed)):
+                not any(map(self._fits, self._step_fits(fixed))):
             mean, point = self.prior_mean.copy(), "prior"
             if self.truth is not None:
                 error = float(np.max(np.abs(mean - self.truth)))
