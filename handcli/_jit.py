@@ -138,30 +138,45 @@ def start() -> None:
         _start_without_scipy()
 
 
-_note: dict[str, Any] = {"on": False, "said": False, "t0": 0.0, "about": ""}
+_note: dict[str, Any] = {"on": False, "said": False, "about": "", "depth": 0,
+                         "t0": 0.0, "total_s": 0.0}
 
 
-def _first_compile(event: Any) -> None:
+def _compile_started(event: Any) -> None:
     """On the first compile (a kernel missing from the cache), say on stderr what is
-    happening and about how long it takes; at exit, how long it took. Loading a cached
-    kernel is no compile and says nothing."""
-    if _note["said"] or not _note["on"]:
-        return
-    import atexit
+    happening and about how long it takes; at exit, how long compiling took (the sum of
+    the outermost compiles, not the run). Loading a cached kernel is no compile and says
+    nothing."""
     import time
 
+    if not _note["on"]:
+        return
+    if _note["depth"] == 0:
+        _note["t0"] = time.perf_counter()
+    _note["depth"] += 1
+    if _note["said"]:
+        return
+    import atexit
+
     _note["said"] = True
-    _note["t0"] = time.perf_counter()
     print(f"handcli: compiling the numerical kernels once ({_note['about']}); later "
           "runs load them from numba's cache...", file=sys.stderr, flush=True)
     atexit.register(_said_done)
 
 
-def _said_done() -> None:
+def _compile_ended(event: Any) -> None:
     import time
 
-    print(f"handcli: the kernels were compiled in {time.perf_counter() - _note['t0']:.0f} "
-          "s, once", file=sys.stderr, flush=True)
+    if not _note["on"] or _note["depth"] == 0:
+        return
+    _note["depth"] -= 1
+    if _note["depth"] == 0:
+        _note["total_s"] += time.perf_counter() - _note["t0"]
+
+
+def _said_done() -> None:
+    print(f"handcli: the kernels were compiled in {_note['total_s']:.0f} s, once",
+          file=sys.stderr, flush=True)
 
 
 def announce_compiles(about: str) -> None:
@@ -172,10 +187,10 @@ def announce_compiles(about: str) -> None:
 
     class _Note(event.Listener):
         def on_start(self, e: Any) -> None:
-            _first_compile(e)
+            _compile_started(e)
 
         def on_end(self, e: Any) -> None:
-            pass
+            _compile_ended(e)
 
     _note["about"] = about
     if not _note["on"]:

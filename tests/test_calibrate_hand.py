@@ -39,6 +39,7 @@ from handcli.devices.servo_emulator import (
 from handcli.errors import CalibrationError, DeviceError, HandDescriptionError
 
 runner = CliRunner()
+pytestmark = pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py
 SPECS = [("abduction", 1, 1, "abduction"), ("right", 2, 1, "finger"),
          ("left", 3, -1, "finger"), ("thumb", 4, 1, "finger")]
 
@@ -267,12 +268,14 @@ def test_ramps_keep_to_the_velocity_limit():
         assert abs(res["right"].zero_raw_rad - (math.pi + 0.15)) <= 3 * RAD_PER_TICK
         log = list(bus.emulator.goal_log[2])
         assert goal_steps(bus, 2).max() <= v_lim * RAMP_STEP_S + 1.5 * RAD_PER_TICK
-        # over the whole search (emulator clock), the goal never outran the limit
+        # over the whole search (emulator clock), the goal never outran the limit; the
+        # emulator stamps a goal when it reads it, up to one ramp step after it was sent
         t = np.array([s for s, _g in log])
         g = np.array([q for _s, q in log]) * RAD_PER_TICK
         for i in range(0, len(t) - 20, 10):
             j = i + 20
-            assert abs(g[j] - g[i]) <= v_lim * (t[j] - t[i]) * 1.1 + 2 * RAD_PER_TICK
+            assert abs(g[j] - g[i]) <= v_lim * (t[j] - t[i] + 2 * RAMP_STEP_S) \
+                + 2 * RAD_PER_TICK
 
 
 def test_cli_reversed_finger_exits_2_with_every_motor_at_rest(tmp_path: Path, monkeypatch):

@@ -460,7 +460,9 @@ class DynamixelHand:
 
         self._need_open()
         result = sdk.COMM_TX_FAIL
-        for _ in range(self.retries):
+        for attempt in range(self.retries):
+            if attempt:
+                self._drop_late_reply()
             value, result, error = fn()
             if result == sdk.COMM_SUCCESS:
                 break
@@ -472,6 +474,15 @@ class DynamixelHand:
             text = STATUS_ERRORS.get(error & 0x7F, f"status error {error & 0x7F}")
             raise _StatusRefused(f"{self._who(k)} refused {what}: {text}")
         return value, error
+
+    def _drop_late_reply(self) -> None:
+        """Before a retry, wait one reply timeout and empty the port: a status packet that
+        arrives after its request timed out would otherwise be read as the answer to the
+        retry (Protocol 2.0 status packets carry the servo id, not the address read)."""
+        import dynamixel_sdk.port_handler as sdk_port
+
+        time.sleep((2.0 * sdk_port.LATENCY_TIMER + 2.0) * 1e-3)
+        self._port.clearPort()
 
     def _read(self, k: int, addr: int, size: int, what: str, safe_stop: bool = True) -> int:
         fn = {1: self._ph.read1ByteTxRx, 2: self._ph.read2ByteTxRx, 4: self._ph.read4ByteTxRx}[size]
