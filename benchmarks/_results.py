@@ -84,3 +84,10 @@ def emit(path: str | None, script: str, result: dict) -> None:
         print(json.dumps(result, indent=1))
     elif path:
         write_document(path, script, result)
+
+
+def print_world_row(r: dict, body: str | None) -> None:
+    """One line of a physics-world study: the object, friction and tendon stiffness,
+    then ``body`` (None when the row records a grasp that failed: its error instead)."""
+    head = f"{r['object']:>3} mu {r['friction']:<4g} k {r['tendon_stiffness']:<7.0e}"
+    print(f"{head} grasp failed: {r['error']}" if "error" in r else f"{head} {body}")

@@ -40,7 +40,12 @@ import sys
 import time
 
 import numpy as np
-from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
+from _results import (  # benchmarks/_results.py
+    STDOUT,
+    add_json_option,
+    print_world_row,
+    write_document,
+)
 
 from handcli.description import load_hand
 from handcli.errors import GraspError
@@ -262,17 +267,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _print_row(r: dict) -> None:
-    head = f"{r['object']:>3} mu {r['friction']:<4g} k {r['tendon_stiffness']:<7.0e}"
     if "error" in r:
-        print(f"{head} grasp failed: {r['error']}")
+        print_world_row(r, None)
         return
     med = {n: np.median(v) if v else float("nan") for n, v in r["miss_rad"].items()}
     g = r["grasp"]
-    print(f"{head} steps {r['steps']:2d} refused {r['refused']:2d} | miss rigid "
-          f"{med['rigid']:.4f} takeup {med['rigid_takeup']:.4f} compliant eq "
-          f"{med['compliant_x1_eq']:.4f} u {med['compliant_x1_u']:.4f} | x2 "
-          f"{med['compliant_x2_eq']:.4f} x0.5 {med['compliant_x0.5_eq']:.4f} | grasp "
-          f"stretch {np.round(g['stretch_motor_rad'], 3)} rad band covers {g['band_covers']}")
+    print_world_row(r, f"steps {r['steps']:2d} refused {r['refused']:2d} | miss rigid "
+                    f"{med['rigid']:.4f} takeup {med['rigid_takeup']:.4f} compliant eq "
+                    f"{med['compliant_x1_eq']:.4f} u {med['compliant_x1_u']:.4f} | x2 "
+                    f"{med['compliant_x2_eq']:.4f} x0.5 {med['compliant_x0.5_eq']:.4f} | "
+                    f"grasp stretch {np.round(g['stretch_motor_rad'], 3)} rad band covers "
+                    f"{g['band_covers']}")
 
 
 def _print_summary(s: dict) -> None:

@@ -24,6 +24,7 @@ import sys
 import time
 
 import numpy as np
+from _results import print_world_row  # benchmarks/_results.py
 
 from handcli.description import load_hand
 from handcli.errors import GraspError
@@ -111,18 +112,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _print_row(r: dict) -> None:
-    head = f"{r['object']:>3} mu {r['friction']:<4g} k {r['tendon_stiffness']:<7.0e}"
-    if "error" in r:
-        print(f"{head} grasp failed: {r['error']}")
-        return
-    print(f"{head} steps {r['steps']:2d} refused {r['refused']:2d} | roll "
-          f"{r['roll_mm']:.2f} slide {r['slide_mm']:.2f} offset {r['contact_offset_mm']:.2f} mm"
-          f" | stretch {r['stretch_fraction']:.2f} | gamma {r['gamma_miss_rad']:.4f} "
-          f"({r['gamma_stretch_miss_rad']:.4f} with take-up) rad | lambda "
-          f"{r['lambda_miss_mm']:.2f} mm {r['lambda_miss_rad']:.4f} rad | pred "
-          f"{r['prediction_miss_mm']:.2f} of {r['tag_move_mm']:.2f} mm | settle "
-          f"{r['settle_s']:.3f} (max {r['settle_max_s']:.3f}) s | cpu "
-          f"{r['cpu_per_step_s']:.3f} s")
+    print_world_row(r, None if "error" in r else (
+        f"steps {r['steps']:2d} refused {r['refused']:2d} | roll "
+        f"{r['roll_mm']:.2f} slide {r['slide_mm']:.2f} offset {r['contact_offset_mm']:.2f} mm"
+        f" | stretch {r['stretch_fraction']:.2f} | gamma {r['gamma_miss_rad']:.4f} "
+        f"({r['gamma_stretch_miss_rad']:.4f} with take-up) rad | lambda "
+        f"{r['lambda_miss_mm']:.2f} mm {r['lambda_miss_rad']:.4f} rad | pred "
+        f"{r['prediction_miss_mm']:.2f} of {r['tag_move_mm']:.2f} mm | settle "
+        f"{r['settle_s']:.3f} (max {r['settle_max_s']:.3f}) s | cpu "
+        f"{r['cpu_per_step_s']:.3f} s"))
 
 
 if __name__ == "__main__":
