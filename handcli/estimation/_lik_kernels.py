@@ -40,7 +40,7 @@ from handcli._jit import run_rows
 PARALLEL_MIN = _jit.PARALLEL_MIN
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mm(a: tuple, b: tuple) -> tuple:
     """Product of two 3x3 matrices given as row-major 9-tuples."""
     return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6],
@@ -54,7 +54,7 @@ def _mm(a: tuple, b: tuple) -> tuple:
             a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _one(aG: np.ndarray, Gn: np.ndarray, m: int, k: np.ndarray, ip2: float, ir2: float
          ) -> float:
     """Log-likelihood of particle m (see the module docstring); k (24,) holds R_anchor

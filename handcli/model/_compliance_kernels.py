@@ -20,7 +20,7 @@ from handcli import _jit
 from handcli._jit import run_rows, writable
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _geometry(c: np.ndarray, F: int, base: np.ndarray, up: np.ndarray, inward: np.ndarray,
               st: np.ndarray, L: float, cen: np.ndarray, d: np.ndarray, dd: np.ndarray
               ) -> None:
@@ -48,7 +48,7 @@ def _geometry(c: np.ndarray, F: int, base: np.ndarray, up: np.ndarray, inward: n
             dd[f, 2, k] = dd[f, 1, k]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lu_solve(K: np.ndarray, b: np.ndarray, N: int) -> bool:
     """Solve K x = b in place (x in b) by Gaussian elimination with partial pivoting;
     False when a pivot vanishes."""
@@ -84,7 +84,7 @@ def _lu_solve(K: np.ndarray, b: np.ndarray, N: int) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _rigidity(cen: np.ndarray, d: np.ndarray, dd: np.ndarray, D: np.ndarray, pf: np.ndarray,
               pg: np.ndarray, P: int, h: np.ndarray, J: np.ndarray, Hh: np.ndarray,
               order: int) -> None:
@@ -123,7 +123,7 @@ def _rigidity(cen: np.ndarray, d: np.ndarray, dd: np.ndarray, D: np.ndarray, pf:
                 Hh[p, 2 * g + b, 2 * f + a] = fg / Dp
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray, n: int) -> None:
     """out = A B for (n, n) matrices (out distinct from A and B)."""
     for a in range(n):
@@ -134,7 +134,7 @@ def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray, n: int) -> None:
             out[a, b] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _pair_distance(cen: np.ndarray, f: int, g: int) -> float:
     """Distance between the contact centres of fingers f and g, cen (F, 3), m."""
     e2 = 0.0
@@ -144,7 +144,7 @@ def _pair_distance(cen: np.ndarray, f: int, g: int) -> float:
     return math.sqrt(e2)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stable(H: np.ndarray, C: np.ndarray, nc: int, n: int) -> bool:
     """Is H (n, n) positive definite on the null space of the nc rows of C (nc, n)?
     Gram-Schmidt basis Q of C's row space, then Cholesky of (I - QQ^T) H (I - QQ^T)
@@ -212,7 +212,7 @@ def _stable(H: np.ndarray, C: np.ndarray, nc: int, n: int) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stable_at(c: np.ndarray, T: np.ndarray, lam: np.ndarray, w: np.ndarray, one_sided: bool,
                F: int, P: int, n: int, base: np.ndarray, up: np.ndarray, inward: np.ndarray,
                st: np.ndarray, L: float, r_p: float, r_d: float, kp: float, kd: float,
@@ -249,7 +249,7 @@ def _stable_at(c: np.ndarray, T: np.ndarray, lam: np.ndarray, w: np.ndarray, one
     return _stable(H, Cc, nc, n)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _keep_previous(m: int, c_prev: np.ndarray, c_out: np.ndarray, T_out: np.ndarray,
                    s_out: np.ndarray) -> None:
     """Particle m, which never started (non-finite input, singular rest state), keeps

@@ -39,13 +39,13 @@ from handcli.model._kernels import _cs_from_angles
 PARALLEL_MIN = _jit.PARALLEL_MIN
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _cs_given(cs: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
     """The same four values, given (cs (M, 4F), e.g. from the Gamma kernel)."""
     return cs[m, 4 * f], cs[m, 4 * f + 1], cs[m, 4 * f + 2], cs[m, 4 * f + 3]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _contact(trig: tuple, f: int, n: int, lateral: np.ndarray, base: np.ndarray,
              up: np.ndarray, inward: np.ndarray, axis: np.ndarray, st: np.ndarray,
              L: float) -> tuple[float, float, float]:
@@ -62,7 +62,7 @@ def _contact(trig: tuple, f: int, n: int, lateral: np.ndarray, base: np.ndarray,
             base[f, 2] + qu * up[f, 2] + qn * inward[f, 2] + lat * axis[f, 2])
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _frame_one(c: np.ndarray, m: int, out: np.ndarray, finger: np.ndarray,
                lateral: np.ndarray, base: np.ndarray, up: np.ndarray, inward: np.ndarray,
                axis: np.ndarray, st: np.ndarray, L: float, given: bool) -> None:

@@ -32,7 +32,7 @@ _I110, _I132, _I156, _I182, _I210, _I240, _I272 = (1.0 / 110.0, 1.0 / 132.0, 1.0
                                                    1.0 / 272.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
     """(cos(a + d), sin(a + d)) from c = cos a, s = sin a (Taylor in d, |d| small)."""
     ad = abs(d)
@@ -55,7 +55,7 @@ def _step_cs(c: float, s: float, d: float) -> tuple[float, float]:
     return c * cd - s * sd, s * cd + c * sd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _along_tendon(x: float, cx: float, sx: float, f: float, cf: float, sf: float, d: float,
                   rho: float) -> tuple[float, float, float, float, float, float]:
     """Move a proximal angle x by d with phi = x + th_d following eq. 18 (by
@@ -65,7 +65,7 @@ def _along_tendon(x: float, cx: float, sx: float, f: float, cf: float, sf: float
     return x + d, cx, sx, f + (1.0 - rho) * d, cf, sf
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _finger(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
             up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
             ) -> tuple[float, float, float, float, float, float]:
@@ -85,7 +85,7 @@ def _finger(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray
             dqu * up[f, 2] + dqn * inward[f, 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _pair(pf: tuple, pg: tuple, D: float) -> tuple[float, float, float]:
     """(-h, dh/dx_f, dh/dx_g) for one finger pair, h = (|c_f - c_g|^2 - D^2) / (2 D)."""
     e0 = pf[0] - pg[0]
@@ -96,12 +96,12 @@ def _pair(pf: tuple, pg: tuple, D: float) -> tuple[float, float, float]:
             -(e0 * pg[3] + e1 * pg[4] + e2 * pg[5]) / D)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _dist(pf: tuple, pg: tuple) -> float:
     return math.sqrt((pf[0] - pg[0]) ** 2 + (pf[1] - pg[1]) ** 2 + (pf[2] - pg[2]) ** 2)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _bad_input(c_prev: np.ndarray, du: np.ndarray, m: int, out: np.ndarray) -> bool:
     """True when row m of c_prev or du is not finite; then out[m] = c_prev[m] with
     non-finite entries replaced by 0 (the caller flags the row failed)."""
@@ -119,7 +119,7 @@ def _bad_input(c_prev: np.ndarray, du: np.ndarray, m: int, out: np.ndarray) -> b
     return not finite
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inside(c_prev: np.ndarray, m: int, out: np.ndarray, limits: np.ndarray,
             limit_slack: float, max_joint_step: float) -> bool:
     """True when out[m] is inside the joint limits and within max_joint_step of
@@ -133,7 +133,7 @@ def _inside(c_prev: np.ndarray, m: int, out: np.ndarray, limits: np.ndarray,
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _accept(c_prev: np.ndarray, m: int, out: np.ndarray, good: bool, limits: np.ndarray,
             limit_slack: float, max_joint_step: float) -> bool:
     """Keep out[m] if the solve was good and it stays inside the joint limits and within
@@ -268,7 +268,7 @@ def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             cs[m, 8], cs[m, 9], cs[m, 10], cs[m, 11] = cx2, sx2, cf2, sf2
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _cs_from_angles(c: np.ndarray, m: int, f: int) -> tuple[float, float, float, float]:
     """(cos th_p, sin th_p, cos phi, sin phi) of finger f of particle m, evaluated
     (phi = th_p + th_d)."""
@@ -277,7 +277,7 @@ def _cs_from_angles(c: np.ndarray, m: int, f: int) -> tuple[float, float, float,
     return math.cos(th_p), math.sin(th_p), math.cos(phi), math.sin(phi)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
     """cs[m] = [cos th_p, sin th_p, cos phi, sin phi] per finger of c[m], evaluated."""
     for f in range(c.shape[1] // 2):
@@ -308,7 +308,7 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
     return out, failed, curv, cs
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
              up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
              ) -> tuple[float, float, float, float, float, float, float, float, float]:

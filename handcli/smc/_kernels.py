@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _ess_from_max(lw: np.ndarray, ll: np.ndarray, b: float, m: float) -> float:
     """(sum e)^2 / sum e^2 with e = exp(lw + b ll - m): the ESS once the max m is known."""
     s1 = 0.0
