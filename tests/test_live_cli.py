@@ -147,10 +147,12 @@ def test_ctrl_c_holds_the_motors_and_closes_the_log(tmp_path: Path, cam320: Path
 def test_virtual_track_estimates_then_tracks_into_one_log(tmp_path: Path, cam320: Path
                                                          ) -> None:
     log = tmp_path / "track.mcap"
+    config = tmp_path / "config.yaml"       # the estimate before tracking, on fewer
+    config.write_text("particles: 2000\n")   # particles than the default 10,000
     r = runner.invoke(app, ["track", "--port", "virtual", "--camera", "virtual",
                             "--intrinsics", str(cam320), "--palm-tag-id", "1",
                             "--palm-tag-size", "0.06", "--steps", "3", "--seed", "3",
-                            "--log", str(log), "--json", "-q"])
+                            "--config", str(config), "--log", str(log), "--json", "-q"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["backend"] == "virtual" and out["steps"] == 3 and out["particles"] == 100
