@@ -39,7 +39,11 @@ Compute per iteration = everything the loop spends outside the backend (Jacobian
 step, the model check of the move) + the tracking update.
 
     python benchmarks/table2.py [--trials 5] [--se3-trials 30] [--seed 0]
-        [--place auto|centre] [--json [PATH]]
+        [--place auto|centre] [--jobs N | --scheduler ADDRESS] [--json [PATH]]
+
+Trials are independent and run in parallel with ``--jobs N`` (local processes) or on
+a Dask cluster with ``--scheduler ADDRESS`` (benchmarks/_parallel.py); the results do
+not depend on where they ran.
 
 Per letter (and SE(3) mode) the document gives the waypoints' error mean, std,
 median and worst, and their iterations' mean, median and worst.
@@ -55,6 +59,11 @@ import json
 import time
 
 import numpy as np
+from _parallel import (  # benchmarks/_parallel.py
+    Runner,
+    add_parallel_options,
+    single_threaded_kernels,
+)
 from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
 
 from handcli.control.controller import WRITE_TOL, ControlSettings
@@ -123,45 +132,60 @@ def _config(a: argparse.Namespace, controller: str) -> Config:
                               "world.object": a.object})
 
 
-def letters(a: argparse.Namespace, controllers: list[str], log) -> dict:
+def letter_run(spec: tuple) -> dict:
+    """One letter trial with one controller (picklable, for --jobs): spec = (letter,
+    trial, controller, args). The write pipeline as ``handcli write`` runs it; the
+    outcomes of its waypoints, or why the pipeline refused to write."""
+    L, t, c, a = spec
+    single_threaded_kernels()
+    hand = load_hand("model_o")
+    base = a.seed + 100 * "IJR".index(L) + t
+    cfg = _config(a, c)
+    path = text_path(L, cfg.writing)
+    worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r, window=a.window)
+              for r in range(a.regrasps + 1))
+    try:
+        grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]), NullRecorder(),
+                             path, true_pom=lambda b: (lambda: b.pom_in_hand))
+    except NotConvergedError as exc:   # write refuses, as the CLI does
+        return {"letter": L, "trial": t, "seed": base, "refused": str(exc)}
+    est = grasp.estimate
+    return {"letter": L, "trial": t, "seed": base, "refused": None,
+            "outcomes": write_path(grasp, L, path).outcomes, "regrasps": grasp.regrasps,
+            "status": est.status, "max_abs_error_rad": est.max_abs_error_rad,
+            "iterations": est.iterations}
+
+
+def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dict:
     """Fig. 10's letters through the library's write pipeline (``handcli.run.write``:
     estimate, regrasp while the model predicts the letter does not fit, track, place,
     Algorithm 3), once per controller on the same seeds (the same grasps and
     estimates: the pipeline is deterministic given its seeds)."""
-    hand = load_hand("model_o")
     out: dict = {c: {} for c in controllers}
     est_err = []
-    for k, L in enumerate("IJR"):
-        runs: dict = {c: [] for c in controllers}
-        regrasps = refused = 0
-        for t in range(a.trials):
-            base = a.seed + 100 * k + t
-            for c in controllers:
-                cfg = _config(a, c)
-                path = text_path(L, cfg.writing)
-                worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r,
-                                   window=a.window) for r in range(a.regrasps + 1))
-                try:
-                    grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]),
-                                         NullRecorder(), path,
-                                         true_pom=lambda b: (lambda: b.pom_in_hand))
-                except NotConvergedError as exc:   # write refuses, as the CLI does
-                    if c == controllers[0]:
-                        refused += 1
-                        log(f"{L} trial {t + 1}/{a.trials} (seed {base}): not written: {exc}")
-                    continue
-                runs[c] += write_path(grasp, L, path).outcomes
-                if c == controllers[0]:
-                    regrasps += grasp.regrasps
-                    est = grasp.estimate
-                    est_err.append(est.max_abs_error_rad)
-                    log(f"{L} trial {t + 1}/{a.trials} (seed {base}, {grasp.regrasps} "
-                        f"regrasps, estimate {est.status}, max error "
-                        f"{est.max_abs_error_rad:.3f} rad, {est.iterations} iterations)")
+    todo = [(L, t, c, a) for L in "IJR" for t in range(a.trials) for c in controllers]
+    runs: dict = {(L, c): [] for L in "IJR" for c in controllers}
+    counts = {L: {"regrasps": 0, "refused": 0} for L in "IJR"}
+    for (L, t, c, _a), r in zip(todo, pool.map(letter_run, todo), strict=True):
+        first = c == controllers[0]
+        if r["refused"] is not None:
+            if first:
+                counts[L]["refused"] += 1
+                log(f"{L} trial {t + 1}/{a.trials} (seed {r['seed']}): not written: "
+                    f"{r['refused']}")
+            continue
+        runs[L, c] += r["outcomes"]
+        if first:
+            counts[L]["regrasps"] += r["regrasps"]
+            est_err.append(r["max_abs_error_rad"])
+            log(f"{L} trial {t + 1}/{a.trials} (seed {r['seed']}, {r['regrasps']} "
+                f"regrasps, estimate {r['status']}, max error "
+                f"{r['max_abs_error_rad']:.3f} rad, {r['iterations']} iterations)")
+    for L in "IJR":
         for c in controllers:
-            st = _stats(runs[c])
+            st = _stats(runs[L, c])
             st.update(paper_error_mm=PAPER[L][0], paper_iterations=PAPER[L][1],
-                      regrasps=regrasps, refused_trials=refused)
+                      regrasps=counts[L]["regrasps"], refused_trials=counts[L]["refused"])
             out[c][L] = st
     return {"by_controller": out, "estimate_max_error_rad": est_err}
 
@@ -231,7 +255,41 @@ def se3_oracle(world, goal: np.ndarray, rot_weight: float, window: float
             float(geodesic_angle(goal[:3, :3], P[:3, :3])))
 
 
-def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
+def se3_run(spec: tuple) -> dict:
+    """One SE(3) trial (picklable, for --jobs): spec = (trial, controllers, args). A
+    fresh estimate, then one paper-style and one reachable goal for every controller
+    from the same world and estimate; the oracle's answers for the goals."""
+    t, controllers, a = spec
+    from handcli.control.controller import ROT_WEIGHT
+
+    single_threaded_kernels()
+    seed = a.seed + 1000 + t
+    weights = [float(x) for x in a.oracle_weights.split(",") if x]
+    world, settings, rng, est = _trial(seed, a)
+    grng = np.random.default_rng([seed, 99])
+    out: dict = {"seed": seed, "outcomes": {m: {} for m in ("paper", "reachable")},
+                 "oracle": {w: [] for w in weights}, "oracle_check": [], "skipped": 0}
+    for mode in ("paper", "reachable"):
+        goal = None
+        for c in controllers:
+            w, s = _session(world, settings, rng, est, a, c)
+            if goal is None:
+                goal = (_paper_goal(grng, w.pom_in_hand) if mode == "paper"
+                        else _reachable_goal(grng, w))
+                if goal is None:
+                    out["skipped"] += 1
+                    break
+                if mode == "paper":
+                    for wt in weights:
+                        out["oracle"][wt].append(se3_oracle(w, goal, wt, a.window))
+                elif weights:   # the oracle's self-check: these goals it must reach
+                    out["oracle_check"].append(se3_oracle(w, goal, ROT_WEIGHT, a.window))
+            out["outcomes"][mode][c] = s.reach_goal(goal, "se3",
+                                                    check_reachable=mode != "paper")
+    return out
+
+
+def se3(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dict:
     from handcli.control.controller import ROT_WEIGHT
 
     res: dict = {m: {c: [] for c in controllers} for m in ("paper", "reachable")}
@@ -239,28 +297,16 @@ def se3(a: argparse.Namespace, controllers: list[str], log) -> dict:
     oracle: dict = {w: [] for w in weights}
     oracle_check: list = []
     skipped = 0
-    for t in range(a.se3_trials):
-        seed = a.seed + 1000 + t
-        world, settings, rng, est = _trial(seed, a)
-        grng = np.random.default_rng([seed, 99])
-        for mode in ("paper", "reachable"):
-            goal = None
-            for c in controllers:
-                w, s = _session(world, settings, rng, est, a, c)
-                if goal is None:
-                    goal = (_paper_goal(grng, w.pom_in_hand) if mode == "paper"
-                            else _reachable_goal(grng, w))
-                    if goal is None:
-                        skipped += 1
-                        break
-                    if mode == "paper":
-                        for wt in weights:
-                            oracle[wt].append(se3_oracle(w, goal, wt, a.window))
-                    elif weights:   # the oracle's self-check: these goals it must reach
-                        oracle_check.append(se3_oracle(w, goal, ROT_WEIGHT, a.window))
-                o = s.reach_goal(goal, "se3", check_reachable=mode != "paper")
+    todo = [(t, controllers, a) for t in range(a.se3_trials)]
+    for t, r in enumerate(pool.map(se3_run, todo)):
+        for mode, by_c in r["outcomes"].items():
+            for c, o in by_c.items():
                 res[mode][c].append(o)
-        log(f"SE(3) trial {t + 1}/{a.se3_trials} (seed {seed})")
+        for wt, v in r["oracle"].items():
+            oracle[wt] += v
+        oracle_check += r["oracle_check"]
+        skipped += r["skipped"]
+        log(f"SE(3) trial {t + 1}/{a.se3_trials} (seed {r['seed']})")
     out: dict = {}
     for mode, by_c in res.items():
         out[mode] = {}
@@ -328,6 +374,7 @@ def main() -> None:
     ap.add_argument("--oracle-weights", default="0.005,0.02,0.05",
                     help="rotation weights (m/rad) at which the SE(3) oracle solves the "
                          "paper-style goals (empty: no oracle)")
+    add_parallel_options(ap)
     add_json_option(ap, "one JSON object on stdout")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args()
@@ -344,8 +391,9 @@ def main() -> None:
              "object": a.object, "window_rad": a.window, "tol_m": a.tol,
              "particles": a.particles, "tracking_particles": 100, "height_m": a.height,
              "place": a.place}
-    L = letters(a, controllers, log)
-    S = se3(a, controllers, log)
+    with Runner(a.jobs, a.scheduler) as pool:
+        L = letters(a, controllers, log, pool)
+        S = se3(a, controllers, log, pool)
     res = {"loop": "handcli.run.write (SimWorld + estimate_online + Tracker)",
            "trials": a.trials, "se3_trials": a.se3_trials, "seed": a.seed,
            "noise_model": noise, "letters": L, "se3": S,

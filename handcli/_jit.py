@@ -27,6 +27,7 @@ put back as it would have been, so code compiled later in the process is unaffec
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import types
@@ -43,6 +44,17 @@ The rows' work is 0.1-0.4 us each; below a few thousand the hand-off to another 
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
+
+
+def _forget_pool_in_child() -> None:
+    """A forked child has none of its parent's threads: the parent's executor would take
+    its work and never run it. The child starts its own on its first large batch."""
+    global _pool, _pool_lock
+    _pool = None
+    _pool_lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pool_in_child)
 
 
 def n_threads() -> int:

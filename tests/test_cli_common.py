@@ -50,3 +50,41 @@ def test_compile_time_counts_the_compiles_not_the_run(monkeypatch, capsys):
     _jit._compile_ended(None)
     _jit._said_done()
     assert capsys.readouterr().err.strip() == "handcli: the kernels were compiled in 12 s, once"
+
+
+def _big_batch_in_a_forked_child(q) -> None:
+    import numpy as np
+
+    from handcli import _jit
+
+    out = np.zeros(_jit.PARALLEL_MIN * 2)
+
+    def kernel(lo: int, hi: int, o: np.ndarray) -> None:
+        o[lo:hi] = np.arange(lo, hi)
+
+    _jit.run_rows(kernel, len(out), out)
+    q.put(bool(np.array_equal(out, np.arange(len(out)))))
+
+
+def test_a_forked_child_splits_a_batch_over_threads_of_its_own():
+    """The parent's kernel threads are not in a forked child (a process pool of a
+    sweep): a large batch there must run, not wait on the parent's executor."""
+    import multiprocessing
+
+    import numpy as np
+
+    from handcli import _jit
+
+    out = np.zeros(_jit.PARALLEL_MIN * 2)
+    _jit.run_rows(lambda lo, hi, o: o.__setitem__(slice(lo, hi), 1.0), len(out), out)
+    if _jit.n_threads() > 1:
+        assert _jit._pool is not None          # the parent's executor exists
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_big_batch_in_a_forked_child, args=(q,))
+    p.start()
+    p.join(120)                                # a hang fails here, it does not block
+    alive = p.is_alive()
+    if alive:
+        p.kill()
+    assert not alive and p.exitcode == 0 and q.get(timeout=5)

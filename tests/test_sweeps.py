@@ -1,5 +1,6 @@
 """A sweep's runs give the same results in this process, in local processes and on a
-Dask cluster (benchmarks/_parallel.py, used by table1.py and std_coverage.py)."""
+Dask cluster (benchmarks/_parallel.py, used by table1.py, table2.py and
+std_coverage.py)."""
 
 from __future__ import annotations
 
@@ -53,6 +54,30 @@ def test_local_processes_and_dask_match_a_serial_run(bench, tmp_path: Path) -> N
         assert _same(list(pool.map(coverage.run_one, todo)), want)
     with parallel.Runner(jobs=2, scheduler="local") as cluster:
         assert _same(list(cluster.map(coverage.run_one, todo)), want)
+
+
+def test_table2_trials_match_a_serial_run_in_local_processes(bench) -> None:
+    """Table 2's SE(3) trials (a fresh estimate, then goals for both controllers) give
+    the same outcomes in local processes as in this process."""
+    import argparse
+
+    parallel, _ = bench
+    table2 = importlib.import_module("table2")
+    a = argparse.Namespace(seed=0, object="C", window=1.0, particles=200, tol=3e-4,
+                           oracle_weights="")
+    todo = [(t, ["dls", "transpose"], a) for t in range(1)]
+
+    def figures(runs: list[dict]) -> list:
+        return [(r["seed"], r["skipped"], [(m, c, o.result.iterations, o.result.reached,
+                                             round(o.error_m, 10))
+                                            for m, by_c in r["outcomes"].items()
+                                            for c, o in by_c.items()]) for r in runs]
+
+    with parallel.Runner() as serial:
+        want = figures(list(serial.map(table2.se3_run, todo)))
+    with parallel.Runner(jobs=2) as pool:
+        assert figures(list(pool.map(table2.se3_run, todo))) == want
+    assert sum(len(x[2]) for x in want) >= 2      # goals were reached for, both ways
 
 
 def test_bad_jobs_is_one_line(bench) -> None:
