@@ -215,10 +215,12 @@ def render_table2(doc: dict) -> str:
     controllers = list(by_c)
     names = {"dls": "damped least squares", "transpose": "Jacobian transpose (baseline)"}
     lines = ["| goal | controller | waypoints reached / given up / all | error, mm: mean / "
-             "median / worst | iterations per waypoint: mean / median / worst | regrasps | "
-             "paper (hardware): error / iterations |", "|---|---|---|---|---|---|---|"]
+             "median / worst | iterations per waypoint: mean / median / worst | trials written "
+             "/ refused | regrasps | paper (hardware): error / iterations |",
+             "|---|---|---|---|---|---|---|---|"]
 
-    def row(label: str, c: str, v: dict, regrasps: str, paper: str, rad: bool) -> str:
+    def row(label: str, c: str, v: dict, trials: str, regrasps: str, paper: str,
+            rad: bool) -> str:
         err = " / ".join(_g(v[k], 2) for k in ("mean_error_mm", "median_error_mm",
                                                 "max_error_mm"))
         if rad:
@@ -228,13 +230,15 @@ def render_table2(doc: dict) -> str:
         its = (f"{v['mean_iterations']:.2f} / {_it(v['median_iterations'])} / "
                f"{v['max_iterations']}")
         return (f"| {label} | {names.get(c, c)} | {v['reached']} / {v['unreachable']} / "
-                f"{v['waypoints']} | {err} | {its} | {regrasps} | {paper} |")
+                f"{v['waypoints']} | {err} | {its} | {trials} | {regrasps} | {paper} |")
 
     for L in by_c[controllers[0]]:
         for k, c in enumerate(controllers):
             v = by_c[c][L]
             paper = f"{v['paper_error_mm']} mm / {v['paper_iterations']}" if k == 0 else ""
-            lines.append(row(f'letter "{L}"' if k == 0 else "", c, v,
+            refused = v.get("refused_trials", 0)
+            trials = f"{res['trials'] - refused} / {refused}" if k == 0 else ""
+            lines.append(row(f'letter "{L}"' if k == 0 else "", c, v, trials,
                              str(v["regrasps"]) if k == 0 else "", paper, False))
     se3 = res["se3"]
     for mode, label in (("reachable", "SE(3), reachable goals"),
@@ -245,11 +249,14 @@ def render_table2(doc: dict) -> str:
                 continue
             paper = (f"{v['paper_error_mm']} mm, {v['paper_error_rad']} rad"
                      if k == 0 and mode == "paper" else "")
-            lines.append(row(label if k == 0 else "", c, v, "-", paper, True))
+            lines.append(row(label if k == 0 else "", c, v, "-", "-", paper, True))
     lines.append("")
     first = by_c[controllers[0]]
-    met = [L for L, v in first.items() if v["mean_error_mm"] <= TABLE2_TARGET_MM
-           and v["mean_iterations"] <= TABLE2_TARGET_ITERATIONS]
+    met = [L for L, v in first.items() if v["waypoints"]
+           and v["mean_error_mm"] <= TABLE2_TARGET_MM
+           and v["mean_iterations"] <= TABLE2_TARGET_ITERATIONS
+           and not v.get("refused_trials", 0)]
+    refused = sum(v.get("refused_trials", 0) for v in first.values())
     se3_met = [label for mode, label in (("reachable", "the reachable"),
                                          ("paper", "the paper-style"))
                if se3[mode][controllers[0]]["waypoints"]
@@ -262,9 +269,15 @@ def render_table2(doc: dict) -> str:
                  f"{len(met)} of {len(first)} letters"
                  + (f" ({', '.join(met)})" if met and len(met) < len(first) else "")
                  + " and on " + (" and ".join(se3_met) if se3_met else "none of the")
-                 + " SE(3) goals. A waypoint not reached and not given up stopped after the "
-                 "moves allowed per waypoint (the paper's maxIter). Both controllers write "
-                 "on the same grasps and estimates.")
+                 + " SE(3) goals (a letter with a refused trial does not meet them). A "
+                 "waypoint not reached and not given up stopped after the moves allowed per "
+                 "waypoint (the paper's maxIter). Both controllers write on the same grasps "
+                 "and estimates. "
+                 + (f"`write` refused {refused} of {res['trials'] * len(first)} letter "
+                    "trials: after its regrasps the estimate had not converged, or the data "
+                    "contradicted the model (status model_mismatch); such a trial writes "
+                    "nothing, and its letter's figures are over the trials written."
+                    if refused else "`write` wrote every letter trial."))
     lines.append("")
     oracle = [o for o in se3.get("oracle_paper", []) if o["controller_weight"]]
     if oracle:
