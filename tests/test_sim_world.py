@@ -279,3 +279,14 @@ def test_bad_inputs(model_o):
         w.move(np.array([0.1, 0.2]))
     with pytest.raises(InputError, match="camera_in_hand"):
         SimWorld(model_o, "C", camera_in_hand=np.eye(3))
+
+
+def test_a_camera_pose_that_is_not_a_finite_pose_is_one_line():
+    hand = load_hand("model_o")
+    bad = np.eye(4)
+    bad[0, 3] = np.nan
+    with pytest.raises(InputError, match=r"^camera_in_hand: expected a finite 4x4 pose, "
+                                         r"found shape \(4, 4\)$"):
+        SimWorld(hand, seed=0, camera_in_hand=bad)
+    with pytest.raises(InputError, match=r"found shape \(3, 3\)$"):
+        SimWorld(hand, seed=0, camera_in_hand=np.eye(3))

@@ -332,6 +332,30 @@ def default_camera_in_hand(target_in_hand: Array, rng: np.random.Generator,
     return se3.make_pose(R, pos)
 
 
+def place_scene(top_in_hand: Array, rng: np.random.Generator,
+                camera_in_hand: ArrayLike | None = None) -> tuple[Array, Array]:
+    """The camera and the POM tag of a world's scene, drawn from ``rng``.
+
+    The tag (POM) sits within 3 mm of ``top_in_hand`` (3,), the top of the grasped
+    object, m; its normal within 25 degrees of the direction to the camera, rolled
+    uniformly. ``camera_in_hand``: the camera's pose (4, 4), or None for
+    :func:`default_camera_in_hand` over the top. Returns (camera_in_hand, pom_in_hand),
+    both (4, 4) in the hand frame.
+    """
+    tag_pos = top_in_hand + rng.uniform(-0.003, 0.003, 3)
+    if camera_in_hand is None:
+        camera = default_camera_in_hand(top_in_hand, rng)
+    else:
+        camera = np.asarray(camera_in_hand, dtype=float)
+        if camera.shape != (4, 4) or not np.all(np.isfinite(camera)):
+            raise InputError(f"camera_in_hand: expected a finite 4x4 pose, found shape "
+                             f"{camera.shape}")
+        camera = camera.copy()
+    to_cam = camera[:3, 3] - tag_pos
+    z = _cone_direction(to_cam / np.linalg.norm(to_cam), math.radians(25.0), rng)
+    return camera, se3.make_pose(_frame_from_z(z, rng.uniform(0, 2 * math.pi)), tag_pos)
+
+
 def _noisy_pose(T: Array, pos_sigma: float, rot_sigma: float, rng: np.random.Generator
                 ) -> Array:
     """T (4, 4) with isotropic position noise and a random rotation vector in its frame."""
@@ -532,23 +556,11 @@ class SimWorld(SensedWorld):
         rng = np.random.default_rng(s_scene)
         G0 = self._grasp_frame(self.c)
         top = G0[:3, 3] + np.array([0.0, 0.0, 0.5 * self.object.height])
-        tag_pos = top + rng.uniform(-0.003, 0.003, 3)
-        if camera_in_hand is None:
-            self.camera_in_hand_true = default_camera_in_hand(top, rng)
-        else:
-            cam = np.asarray(camera_in_hand, dtype=float)
-            if cam.shape != (4, 4) or not np.all(np.isfinite(cam)):
-                raise InputError(f"camera_in_hand: expected a finite 4x4 pose, found shape "
-                                 f"{cam.shape}")
-            self.camera_in_hand_true = cam.copy()
+        self.camera_in_hand_true, self.pom_in_hand = place_scene(top, rng, camera_in_hand)
         # what the lab's extrinsic calibration gave (exactly the true pose when the
         # mismatch declares no camera error)
         self.camera_in_hand = self.camera_in_hand_true @ self.camera_error \
             if np.any(self.camera_error != np.eye(4)) else self.camera_in_hand_true.copy()
-        to_cam = self.camera_in_hand_true[:3, 3] - tag_pos
-        z = _cone_direction(to_cam / np.linalg.norm(to_cam), math.radians(25.0), rng)
-        self.pom_in_hand = se3.make_pose(_frame_from_z(z, rng.uniform(0, 2 * math.pi)),
-                                         tag_pos)
         self.pom_in_grasp = se3.inv(G0) @ self.pom_in_hand
         self.palm_tag_in_hand = (hand.palm_tag.tag_in_hand.copy()
                                  if palm_tag and hand.palm_tag is not None else None)

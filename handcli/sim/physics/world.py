@@ -51,11 +51,9 @@ from handcli.sim.world import (
     XM430_TORQUE_PER_A,
     NoiseModel,
     SensedWorld,
-    _cone_direction,
-    _frame_from_z,
     _smoothstep,
     _smoothstep_rate,
-    default_camera_in_hand,
+    place_scene,
 )
 
 Array = NDArray[np.float64]
@@ -182,19 +180,7 @@ class PhysicsWorld(SensedWorld):
         # --- the scene: POM tag on top of the object, camera, palm tag (as the model world)
         rng = np.random.default_rng(s_scene)
         top = self.object_in_hand0 @ np.r_[self.scene.top_in_object, 1.0]
-        top = top[:3]
-        tag_pos = top + rng.uniform(-0.003, 0.003, 3)
-        if camera_in_hand is None:
-            self.camera_in_hand = default_camera_in_hand(top, rng)
-        else:
-            cam = np.asarray(camera_in_hand, dtype=float)
-            if cam.shape != (4, 4) or not np.all(np.isfinite(cam)):
-                raise InputError(f"camera_in_hand: expected a finite 4x4 pose, found shape "
-                                 f"{cam.shape}")
-            self.camera_in_hand = cam.copy()
-        to_cam = self.camera_in_hand[:3, 3] - tag_pos
-        z = _cone_direction(to_cam / np.linalg.norm(to_cam), math.radians(25.0), rng)
-        pom0 = se3.make_pose(_frame_from_z(z, rng.uniform(0, 2 * math.pi)), tag_pos)
+        self.camera_in_hand, pom0 = place_scene(top[:3], rng, camera_in_hand)
         self.pom_in_object = se3.inv(self.object_in_hand0) @ pom0
         self.palm_tag_in_hand = (hand.palm_tag.tag_in_hand.copy()
                                  if palm_tag and hand.palm_tag is not None else None)
