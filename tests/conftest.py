@@ -10,12 +10,26 @@ import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
+from handcli.description import load_hand
+from handcli.model.hand import HandModel
 from handcli.run.warmup import warm_up
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = next((p / "shared" / "data" for p in REPO.parents
                     if (p / "shared" / "data").is_dir()), REPO.parent / "shared" / "data")
 """../shared/data of the checkout, or of a directory above it (a git worktree)."""
+
+
+@pytest.fixture(scope="module")
+def model_o() -> HandModel:
+    """The shipped Model O description (one per test module)."""
+    return load_hand("model_o")
+
+
+@pytest.fixture(scope="module")
+def t42() -> HandModel:
+    """The shipped T42 description (one per test module)."""
+    return load_hand("t42")
 
 
 @pytest.fixture

@@ -56,11 +56,6 @@ def _history(z: np.ndarray, du: np.ndarray, skip: tuple[int, ...] = ()) -> Histo
 
 
 @pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
-
-
-@pytest.fixture(scope="module")
 def run8(model_o):
     return _run(model_o, seed=0, T=8)
 

@@ -41,11 +41,6 @@ SP, SR = 5e-4, 0.01
 
 
 @pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
-
-
-@pytest.fixture(scope="module")
 def log():
     return read_log(MODEL_O_LOG)
 

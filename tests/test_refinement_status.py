@@ -14,9 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
-from handcli.description import load_hand
 from handcli.estimation import session
 from handcli.estimation.filter import FilterSettings
 from handcli.estimation.likelihood import Observation, average_frames
@@ -30,11 +28,6 @@ from handcli.run.policy import random_twiddle
 from handcli.sim.world import Mismatch, SimWorld
 
 SP, SR = 5e-4, 0.01
-
-
-@pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
 
 
 def _moves(hand, c0, f, steps):

@@ -54,11 +54,6 @@ def _record(path: Path, keep: Any) -> Path:
 
 
 @pytest.fixture(scope="module")
-def t42():
-    return load_hand("t42")
-
-
-@pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("motor_state")
     full = read_log(_record(d / "full.mcap", lambda t: True))

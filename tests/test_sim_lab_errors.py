@@ -13,23 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from handcli.description import load_hand
 from handcli.errors import InputError
 from handcli.model import se3
 from handcli.model.grasps import sample_grasps
 from handcli.run.config import Config, load_config
 from handcli.sim.objects import OBJECTS
 from handcli.sim.world import RAD_PER_TICK, Mismatch, SimWorld
-
-
-@pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
-
-
-@pytest.fixture(scope="module")
-def t42():
-    return load_hand("t42")
 
 
 def test_defaults_are_a_labs(model_o):

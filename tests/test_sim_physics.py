@@ -30,16 +30,6 @@ QUIET = NoiseModel(0.0, 0.0, 0.0)
 
 
 @pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
-
-
-@pytest.fixture(scope="module")
-def t42():
-    return load_hand("t42")
-
-
-@pytest.fixture(scope="module")
 def world_c(model_o):
     """A Model O world holding the cylinder (not moved by the tests that share it)."""
     return PhysicsWorld(model_o, "C", seed=0)

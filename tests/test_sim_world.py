@@ -16,16 +16,6 @@ from handcli.sim.objects import OBJECTS, get_object, objects_for
 from handcli.sim.world import RAD_PER_TICK, Mismatch, NoiseModel, SimWorld
 
 
-@pytest.fixture(scope="module")
-def model_o():
-    return load_hand("model_o")
-
-
-@pytest.fixture(scope="module")
-def t42():
-    return load_hand("t42")
-
-
 def pair_distances(hand, c):
     cen = fingertip_centres(hand, np.asarray(c)[None])[0]
     f, g = np.triu_indices(hand.n_fingers, 1)
@@ -290,3 +280,8 @@ def test_a_camera_pose_that_is_not_a_finite_pose_is_one_line():
         SimWorld(hand, seed=0, camera_in_hand=bad)
     with pytest.raises(InputError, match=r"found shape \(3, 3\)$"):
         SimWorld(hand, seed=0, camera_in_hand=np.eye(3))
+
+
+def test_a_negative_seed_is_one_line(model_o):
+    with pytest.raises(InputError, match=r"^seed: expected an integer >= 0, found -1$"):
+        SimWorld(model_o, seed=-1)

@@ -332,6 +332,13 @@ def default_camera_in_hand(target_in_hand: Array, rng: np.random.Generator,
     return se3.make_pose(R, pos)
 
 
+def checked_seed(seed: int) -> int:
+    """A world's seed as an int; an InputError naming it unless it is >= 0."""
+    if int(seed) < 0:
+        raise InputError(f"seed: expected an integer >= 0, found {seed}")
+    return int(seed)
+
+
 def place_scene(top_in_hand: Array, rng: np.random.Generator,
                 camera_in_hand: ArrayLike | None = None) -> tuple[Array, Array]:
     """The camera and the POM tag of a world's scene, drawn from ``rng``.
@@ -495,9 +502,7 @@ class SimWorld(SensedWorld):
         self.hand = hand
         self.noise = noise if noise is not None else NoiseModel()
         self.mismatch = mismatch if mismatch is not None else Mismatch()
-        self.seed = int(seed)
-        if self.seed < 0:
-            raise InputError(f"seed: expected an integer >= 0, found {seed}")
+        self.seed = checked_seed(seed)
         hand_key = hand.name if hand.name in DEFAULT_OBJECT else (
             "model_o" if hand.n_fingers == 3 else "t42")
         self.object: ObjectPreset = get_object(object or DEFAULT_OBJECT[hand_key], hand_key)

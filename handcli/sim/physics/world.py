@@ -53,6 +53,7 @@ from handcli.sim.world import (
     SensedWorld,
     _smoothstep,
     _smoothstep_rate,
+    checked_seed,
     place_scene,
 )
 
@@ -110,9 +111,7 @@ class PhysicsWorld(SensedWorld):
         self.true_hand = hand
         self.noise = noise if noise is not None else NoiseModel()
         self.params = params if params is not None else PhysicsParams()
-        self.seed = int(seed)
-        if self.seed < 0:
-            raise InputError(f"seed: expected an integer >= 0, found {seed}")
+        self.seed = checked_seed(seed)
         if not (math.isfinite(window) and window >= 0):
             raise InputError(f"window: expected a motor window >= 0 rad, found {window}")
         self.window = float(window)
