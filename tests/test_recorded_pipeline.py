@@ -90,3 +90,44 @@ def test_import_calibrate_predict(recording):
     assert pr["model"]["rms_position_mm"] * 2 <= pr["linear"]["rms_position_mm"]
     assert pr["model"]["rms_position_mm"] < pr["still"]["rms_position_mm"]
     assert (d / "pred.png").stat().st_size > 1000
+
+
+def test_a_physics_world_recording_is_said_not_to_fit_the_model(tmp_path):
+    """A CSV from the physics world (rolling and sliding contacts, stretching tendons,
+    gravity) through the same route: the paper's model does not describe that motion,
+    and the commands say so instead of reporting a camera they did not find:
+    ``calibrate hand --from-log`` leaves every camera coordinate unidentified, with a
+    note on the fit's cost, and ``predict`` says where the model loses."""
+    pytest.importorskip("mujoco")
+    hand = load_hand("model_o")
+    rec = make_recording(true_hand_of(hand, LEAN, R_M), seconds=90.0, seed=3,
+                         tag_pos_sigma=0.0001, tag_rot_sigma=0.002, window=0.25,
+                         amplitude=0.1, world="physics")
+    truth = rec.truth
+    assert truth["world"] == "physics" and "pom_in_grasp" not in truth
+    csv = tmp_path / "rec.csv"
+    csv.write_text(rec.csv_text)
+    args = ["log", "import", str(csv), "--hand", "model_o", "-o", str(tmp_path / "rec.mcap")]
+    for name, zero, sign in zip(truth["motor_names"], truth["motor_zero_ticks"],
+                                truth["motor_sign"], strict=True):
+        args += ["--motor", f"{name}=motor_{name}", "--motor-zero", f"{name}={zero}",
+                 "--motor-sign", f"{name}={sign}"]
+    assert runner.invoke(app, args).exit_code == 0
+    noise = ["--sigma-p", "0.0001", "--sigma-r", "0.002"]
+    res = runner.invoke(app, ["calibrate", "hand", "--from-log", str(tmp_path / "rec.mcap"),
+                              "--hand", "model_o", "-o", str(tmp_path / "fitted.yaml"),
+                              *noise, "--json"])
+    assert res.exit_code == 0, res.output
+    cal = json.loads(res.stdout)
+    assert cal["fit_cost_per_residual"] > 10          # far beyond the noise model
+    assert any("per whitened residual" in n for n in cal["notes"])
+    assert {f"camera_{a}" for a in ("x", "y", "z", "rx", "ry", "rz")} <= \
+        set(cal["unidentified"])
+    res = runner.invoke(app, ["predict", str(tmp_path / "rec.mcap"), "--hand",
+                              str(tmp_path / "fitted.yaml"), *noise, "--json"])
+    assert res.exit_code == 0, res.output
+    pr = json.loads(res.stdout)
+    notes = pr["verdict"]
+    model, still = pr["model"]["rms_position_mm"], pr["still"]["rms_position_mm"]
+    assert model > still                              # the model describes no motion here
+    assert any("LOSES to the object staying still in position" in n for n in notes)

@@ -1,11 +1,13 @@
-"""A lab-style CSV recording made in the model world, with the truth beside it.
+"""A lab-style CSV recording made in a simulated world, with the truth beside it.
 
 For testing and documenting ``log import`` -> ``calibrate hand --from-log`` ->
 ``predict``: the model world (:class:`handcli.sim.world.SimWorld`, whose physics is
-Gamma of a TRUE hand) twiddles continuously (the hand never waits to settle), a
-"tracker" samples the object's pose at ``rate`` Hz in its own frame, and the motors
-are read back at ``motor_rate`` Hz in Dynamixel ticks (held between readings), with
-a sign and a zero offset per motor, as the public T42 recordings are laid out:
+Gamma of a TRUE hand) or the physics world (:class:`handcli.sim.physics.world.
+PhysicsWorld`, a MuJoCo hand built from the TRUE hand) twiddles continuously (the
+hand never waits to settle), a "tracker" samples the object's pose at ``rate`` Hz in
+its own frame, and the motors are read back at ``motor_rate`` Hz in Dynamixel ticks
+(held between readings), with a sign and a zero offset per motor, as the public T42
+recordings are laid out:
 ``time tx ty tz rx ry rz`` (UNIX s, m, rad; R = Rz Ry Rx) and one column per motor.
 
 ``python -m handcli.run.synthetic_recording OUT.csv [--hand t42] [--seconds 90]``
@@ -25,14 +27,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.description import load_hand
+from handcli.errors import GraspError, InputError
 from handcli.model import se3
 from handcli.model.hand import HandModel
 from handcli.run.policy import random_twiddle
+from handcli.sim.physics.world import PhysicsWorld
 from handcli.sim.world import Mismatch, NoiseModel, SimWorld
 
 Array = NDArray[np.float64]
 TICKS_PER_TURN = 4096
 UNIX_START_S = 1_700_000_000.0
+
+
+MAX_REFUSED = 50
+"""Moves refused in a row (the world would lose the grasp) before a recording gives up."""
 
 
 @dataclass
@@ -76,7 +84,8 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
                    tag_pos_sigma: float = 0.0003, tag_rot_sigma: float = 0.004,
                    zero_ticks: tuple[int, ...] | None = None,
                    sign: tuple[int, ...] | None = None, dead_zone: float = 0.0,
-                   stick_slip: float = 0.0, rolling: float = 0.0) -> SyntheticRecording:
+                   stick_slip: float = 0.0, rolling: float = 0.0, world: str = "model"
+                   ) -> SyntheticRecording:
     """Twiddle the model world of ``true_hand`` continuously for ``seconds`` and lay the
     samples out as a lab's CSV (see the module docstring).
 
@@ -86,6 +95,9 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
             takes this long and the next starts at once.
         zero_ticks, sign: per finger motor, the reading at the true zero and the
             direction (default 2048 + 300 k and alternating signs).
+        world: "model" (the paper's motion model of ``true_hand``) or "physics" (the
+            MuJoCo hand built from ``true_hand``: stretching tendons, rolling and
+            sliding contacts, gravity; needs the physics extra).
 
     Departures from the paper's model (all 0 by default), to see what ``predict``
     shows for each (docs/recorded-data.md):
@@ -105,8 +117,15 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
     noise = NoiseModel(tag_pos_sigma=tag_pos_sigma, tag_rot_sigma=tag_rot_sigma,
                        motor_sigma=0.0, frame_rate=rate, settle_s=move_s, motion_s=move_s,
                        dwell_s=0.0)
-    world = SimWorld(true_hand, seed=seed, noise=noise, mismatch=Mismatch.none(),
-                     palm_tag=False, window=window)
+    if world == "physics":
+        sim: Any = PhysicsWorld(true_hand, seed=seed, noise=noise, palm_tag=False,
+                                window=window)
+    elif world == "model":
+        sim = SimWorld(true_hand, seed=seed, noise=noise, mismatch=Mismatch.none(),
+                       palm_tag=False, window=window)
+    else:
+        raise InputError(f"world: expected model or physics, found {world!r}")
+    world_kind, world = world, sim
     rng = np.random.default_rng(seed + 1000)
     t, poses, motors = [], [], []
     first = world.initial_frames(3)
@@ -115,11 +134,20 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
         poses.append(fr.tag_in_camera)
         motors.append(np.asarray(fr.motor_position, float)[true_hand.finger_columns])
     end_ns = int(seconds * 1e9)
+    refused = 0
     while t[-1] < end_ns:
         du = random_twiddle(rng, world.u0, world.u_command, amplitude, window)
         tl = world.step_frames(du)
         if not tl.ok:
+            refused += 1
+            if refused >= MAX_REFUSED:
+                raise GraspError(
+                    f"recording: expected the {world_kind} world to take a move, found "
+                    f"{refused} refused in a row at {t[-1] * 1e-9:.1f} s, motors "
+                    f"{np.round(world.u_command - world.u0, 3).tolist()} rad from the "
+                    f"grasp's (a smaller window or amplitude keeps the grasp)")
             continue
+        refused = 0
         for fr in tl.frames:
             if fr.tag_in_camera is None:
                 continue
@@ -169,7 +197,7 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
     truth = {
         "camera_in_hand": world.camera_in_hand.tolist(),
         "c0": world.c0.tolist(), "u0": world.u0.tolist(),
-        "pom_in_grasp": world.pom_in_grasp.tolist(),
+        "world": world_kind,
         "motor_zero_ticks": list(zero_ticks), "motor_sign": list(sign),
         "motor_names": names, "seconds": float((T[-1] - T[0]) * 1e-9), "rate_hz": rate,
         "motor_rate_hz": motor_rate, "r_m": true_hand.r_m,
@@ -178,6 +206,8 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
         "departures": {"dead_zone_rad": dead_zone, "stick_slip_m": stick_slip,
                        "rolling_rad_per_rad": rolling},
     }
+    if world_kind == "model":
+        truth["pom_in_grasp"] = world.pom_in_grasp.tolist()
     return SyntheticRecording("\n".join(lines) + "\n", truth, true_hand, len(T))
 
 
@@ -195,6 +225,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rot-sigma", type=float, default=0.004, help="tracker noise, rad")
     ap.add_argument("--window", type=float, default=0.35, help="motor range, +-rad")
     ap.add_argument("--amplitude", type=float, default=0.08, help="largest move, rad")
+    ap.add_argument("--world", choices=("model", "physics"), default="model",
+                    help="the world the recording is made in")
     for name in ("dead-zone", "stick-slip", "rolling"):
         ap.add_argument(f"--{name}", type=float, default=0.0,
                         help="a departure from the model (see make_recording)")
@@ -203,7 +235,7 @@ def main(argv: list[str] | None = None) -> None:
     rec = make_recording(true_hand_of(hand, a.lean, a.r_m_factor), seconds=a.seconds,
                          seed=a.seed, tag_pos_sigma=a.pos_sigma, tag_rot_sigma=a.rot_sigma,
                          window=a.window, amplitude=a.amplitude, dead_zone=a.dead_zone,
-                         stick_slip=a.stick_slip, rolling=a.rolling)
+                         stick_slip=a.stick_slip, rolling=a.rolling, world=a.world)
     with open(a.out, "w", encoding="utf-8") as fh:
         fh.write(rec.csv_text)
     json.dump({"rows": rec.rows, **rec.truth}, sys.stdout, indent=1)
