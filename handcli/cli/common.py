@@ -204,7 +204,7 @@ class recording_path:
             self.tmp.unlink(missing_ok=True)
 
 
-FIRST_COMPILE = "about 15-25 s on a quiet 2-core machine, longer when it is busy"
+FIRST_COMPILE = "about 10-20 s on a quiet 2-core machine, longer when it is busy"
 """How long the first estimate after install compiles (benchmarks/bench_startup.py)."""
 
 
