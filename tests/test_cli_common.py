@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 
-def test_first_compile_note(tmp_path, capsys):
+def test_first_compile_note(tmp_path, capsys, monkeypatch):
     """Said once the install has no kernel cache, not when it has, not with -q."""
     import numpy as np
 
+    from handcli import _jit
     from handcli.cli.common import note_first_compile
+
+    # the note's state is this test's: later compiles in this process say nothing
+    monkeypatch.setattr(_jit, "_note", dict(_jit._note))
     from handcli.description import load_hand
     from handcli.model.motion import gamma
 
