@@ -27,12 +27,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.description import load_hand
-from handcli.errors import GraspError, InputError
+from handcli.errors import GraspError
 from handcli.model import se3
 from handcli.model.hand import HandModel
+from handcli.run.config import WorldSettings
 from handcli.run.policy import random_twiddle
-from handcli.sim.physics.world import PhysicsWorld
-from handcli.sim.world import Mismatch, NoiseModel, SimWorld
+from handcli.run.worlds import make_world
+from handcli.sim.world import Mismatch, NoiseModel
 
 Array = NDArray[np.float64]
 TICKS_PER_TURN = 4096
@@ -117,18 +118,12 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
     noise = NoiseModel(tag_pos_sigma=tag_pos_sigma, tag_rot_sigma=tag_rot_sigma,
                        motor_sigma=0.0, frame_rate=rate, settle_s=move_s, motion_s=move_s,
                        dwell_s=0.0)
-    if world == "physics":
-        sim: Any = PhysicsWorld(true_hand, seed=seed, noise=noise, palm_tag=False,
-                                window=window)
-    elif world == "model":
-        sim = SimWorld(true_hand, seed=seed, noise=noise, mismatch=Mismatch.none(),
-                       palm_tag=False, window=window)
-    else:
-        raise InputError(f"world: expected model or physics, found {world!r}")
-    world_kind, world = world, sim
+    sim: Any = make_world(true_hand, WorldSettings(kind=world, noise=noise,
+                                                   mismatch=Mismatch.none()),
+                          seed, window=window, palm_tag=False)
     rng = np.random.default_rng(seed + 1000)
     t, poses, motors = [], [], []
-    first = world.initial_frames(3)
+    first = sim.initial_frames(3)
     for fr in first.frames:
         t.append(fr.t_ns)
         poses.append(fr.tag_in_camera)
@@ -136,15 +131,15 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
     end_ns = int(seconds * 1e9)
     refused = 0
     while t[-1] < end_ns:
-        du = random_twiddle(rng, world.u0, world.u_command, amplitude, window)
-        tl = world.step_frames(du)
+        du = random_twiddle(rng, sim.u0, sim.u_command, amplitude, window)
+        tl = sim.step_frames(du)
         if not tl.ok:
             refused += 1
             if refused >= MAX_REFUSED:
                 raise GraspError(
-                    f"recording: expected the {world_kind} world to take a move, found "
+                    f"recording: expected the {world} world to take a move, found "
                     f"{refused} refused in a row at {t[-1] * 1e-9:.1f} s, motors "
-                    f"{np.round(world.u_command - world.u0, 3).tolist()} rad from the "
+                    f"{np.round(sim.u_command - sim.u0, 3).tolist()} rad from the "
                     f"grasp's (a smaller window or amplitude keeps the grasp)")
             continue
         refused = 0
@@ -195,9 +190,9 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
                      f"{eul[i, 1]:.7f},{eul[i, 2]:.7f}," + ",".join(str(int(v))
                                                                   for v in ticks[i]))
     truth = {
-        "camera_in_hand": world.camera_in_hand.tolist(),
-        "c0": world.c0.tolist(), "u0": world.u0.tolist(),
-        "world": world_kind,
+        "camera_in_hand": sim.camera_in_hand.tolist(),
+        "c0": sim.c0.tolist(), "u0": sim.u0.tolist(),
+        "world": world,
         "motor_zero_ticks": list(zero_ticks), "motor_sign": list(sign),
         "motor_names": names, "seconds": float((T[-1] - T[0]) * 1e-9), "rate_hz": rate,
         "motor_rate_hz": motor_rate, "r_m": true_hand.r_m,
@@ -206,8 +201,8 @@ def make_recording(true_hand: HandModel, *, seconds: float = 90.0, rate: float =
         "departures": {"dead_zone_rad": dead_zone, "stick_slip_m": stick_slip,
                        "rolling_rad_per_rad": rolling},
     }
-    if world_kind == "model":
-        truth["pom_in_grasp"] = world.pom_in_grasp.tolist()
+    if world == "model":
+        truth["pom_in_grasp"] = sim.pom_in_grasp.tolist()
     return SyntheticRecording("\n".join(lines) + "\n", truth, true_hand, len(T))
 
 
