@@ -57,6 +57,7 @@ import argparse
 import copy
 import json
 import time
+from typing import Any
 
 import numpy as np
 from _parallel import (  # benchmarks/_parallel.py
@@ -66,13 +67,13 @@ from _parallel import (  # benchmarks/_parallel.py
 )
 from _results import STDOUT, add_json_option, write_document  # benchmarks/_results.py
 
-from handcli.control.controller import WRITE_TOL, ControlSettings
+from handcli.control.controller import ROT_WEIGHT, WRITE_TOL, ControlSettings
 from handcli.description import load_hand
 from handcli.errors import NotConvergedError
 from handcli.estimation.filter import FilterSettings
 from handcli.model.motion import gamma
 from handcli.model.pom import lambda_pom
-from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec
+from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec, rotvec_from_matrix
 from handcli.run.config import Config, load_config
 from handcli.run.online import estimate_online
 from handcli.run.recorder import NullRecorder
@@ -132,28 +133,43 @@ def _config(a: argparse.Namespace, controller: str) -> Config:
                               "world.object": a.object})
 
 
-def letter_run(spec: tuple) -> dict:
-    """One letter trial with one controller (picklable, for --jobs): spec = (letter,
-    trial, controller, args). The write pipeline as ``handcli write`` runs it; the
-    outcomes of its waypoints, or why the pipeline refused to write."""
-    L, t, c, a = spec
-    single_threaded_kernels()
+def trial_seed(L: str, t: int, a: argparse.Namespace) -> int:
+    """The seed of letter ``L``'s trial ``t`` (its first grasp's world)."""
+    return a.seed + 100 * "IJR".index(L) + t
+
+
+def write_trial(L: str, t: int, c: str, a: argparse.Namespace,
+                mismatch: Mismatch | None = None) -> tuple[int, Any, list]:
+    """Letter ``L``, trial ``t``, with controller ``c``: the write pipeline as ``handcli
+    write`` runs it (estimate, regrasps, place, write) in worlds of ``mismatch`` (None:
+    the model world's default, a lab's errors). Returns the trial's seed, the grasp
+    written on and the outcomes of its waypoints; NotConvergedError where the pipeline
+    refuses to write."""
     hand = load_hand("model_o")
-    base = a.seed + 100 * "IJR".index(L) + t
+    base = trial_seed(L, t, a)
     cfg = _config(a, c)
     path = text_path(L, cfg.writing)
-    worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r, window=a.window)
-              for r in range(a.regrasps + 1))
+    worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r, window=a.window,
+                       mismatch=mismatch) for r in range(a.regrasps + 1))
+    grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]), NullRecorder(),
+                         path, true_pom=lambda b: (lambda: b.pom_in_hand))
+    return base, grasp, write_path(grasp, L, path).outcomes
+
+
+def letter_run(spec: tuple) -> dict:
+    """One letter trial with one controller (picklable, for --jobs): spec = (letter,
+    trial, controller, args). The outcomes of its waypoints (:func:`write_trial`), or
+    why the pipeline refused to write."""
+    L, t, c, a = spec
+    single_threaded_kernels()
     try:
-        grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]), NullRecorder(),
-                             path, true_pom=lambda b: (lambda: b.pom_in_hand))
+        base, grasp, outcomes = write_trial(L, t, c, a)
     except NotConvergedError as exc:   # write refuses, as the CLI does
-        return {"letter": L, "trial": t, "seed": base, "refused": str(exc)}
+        return {"letter": L, "trial": t, "seed": trial_seed(L, t, a), "refused": str(exc)}
     est = grasp.estimate
-    return {"letter": L, "trial": t, "seed": base, "refused": None,
-            "outcomes": write_path(grasp, L, path).outcomes, "regrasps": grasp.regrasps,
-            "status": est.status, "max_abs_error_rad": est.max_abs_error_rad,
-            "iterations": est.iterations}
+    return {"letter": L, "trial": t, "seed": base, "refused": None, "outcomes": outcomes,
+            "regrasps": grasp.regrasps, "status": est.status,
+            "max_abs_error_rad": est.max_abs_error_rad, "iterations": est.iterations}
 
 
 def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dict:
@@ -223,8 +239,6 @@ def se3_oracle(world, goal: np.ndarray, rot_weight: float, window: float
     position error (m) and the orientation error (rad) at the optimum."""
     from scipy.optimize import minimize
 
-    from handcli.model.se3 import rotvec_from_matrix
-
     th, c0, pom0 = world.true_hand, world.c[None], world.pom_in_hand
 
     def pose(du: np.ndarray) -> np.ndarray | None:
@@ -260,8 +274,6 @@ def se3_run(spec: tuple) -> dict:
     fresh estimate, then one paper-style and one reachable goal for every controller
     from the same world and estimate; the oracle's answers for the goals."""
     t, controllers, a = spec
-    from handcli.control.controller import ROT_WEIGHT
-
     single_threaded_kernels()
     seed = a.seed + 1000 + t
     weights = [float(x) for x in a.oracle_weights.split(",") if x]
@@ -290,8 +302,6 @@ def se3_run(spec: tuple) -> dict:
 
 
 def se3(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dict:
-    from handcli.control.controller import ROT_WEIGHT
-
     res: dict = {m: {c: [] for c in controllers} for m in ("paper", "reachable")}
     weights = [float(x) for x in a.oracle_weights.split(",") if x]
     oracle: dict = {w: [] for w in weights}

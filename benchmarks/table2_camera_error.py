@@ -20,23 +20,13 @@ import table2
 from _results import STDOUT, add_json_option, emit  # benchmarks/_results.py
 
 from handcli.control.controller import WRITE_TOL
-from handcli.description import load_hand
-from handcli.run.recorder import NullRecorder
-from handcli.run.write import REGRASP_SEED, choose_grasp, text_path, write_path
-from handcli.sim.world import Mismatch, SimWorld
+from handcli.sim.world import Mismatch
 
 
 def letter_errors(a: argparse.Namespace, mismatch: Mismatch) -> dict:
     """The waypoints' true errors (mm) of one letter trial in worlds of ``mismatch``."""
-    hand = load_hand("model_o")
-    base = a.seed + 100 * "IJR".index(a.letter) + a.trial
-    cfg = table2._config(a, "dls")
-    path = text_path(a.letter, cfg.writing)
-    worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r, window=a.window,
-                       mismatch=mismatch) for r in range(a.regrasps + 1))
-    grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]), NullRecorder(),
-                         path, true_pom=lambda b: (lambda: b.pom_in_hand))
-    e = [1e3 * o.error_m for o in write_path(grasp, a.letter, path).outcomes]
+    _seed, grasp, outcomes = table2.write_trial(a.letter, a.trial, "dls", a, mismatch)
+    e = [1e3 * o.error_m for o in outcomes]
     return {"status": grasp.estimate.status, "regrasps": grasp.regrasps,
             "errors_mm": e, "mean_error_mm": float(np.mean(e))}
 
@@ -55,7 +45,7 @@ def main() -> None:
            "lab_errors": letter_errors(a, lab),
            "camera_calibrated": letter_errors(a, dataclasses.replace(
                lab, camera_pos_error=0.0, camera_rot_error_deg=0.0))}
-    if a.json is None or a.json != STDOUT:
+    if a.json != STDOUT:
         for k in ("lab_errors", "camera_calibrated"):
             r = res[k]
             print(f"{k:18s} {r['status']}, {r['regrasps']} regrasps, waypoint errors "
