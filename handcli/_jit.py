@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 import types
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -159,8 +160,6 @@ def _compile_started(event: Any) -> None:
     happening and about how long it takes; at exit, how long compiling took (the sum of
     the outermost compiles, not the run). Loading a cached kernel is no compile and says
     nothing."""
-    import time
-
     if not _note["on"]:
         return
     if _note["depth"] == 0:
@@ -177,8 +176,6 @@ def _compile_started(event: Any) -> None:
 
 
 def _compile_ended(event: Any) -> None:
-    import time
-
     if not _note["on"] or _note["depth"] == 0:
         return
     _note["depth"] -= 1

@@ -31,6 +31,17 @@ def _camera_error(X, truth) -> tuple[float, float]:
     return float(np.linalg.norm(X[:3, 3] - Xt[:3, 3]) * 1e3), math.degrees(ang)
 
 
+def _import_args(csv, out, truth) -> list[str]:
+    """``log import`` of a synthetic Model O recording, its motor columns, zeros and
+    signs as the recording's truth gives them."""
+    args = ["log", "import", str(csv), "--hand", "model_o", "-o", str(out)]
+    for name, zero, sign in zip(truth["motor_names"], truth["motor_zero_ticks"],
+                                truth["motor_sign"], strict=True):
+        args += ["--motor", f"{name}=motor_{name}", "--motor-zero", f"{name}={zero}",
+                 "--motor-sign", f"{name}={sign}"]
+    return args
+
+
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     hand = load_hand("model_o")
@@ -46,13 +57,7 @@ def recording(tmp_path_factory):
 def test_import_calibrate_predict(recording):
     d, csv, rec = recording
     truth = rec.truth
-    args = ["log", "import", str(csv), "--hand", "model_o", "-o", str(d / "rec.mcap"),
-            "--json"]
-    for name, zero, sign in zip(truth["motor_names"], truth["motor_zero_ticks"],
-                                truth["motor_sign"], strict=True):
-        args += ["--motor", f"{name}=motor_{name}", "--motor-zero", f"{name}={zero}",
-                 "--motor-sign", f"{name}={sign}"]
-    res = runner.invoke(app, args)
+    res = runner.invoke(app, [*_import_args(csv, d / "rec.mcap", truth), "--json"])
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["rows"] == rec.rows
 
@@ -107,12 +112,7 @@ def test_a_physics_world_recording_is_said_not_to_fit_the_model(tmp_path):
     assert truth["world"] == "physics" and "pom_in_grasp" not in truth
     csv = tmp_path / "rec.csv"
     csv.write_text(rec.csv_text)
-    args = ["log", "import", str(csv), "--hand", "model_o", "-o", str(tmp_path / "rec.mcap")]
-    for name, zero, sign in zip(truth["motor_names"], truth["motor_zero_ticks"],
-                                truth["motor_sign"], strict=True):
-        args += ["--motor", f"{name}=motor_{name}", "--motor-zero", f"{name}={zero}",
-                 "--motor-sign", f"{name}={sign}"]
-    assert runner.invoke(app, args).exit_code == 0
+    assert runner.invoke(app, _import_args(csv, tmp_path / "rec.mcap", truth)).exit_code == 0
     noise = ["--sigma-p", "0.0001", "--sigma-r", "0.002"]
     res = runner.invoke(app, ["calibrate", "hand", "--from-log", str(tmp_path / "rec.mcap"),
                               "--hand", "model_o", "-o", str(tmp_path / "fitted.yaml"),
