@@ -513,7 +513,6 @@ class Estimation:
                 if f is not None and f.ok and np.all(np.isfinite(f.std)) and
                 np.isfinite(f.cost_per_residual)]
 
-
     def _fit_cost(self) -> float | None:
         """The cost per whitened residual of this step's fixed-hand fit (run for the
         check when the estimate did not need it), or None when no fit ran."""
