@@ -313,3 +313,119 @@ def test_the_fitted_hand_std_carries_the_parameters_effect_on_the_motion(model_o
     # the theta path matters: a carry of the c_0 block alone differs from it
     c0_only = fit.dcT_dc0 @ np.linalg.inv(fit.info)[:d, :d] @ fit.dcT_dc0.T
     assert np.max(np.abs(np.diag(fit.cov) / np.diag(c0_only) - 1)) > 0.01
+
+
+CAM = (0.001, np.radians(0.5))       # a lab's camera-to-hand calibration: 1 mm, 0.5 deg
+
+
+def _camera_error(rng: np.random.Generator, pos: float, rot: float) -> np.ndarray:
+    """A rigid error E (4, 4) of the camera-to-hand transform: pos m in a random
+    direction, rot rad about a random axis."""
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    return make_pose(matrix_from_rotvec(rot * b / np.linalg.norm(b)),
+                     pos * a / np.linalg.norm(a))
+
+
+def test_a_negligible_camera_prior_is_the_exact_calibration(model_o, run8):
+    """With a prior std of 1e-9 the six camera parameters cannot move: the fit, its
+    cost and its covariance are those of the fit that takes the calibration as exact."""
+    cs, du, _, z = run8
+    hist = _history(_noisy(z, np.random.default_rng(5)), du)
+    plain = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
+    cam = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=(1e-9, 1e-9))
+    assert plain.ok and cam.ok and cam.dcam is not None and len(cam.dcam) == 6
+    assert np.max(np.abs(cam.dcam)) < 1e-12
+    np.testing.assert_allclose(cam.c, plain.c, atol=1e-9)
+    np.testing.assert_allclose(cam.cov, plain.cov, rtol=1e-5, atol=1e-14)
+    assert cam.cost == pytest.approx(plain.cost, rel=1e-6, abs=1e-9)
+
+
+def test_fitting_the_camera_answers_a_calibration_error(model_o):
+    """Noise-free data seen through a camera-to-hand error drawn at the prior (1 mm,
+    0.5 degree), 8 seeded runs: the fit that also estimates the camera's error costs
+    less than the one that takes the calibration as exact, reports a std at least as
+    wide on every joint (one more nuisance parameter marginalised), covers its error
+    within 3 std on every joint of every run, and lands closer to the truth on average."""
+    rng = np.random.default_rng(11)
+    e_plain, e_cam = [], []
+    for seed in range(8):
+        cs, du, _, z = _run(model_o, seed=20 + seed, T=10, amplitude=0.3)
+        Ecam = _camera_error(rng, *CAM)
+        hist = _history(Ecam[None] @ z, du)
+        guess = cs[-1] + rng.normal(0.0, 0.01, 6)
+        plain = refine(model_o, hist, guess, SP, SR, with_model=True)
+        cam = refine(model_o, hist, guess, SP, SR, with_model=True, camera_prior=CAM)
+        assert plain.ok and cam.ok
+        assert cam.cost < plain.cost
+        assert np.all(cam.std >= plain.std * (1 - 1e-9))
+        err = np.abs(cam.c - cs[-1])
+        assert np.all(err < 3 * cam.std), (seed, err, cam.std)
+        e_plain.append(np.max(np.abs(plain.c - cs[-1])))
+        e_cam.append(np.max(err))
+    assert np.mean(e_cam) < np.mean(e_plain), (e_cam, e_plain)
+
+
+def test_the_fitted_camera_error_minimises_the_whole_cost(model_o, run8):
+    """Oracle: the cost recomputed from the residual function itself (the poses seen
+    through E = exp(dcam), the priors of the hand's parameters and of the camera)
+    equals the fit's at its optimum, and along each camera coordinate a Newton step
+    from central differences of that cost moves dcam by under 1 % of its prior std:
+    the fit stopped at the minimum over the camera as well."""
+    from handcli.estimation.pose_residual import pose_of_offset
+    from handcli.estimation.refine import _residuals, hand_with, model_parameters
+
+    cs, du, _, z = run8
+    rng = np.random.default_rng(8)
+    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
+    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
+                 max_iter=40)
+    assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
+    h = hand_with(model_o, fit.theta)
+    x = np.concatenate([fit.c0, fit.dpsi])[None]
+    std = np.repeat(np.asarray(CAM), 3)
+    theta_cost = float(np.sum((fit.theta / model_parameters(model_o)[1]) ** 2))
+
+    def cost(dcam: np.ndarray) -> float:
+        r, _, failed = _residuals(h, hist, x, fit.psi0, SP, SR, None, 0.05,
+                                  pose_of_offset(dcam[None])[0])
+        assert not failed[0]
+        return float(np.sum(r**2) + np.sum((dcam / std) ** 2)) + theta_cost
+
+    c0 = cost(fit.dcam)
+    assert c0 == pytest.approx(fit.cost, rel=1e-9)
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = 1e-2 * std[k]
+        up, down = cost(fit.dcam + e), cost(fit.dcam - e)
+        curvature = up - 2 * c0 + down
+        assert curvature > 0
+        newton = -0.5 * (up - down) / curvature * e[k]
+        assert abs(newton) < 1e-2 * std[k], (k, newton, std[k])
+
+
+def test_variance_after_a_move_with_the_camera_fitted_is_the_refit(model_o):
+    """The lookahead's oracle of the test above for a fit of the hand's parameters and
+    the camera-to-hand error: the observation predicted after the move (on the fitted
+    hand, through the fitted camera error) appended, the refit's Laplace covariance
+    is the prediction's."""
+    from handcli.estimation.pose_residual import pose_of_offset
+    from handcli.estimation.refine import hand_with, max_variance_after
+
+    cs, du, _, z = _run(model_o, seed=3, T=5)
+    rng = np.random.default_rng(4)
+    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
+    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
+                 max_iter=40)
+    assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
+    h = hand_with(model_o, fit.theta)
+    E = pose_of_offset(fit.dcam[None])[0]
+    moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(1))
+    pred = max_variance_after(model_o, fit, moves, SP, SR, frames=4)
+    for k, d in enumerate(moves):
+        c_new, failed = gamma(h, fit.c[None], d)
+        assert not failed[0]
+        z_new = E @ grasp_frames_of(h, c_new)[0] @ fit.psi
+        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
+        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
+                     max_iter=40)
+        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)

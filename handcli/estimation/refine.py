@@ -16,7 +16,10 @@ with s = sigma / sqrt(K_t) for K_t averaged frames, and the tendon prior adds
 perceived previous pose, each frame's noise enters once, so no information is lost
 to the anchor's noise. The Laplace approximation (J^T J)^-1 at the optimum, carried
 to c_T by L = dc_T/d(c_0, psi, theta) (psi, and the hand's parameters theta when they
-are fitted, marginalised), L (J^T J)^-1 L^T, is the estimate's covariance.
+are fitted, marginalised), L (J^T J)^-1 L^T, is the estimate's covariance. The
+camera-to-hand calibration may be fitted as well: its error E (a rigid motion in the
+hand frame, under the calibration's prior) enters as z_t = E G(c_t) psi and is
+marginalised the same way.
 Jacobians are central finite differences through Gamma, batched (all perturbations
 in one Gamma call per step).
 """
@@ -31,7 +34,7 @@ from numpy.typing import NDArray
 
 from handcli.estimation.likelihood import Observation
 from handcli.estimation.lm import Evaluation, levenberg_marquardt
-from handcli.estimation.pose_residual import pose_residuals, psi_of
+from handcli.estimation.pose_residual import pose_of_offset, pose_residuals, psi_of
 from handcli.model.compliance import MAX_TIP_FORCE, stretch_band
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
@@ -75,13 +78,14 @@ class Refined:
     cost: float
     ok: bool
     n_residuals: int = 0
-    info: Array | None = None   # (2F+6+P, 2F+6+P) J^T J at the optimum, (c_0, dpsi, theta)
+    info: Array | None = None   # (n, n) J^T J at the optimum over (c_0, dpsi, theta, dcam)
     dcT_dc0: Array | None = None  # (2F, 2F) dc_T / dc_0 at the optimum
     psi0: Array | None = None   # (4, 4) the POM in the grasp frame the fit started from
     dpsi: Array | None = None   # (6,) the fitted offset: psi = psi0 [exp(dpsi[3:]), dpsi[:3]]
     theta: Array | None = None  # (P,) fitted hand parameters (with_model), else (0,)
     dcT_dtheta: Array | None = None  # (2F, P) dc_T / dtheta at the optimum
     reason: str = ""            # why the refinement failed (ok False), else ""
+    dcam: Array | None = None   # (Q,) fitted camera-to-hand error (Q = 6), else (0,)
 
     @property
     def std(self) -> Array:
@@ -155,41 +159,68 @@ def _trajectory_failure(hand: HandModel, hist: History, c0: Array) -> str:
             "nominal hand follows every move)")
 
 
-def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
-               sigma_r: float, prior_u: Array | None, slack: float
-               ) -> tuple[Array, Array, Array]:
-    """Whitened residuals for a batch of parameters x = [c_0 (2F), dpsi (6)] (B, 2F+6)
-    -> (B, R), plus c_T (B, 2F) and a failure mask (B,). psi = psi0 exp(dpsi), dpsi =
-    [position offset (m), rotation vector (rad)] in the grasp frame."""
-    d = hand.d_c
-    c = np.array(x[:, :d], dtype=float)
-    psi = psi_of(psi0, x[:, d:])
-    B = len(c)
-    failed = np.zeros(B, dtype=bool)
-    res = []
-
-    def observe(c: Array, obs: Observation) -> None:
-        k = np.sqrt(max(obs.frames, 1))
-        res.append(pose_residuals(grasp_frames_of(hand, c) @ psi, obs.pose[None],
-                                  k / sigma_p, k / sigma_r))
-
-    observe(c, hist.initial)
+def _trajectory(hand: HandModel, hist: History, c0: Array
+                ) -> tuple[list[Array], Array, Array]:
+    """The grasp frames at every observation of the history from the rows of c0 (B, 2F):
+    a list of (B, 4, 4), the initial observation's first and one per observed step
+    (eq. 5, c_t = Gamma(c_{t-1}, du_t) by eq. 7), plus c_T (B, 2F) and a failure mask
+    (B,)."""
+    c = np.array(c0, dtype=float)
+    failed = np.zeros(len(c), dtype=bool)
+    frames = [grasp_frames_of(hand, c)]
     for du, obs in zip(hist.du, hist.obs, strict=True):
         c, f = gamma(hand, c, du)
         failed |= f
         if obs is not None:
-            observe(c, obs)
+            frames.append(grasp_frames_of(hand, c))
+    return frames, c, failed
+
+
+def _observations(hist: History) -> list[Observation]:
+    """The history's observations in the order of :func:`_trajectory`'s frames."""
+    return [hist.initial] + [o for o in hist.obs if o is not None]
+
+
+def _pose_rows(frames: list[Array], observed: list[Observation], psi: Array, cam: Array,
+               sigma_p: float, sigma_r: float) -> Array:
+    """The whitened pose residuals (B, 6 K) of the module docstring at K observations:
+    z_t = E G(c_t) psi against the perceived poses, with E = exp(dcam) the error of
+    the camera-to-hand transform (the identity when it is not fitted). frames: K arrays
+    (B, 4, 4) (or (1, 4, 4) shared); psi and cam: (4, 4) or (B, 4, 4) broadcast."""
+    res = []
+    for G, obs in zip(frames, observed, strict=True):
+        k = np.sqrt(max(obs.frames, 1))
+        res.append(pose_residuals(cam @ G @ psi, obs.pose[None], k / sigma_p, k / sigma_r))
+    return np.concatenate(res, axis=1)
+
+
+def _tendon_rows(hand: HandModel, c0: Array, prior_u: Array, slack: float) -> Array:
+    """The tendon prior's residuals (B, F) at c_0 (B, 2F): (r_p th_p + r_d th_d - r_m u_0)
+    / (r_d slack) per finger (eq. 16-18); with an elastic tendon only the part outside
+    the stretch band of eq. C5."""
+    tendon = hand.r_p * c0[:, 0::2] + hand.r_d * c0[:, 1::2] - hand.r_m * prior_u
+    if np.isfinite(hand.tendon_stiffness):
+        lo, hi = stretch_band(hand, c0, hand.tendon_stiffness, MAX_TIP_FORCE,
+                              hand.spring_scale)
+        tendon = tendon + np.clip(-tendon, lo, hi)
+    return tendon / (hand.r_d * slack)
+
+
+def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: float,
+               sigma_r: float, prior_u: Array | None, slack: float,
+               cam: Array | None = None) -> tuple[Array, Array, Array]:
+    """Whitened residuals for a batch of parameters x = [c_0 (2F), dpsi (6)] (B, 2F+6)
+    -> (B, R), plus c_T (B, 2F) and a failure mask (B,). psi = psi0 exp(dpsi), dpsi =
+    [position offset (m), rotation vector (rad)] in the grasp frame; ``cam`` (4, 4) the
+    camera-to-hand error E of :func:`_pose_rows` (None: exact)."""
+    d = hand.d_c
+    frames, cT, failed = _trajectory(hand, hist, x[:, :d])
+    E = np.eye(4) if cam is None else cam
+    r = _pose_rows(frames, _observations(hist), psi_of(psi0, x[:, d:]), E, sigma_p,
+                   sigma_r)
     if prior_u is not None:
-        th = x[:, :d]
-        tendon = hand.r_p * th[:, 0::2] + hand.r_d * th[:, 1::2] - hand.r_m * prior_u
-        if np.isfinite(hand.tendon_stiffness):
-            # an elastic tendon: the stretch -tendon lies in the band of eq. C5; only
-            # what falls outside it is penalised
-            lo, hi = stretch_band(hand, th, hand.tendon_stiffness, MAX_TIP_FORCE,
-                                  hand.spring_scale)
-            tendon = tendon + np.clip(-tendon, lo, hi)
-        res.append(tendon / (hand.r_d * slack))
-    return np.concatenate(res, axis=1), c, failed
+        r = np.concatenate([r, _tendon_rows(hand, x[:, :d], prior_u, slack)], axis=1)
+    return r, cT, failed
 
 
 def model_parameters(hand: HandModel, contact_prior: float = 0.001,
@@ -228,7 +259,8 @@ def hand_with(hand: HandModel, theta: Array) -> HandModel:
 def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sigma_r: float,
            prior_u: Array | None = None, slack: float = 0.05, max_iter: int = 15,
            eps: float = 1e-6, with_model: bool = False, contact_prior: float = 0.001,
-           pulley_prior: float = 0.03, c0_guess: Array | None = None) -> Refined:
+           pulley_prior: float = 0.03, c0_guess: Array | None = None,
+           camera_prior: tuple[float, float] | None = None) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -241,6 +273,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         c0_guess: (2F,) a start for c_0 (e.g. the previous step's fitted c_0), used when
             undoing the moves from ``c_T_guess`` fails: the particles' mean of a hand
             near a joint limit can lie where no past under the model leads.
+        camera_prior: (position m, rotation rad) std of the camera-to-hand calibration:
+            also estimate its error E (6 parameters, z_t = E G(c_t) psi, under this
+            prior), marginalised in the covariance; None: the calibration is exact.
     """
     d = hand.d_c
     c0, failed_at = _replay(hand, c_T_guess, hist.du)
@@ -256,49 +291,70 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
 
     psi0 = inv(grasp_frames_of(hand, c0[None])[0]) @ hist.initial.pose
     n = d + 6
-    E = np.eye(n) * eps
+    E = np.eye(d) * eps
+    D = np.eye(6) * eps
     prior_std = model_parameters(hand, contact_prior, pulley_prior)[1] if with_model \
         else np.zeros(0)
     P = len(prior_std)
+    cam_std = np.zeros(0) if camera_prior is None else \
+        np.repeat(np.asarray(camera_prior, dtype=float), 3)
+    Q = len(cam_std)
+    observed = _observations(hist)
+    both = np.concatenate([D, -D])
 
     def evaluate(x: Array) -> Evaluation[tuple[Array, Array, Array]] | None:
         """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P)) at x, or None
         where Gamma fails (at x or a finite-difference neighbour)."""
-        theta = x[n:]
+        theta, dcam = x[n : n + P], x[n + P :]
         h = hand_with(hand, theta) if P else hand
-        base = x[:n]
-        batch = np.concatenate([base[None], base + E, base - E])
-        r, cT, failed = _residuals(h, hist, batch, psi0, sigma_p, sigma_r, prior_u, slack)
-        cols = [((r[1 : n + 1] - r[n + 1 :]) / (2 * eps)).T]            # (R, n)
+        rows = np.concatenate([x[:d][None], x[:d] + E, x[:d] - E])       # (2d+1, d)
+        frames, cT, failed = _trajectory(h, hist, rows)
+        psi = psi_of(psi0, x[d:n][None])[0]
+        cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
+        r = _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
+        if prior_u is not None:
+            r = np.concatenate([r, _tendon_rows(h, rows, prior_u, slack)], axis=1)
+        base = [f[:1] for f in frames]        # the trajectory of x itself
+        cols = [((r[1 : d + 1] - r[d + 1 :]) / (2 * eps)).T]            # (R, d) on c_0
+        rp = _pose_rows(base, observed, psi_of(psi0, x[d:n] + both), cam, sigma_p, sigma_r)
+        extra = r.shape[1] - rp.shape[1]      # the tendon rows, which psi does not move
+        cols.append(np.pad(((rp[:6] - rp[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         Th = np.zeros((d, P))                                            # dc_T / dtheta
         for j in range(P):
             e = np.zeros(P)
             e[j] = eps
-            rp, cp, fp = _residuals(hand_with(hand, theta + e), hist, base[None], psi0,
-                                    sigma_p, sigma_r, prior_u, slack)
-            rm, cm, fm = _residuals(hand_with(hand, theta - e), hist, base[None], psi0,
-                                    sigma_p, sigma_r, prior_u, slack)
-            failed = failed | fp[0] | fm[0]
-            cols.append(((rp[0] - rm[0]) / (2 * eps))[:, None])
-            Th[:, j] = (cp[0] - cm[0]) / (2 * eps)
+            rj, cj, fj = [], [], failed
+            for sgn in (1.0, -1.0):
+                rr, cc, ff = _residuals(hand_with(hand, theta + sgn * e), hist, x[None, :n],
+                                        psi0, sigma_p, sigma_r, prior_u, slack, cam)
+                rj.append(rr[0])
+                cj.append(cc[0])
+                fj = fj | ff[0]
+            failed = fj
+            cols.append(((rj[0] - rj[1]) / (2 * eps))[:, None])
+            Th[:, j] = (cj[0] - cj[1]) / (2 * eps)
+        if Q:
+            rc = _pose_rows(base, observed, psi, pose_of_offset(dcam + both), sigma_p,
+                            sigma_r)
+            cols.append(np.pad(((rc[:6] - rc[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         if failed.any():
             return None
         J = np.concatenate(cols, axis=1)
         r0 = r[0]
-        if P:  # the parameters' Gaussian prior
-            r0 = np.concatenate([r0, theta / prior_std])
-            J = np.concatenate([J, np.concatenate([np.zeros((P, n)), np.diag(1 / prior_std)],
+        if P + Q:  # the Gaussian priors of the hand's parameters and the calibration
+            std = np.concatenate([prior_std, cam_std])
+            r0 = np.concatenate([r0, x[n:] / std])
+            J = np.concatenate([J, np.concatenate([np.zeros((P + Q, n)), np.diag(1 / std)],
                                                   axis=1)])
-        A = ((cT[1 : d + 1] - cT[n + 1 : n + 1 + d]) / (2 * eps)).T   # dc_T / dc_0
+        A = ((cT[1 : d + 1] - cT[d + 1 :]) / (2 * eps)).T               # dc_T / dc_0
         return Evaluation(r0, J, (cT[0], A, Th))
 
-    x0 = np.concatenate([c0, np.zeros(6 + P)])
+    x0 = np.concatenate([c0, np.zeros(6 + P + Q)])
     first = evaluate(x0)
     if first is None:
         # the trajectory from c_0 or one of its finite-difference neighbours (c_0 +- eps,
         # the hand's parameters +- eps) fails Gamma: say where
-        where = _trajectory_failure(hand, hist, np.concatenate([c0[None], c0 + E[:d, :d],
-                                                                c0 - E[:d, :d]]))
+        where = _trajectory_failure(hand, hist, np.concatenate([c0[None], c0 + E, c0 - E]))
         return Refined(np.asarray(c_T_guess, float), np.full((d, d), np.inf), c0, np.inf,
                        False, reason=f"the trajectory from the starting c_0 (or its "
                        f"finite-difference neighbours) fails at {where}")
@@ -306,11 +362,11 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     x, r, J, cost = fit.x, fit.at.r, fit.at.J, fit.cost
     cT, A, Th = fit.at.extra
     info = J.T @ J
-    # c_T = c_T(c_0, theta): L (J^T J)^-1 L^T with L = [dc_T/dc_0, 0, dc_T/dtheta]
-    L = np.concatenate([A, np.zeros((d, 6)), Th], axis=1)
+    # c_T = c_T(c_0, theta): L (J^T J)^-1 L^T with L = [dc_T/dc_0, 0, dc_T/dtheta, 0]
+    L = np.concatenate([A, np.zeros((d, 6)), Th, np.zeros((d, Q))], axis=1)
     reason = ""
     try:
-        cov_T = L @ np.linalg.solve(info, L.T)   # psi (and theta) marginalised
+        cov_T = L @ np.linalg.solve(info, L.T)   # psi, theta and the camera marginalised
     except np.linalg.LinAlgError:
         cov_T = np.full((d, d), np.inf)
         reason = "the information matrix J^T J at the optimum is singular"
@@ -319,7 +375,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         reason = "the covariance at the optimum is not finite"
     return Refined(cT, cov_T, x[:d], cost, ok,
                    n_residuals=len(r), info=info, dcT_dc0=A, psi0=psi0,
-                   dpsi=x[d:n].copy(), theta=x[n:].copy(), dcT_dtheta=Th, reason=reason)
+                   dpsi=x[d:n].copy(), theta=x[n : n + P].copy(), dcT_dtheta=Th,
+                   reason=reason, dcam=x[n + P :].copy())
 
 
 def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
@@ -328,14 +385,15 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     """The refinement's largest joint variance after one more move, predicted (K,), rad^2.
 
     The fit's information J^T J (over c_0, psi and, for a ``with_model`` fit, the hand
-    parameters theta, from :func:`refine`) gains the predicted observation after each
-    candidate move, linearised at the fit: c_T -> c_new = Gamma(c_T, du) (eq. 7) and
-    z_new = G(c_new) psi (eq. 5-6), on the fitted hand, with ``frames`` averaged frames.
-    The new residual's Jacobian is dr/dc_new dc_new/dc_T dc_T/dc_0 on c_0, dr/dpsi on
-    psi, and (with theta) the total derivative through the hand, dc_T/dtheta included.
-    The covariance of c_new is then L (J^T J + j^T j)^-1 L^T with
-    L = [dc_new/dc_0, 0, dc_new/dtheta] (to first order: what a refit with that
-    observation reports for a fixed-hand fit). inf where Gamma fails.
+    parameters theta, and the camera-to-hand error when it was fitted, from
+    :func:`refine`) gains the predicted observation after each candidate move,
+    linearised at the fit: c_T -> c_new = Gamma(c_T, du) (eq. 7) and
+    z_new = E G(c_new) psi (eq. 5-6), on the fitted hand, with ``frames`` averaged
+    frames. The new residual's Jacobian is dr/dc_new dc_new/dc_T dc_T/dc_0 on c_0,
+    dr/dpsi on psi, (with theta) the total derivative through the hand, dc_T/dtheta
+    included, and dr/dE on the camera. The covariance of c_new is then
+    L (J^T J + j^T j)^-1 L^T with L = [dc_new/dc_0, 0, dc_new/dtheta, 0] (to first
+    order: what a refit with that observation reports). inf where Gamma fails.
 
     ``kappa`` and ``kappa_r`` add the model's own error to the new observation's noise:
     std kappa |t| in position and kappa_r |angle| in rotation for the POM's predicted
@@ -362,12 +420,15 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     c_new = new[:, 0]
     # the residual's Jacobians at the predicted pose (residual 0 there), as _residuals
     cp = np.concatenate([c_new[:, None] + E[None], c_new[:, None] - E[None]], axis=1)
-    G = grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    dcam = np.zeros(0) if fit.dcam is None else fit.dcam
+    Q = len(dcam)
+    cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
+    G = cam @ grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
     z = G[:K] @ fit.psi                                                   # (K, 4, 4)
     Gp = G[K:].reshape(K, 2 * d, 4, 4)
     D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
     Tpsi = psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
-    z_T = grasp_frames_of(h, fit.c[None])[0] @ fit.psi
+    z_T = cam @ grasp_frames_of(h, fit.c[None])[0] @ fit.psi
     moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
     moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
     f = max(frames, 1.0)
@@ -392,16 +453,22 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
             cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
             cj, fj = gamma(hj, np.tile(cTj, (K, 1)), moves)
             failed |= fj
-            ends.append((cj, resid((grasp_frames_of(hj, cj) @ fit.psi)[:, None])[:, 0]))
+            ends.append((cj, resid((cam @ grasp_frames_of(hj, cj) @ fit.psi)[:, None])[:, 0]))
         Ct[:, :, j] = (ends[0][0] - ends[1][0]) / (2 * eps)
         Ht[:, :, j] = (ends[0][1] - ends[1][1]) / (2 * eps)
-    n = d + 6 + P
+    Hcam = np.zeros((K, 6, Q))        # d r_new / d dcam, the camera-to-hand error
+    if Q:
+        Tcam = pose_of_offset(dcam + np.concatenate([D, -D]))            # (12, 4, 4)
+        raw = grasp_frames_of(h, c_new) @ fit.psi                         # (K, 4, 4)
+        rcam = resid(Tcam[None] @ raw[:, None])                           # (K, 12, 6)
+        Hcam = np.swapaxes((rcam[:, :6] - rcam[:, 6:]) / (2 * eps), 1, 2)
+    n = d + 6 + P + Q
     info = fit.info[:n, :n]
     out = np.full(K, np.inf)
     for i in np.flatnonzero(~failed):
         Phi = B[i] @ fit.dcT_dc0                                          # dc_new / dc_0
-        j = np.concatenate([Hc[i] @ Phi, Hpsi[i], Ht[i]], axis=1)        # (6, n)
-        L = np.concatenate([Phi, np.zeros((d, 6)), Ct[i]], axis=1)      # (d, n)
+        j = np.concatenate([Hc[i] @ Phi, Hpsi[i], Ht[i], Hcam[i]], axis=1)  # (6, n)
+        L = np.concatenate([Phi, np.zeros((d, 6)), Ct[i], np.zeros((d, Q))], axis=1)
         try:
             cov = L @ np.linalg.solve(info + j.T @ j, L.T)
         except np.linalg.LinAlgError:

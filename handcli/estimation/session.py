@@ -89,6 +89,13 @@ class EstimationSettings:
     pulley_prior: float = setting(0.03, lo=1e-4, hi=1.0,
                                   doc="prior std of the pulley ratios in the hand-parameter "
                                   "fit, relative")
+    camera_pos_prior: float = setting(0.001, lo=0.0, hi=0.1,
+                                      doc="std of the camera-to-hand calibration's position "
+                                      "in the hand-parameter fit, m (0 with "
+                                      "camera_rot_prior_deg 0: the calibration is exact)")
+    camera_rot_prior_deg: float = setting(0.5, lo=0.0, hi=45.0,
+                                          doc="std of the camera-to-hand calibration's "
+                                          "rotation in the hand-parameter fit, degrees")
     model_when_rejected: bool = setting(True, doc="when the fit with the hand as described "
                                         "is rejected, try the fit with its parameters")
     prior_when_unexplained: bool = setting(True, doc="report at least the prior's "
@@ -546,8 +553,7 @@ class Estimation:
             return False
         rm = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                     self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                    with_model=True, contact_prior=self.cfg.contact_prior,
-                    pulley_prior=self.cfg.pulley_prior, c0_guess=self._c0_warm)
+                    c0_guess=self._c0_warm, **self._model_fit_args())
         if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
             self.model_fit = rm
         if not (self._fits(rm) and np.all(np.isfinite(rm.c)) and
@@ -560,6 +566,15 @@ class Estimation:
                            f"cost {fixed.cost_per_residual:.3g} per residual)")
         self.model_refinement = "ok"
         return True
+
+    def _model_fit_args(self) -> dict[str, Any]:
+        """refine's arguments for the fit with the hand's uncertain parameters: their
+        priors, and the camera-to-hand calibration's (None when both of its stds are 0)."""
+        c = self.cfg
+        cam = None if c.camera_pos_prior == 0 and c.camera_rot_prior_deg == 0 else \
+            (max(c.camera_pos_prior, 1e-9), max(np.radians(c.camera_rot_prior_deg), 1e-9))
+        return {"with_model": True, "contact_prior": c.contact_prior,
+                "pulley_prior": c.pulley_prior, "camera_prior": cam}
 
     def _fits(self, r: Refined) -> bool:
         """The refinement ran and its cost is one the noise model can explain."""
@@ -597,7 +612,8 @@ class Estimation:
         else:
             r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
                        self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                       with_model=self.refine_model, c0_guess=self._c0_warm)
+                       c0_guess=self._c0_warm,
+                       **(self._model_fit_args() if self.refine_model else {}))
             self.last_refinement = self.fixed_fit = r
             if r.ok:
                 self._c0_warm = r.c0
@@ -633,10 +649,8 @@ class Estimation:
                     # the std that judges convergence stays the fixed-hand one
                     rm = refine(self.hand, self.hist, guess, self.settings.sigma_p,
                                 self.settings.sigma_r, self.prior_u,
-                                self.settings.tendon_slack, with_model=True,
-                                contact_prior=self.cfg.contact_prior,
-                                pulley_prior=self.cfg.pulley_prior,
-                                c0_guess=self._c0_warm)
+                                self.settings.tendon_slack, c0_guess=self._c0_warm,
+                                **self._model_fit_args())
                     if rm.ok and np.all(np.isfinite(rm.std)):
                         self.model_fit = rm
                     if not rm.ok or not (np.all(np.isfinite(rm.c)) and
