@@ -3,6 +3,7 @@ labels, legend entries, tick values, titles."""
 
 from __future__ import annotations
 
+import io
 from types import SimpleNamespace
 
 import numpy as np
@@ -144,3 +145,62 @@ def test_plot_writing_writes_the_figure(tmp_path) -> None:
     wps, path, err, pen = _writing()
     out = plot_writing(tmp_path / "w.png", wps, path, err, pen)
     assert out.exists() and out.stat().st_size > 10_000
+
+
+def _boxes_disjoint(texts, renderer) -> None:
+    boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in texts]
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            assert not boxes[i][1].overlaps(boxes[j][1]), (boxes[i][0], boxes[j][0])
+
+
+def test_writing_figure_labels_do_not_overlap_on_a_long_word() -> None:
+    """'handwriting' (80 waypoints, 24 strokes, some waypoints coincident): the
+    waypoint numbers and the moves above the bars are measured by the renderer and
+    never overlap; every stroke's first waypoint is numbered, coincident waypoints share
+    one label ('2,4'), each label sits at its waypoints, and most waypoints are
+    numbered."""
+    import matplotlib.pyplot as plt
+
+    from handcli.control.letters import text_waypoints
+
+    path2d = text_waypoints("handwriting", height=0.012, spacing=0.006)
+    w2 = path2d.points
+    n = len(w2)
+    wps = np.c_[w2, np.zeros(n)]
+    rng = np.random.default_rng(3)
+    pom = np.concatenate([[[0.0, 0.0, 0.0]], wps + rng.normal(0, 3e-4, wps.shape)])
+    err = np.abs(rng.normal(1e-3, 5e-4, n))
+    its = rng.integers(0, 11, n)
+    fig = writing_figure(wps, pom, err, path2d.pen_up, iterations=its,
+                         reached=err < 1e-3, steered_errors_m=err / 3, tol_m=3e-4,
+                         title="'handwriting' (dls)")
+    try:
+        fig.savefig(io.BytesIO(), format="png", dpi=110)   # the layout as saved
+        r = fig.canvas.get_renderer()
+        ax, bx = fig.axes[:2]
+        _boxes_disjoint(ax.texts, r)
+        _boxes_disjoint(bx.texts, r)
+        numbered: dict[int, object] = {}
+        for t in ax.texts:
+            for k in t.get_text().split(","):
+                assert int(k) not in numbered
+                numbered[int(k)] = t
+                at = ax.transData.transform([t.xy, (w2[int(k) - 1] - w2[0]) * 1e3])
+                assert np.linalg.norm(at[0] - at[1]) < 6.0, (k, t.get_text())
+        firsts = np.flatnonzero(path2d.pen_up) + 1
+        assert set(firsts.tolist()) <= set(numbered), sorted(set(firsts) - set(numbered))
+        assert len(numbered) >= 0.8 * n, len(numbered)
+        # the legend's bar entries are plain colours; the hatching has its own entry
+        leg = fig.legends[0]
+        kinds = {t.get_text(): h for t, h in zip(leg.get_texts(), leg.legend_handles,
+                                                strict=True)}
+        assert not kinds["error (reached)"].get_hatch()
+        assert not kinds["error (not reached)"].get_hatch()
+        assert kinds["after a pen-up move (hatched)"].get_hatch() == "//"
+        # the moves above the bars: each the count of the bar it sits on
+        for t in bx.texts:
+            k = round(t.xy[0])
+            assert t.get_text() == str(its[k - 1])
+    finally:
+        plt.close(fig)
