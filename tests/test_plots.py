@@ -26,7 +26,8 @@ def _result(status: str, n_iter: int = 7, seed: int = 0):
     for k in range(1, n_iter + 1):
         std = np.full(6, 0.1 / k)
         mean = truth + rng.normal(0, 0.5, 6) * std
-        recs.append(IterationRecord(k, 500.0, float(std.max()), float(np.max(np.abs(
+        # the filter std (judges convergence) below the reported one (the bands)
+        recs.append(IterationRecord(k, 500.0, float(std.max()) / 4, float(np.max(np.abs(
             mean - truth))), float(std.max()), 1, 0, True, False, mean=mean, std=std,
             truth=truth))
     return SimpleNamespace(per_iteration=recs, hand=hand, settings=FilterSettings(),
@@ -50,7 +51,9 @@ def test_estimation_figure_contents(status: str, word: str) -> None:
         assert len(legends) == 1                                 # one legend for the figure
         entries = [t.get_text() for t in legends[0].get_texts()]
         assert entries == ["estimate +- 2 std", "estimate", "truth", "largest |error|",
-                           "largest std", "convergence (0.01 rad)"]
+                           "largest std (the bands)",
+                           "largest filter std (judges convergence)",
+                           "convergence (0.01 rad)"]
         titles = [ax.get_title() for ax in axes]
         assert titles[:6] == res.hand.joint_names
         for ax in axes[:6]:                        # estimate and truth lines per joint
@@ -59,11 +62,19 @@ def test_estimation_figure_contents(status: str, word: str) -> None:
                                        [r.mean[titles.index(ax.get_title())]
                                         for r in res.per_iteration])
         bottom = next(ax for ax in axes if ax.get_yscale() == "log")
+        by_label = {ln.get_label(): ln for ln in bottom.get_lines()}
+        np.testing.assert_allclose(by_label["largest filter std (judges convergence)"]
+                                   .get_ydata(), [r.max_std for r in res.per_iteration])
+        np.testing.assert_allclose(by_label["largest std (the bands)"].get_ydata(),
+                                   [r.std.max() for r in res.per_iteration])
         ticks = [t for t in bottom.get_xticks() if bottom.get_xlim()[0] <= t
                  <= bottom.get_xlim()[1]]
         assert ticks and all(float(t).is_integer() for t in ticks)   # integer iterations
         labels = [t.get_text() for t in bottom.get_yticklabels() if t.get_text()]
         assert labels and all(re_plain(s) for s in labels), labels   # 0.01, 0.1: no 10^x
+        lo, hi = bottom.get_ylim()
+        shown = [t for t in bottom.get_yticks() if lo <= t <= hi]
+        assert len(shown) >= 3, shown       # more than one decade's end to read it by
         assert bottom.get_xlabel() == "iteration"
     finally:
         plt.close(fig)

@@ -30,8 +30,10 @@ def estimation_figure(result: Any):  # -> matplotlib.figure.Figure
     """The figure of :func:`plot_estimation` (for a caller, or a test, to inspect).
 
     Panels: one per joint (estimate and the band estimate +- 2 std, truth when known),
-    then the largest |error| and the largest std per iteration on a log axis with
-    the convergence threshold. Returns the matplotlib Figure (the caller closes it).
+    then the largest |error|, the largest std (the bands') and the largest filter std
+    (the one that judges convergence, :attr:`IterationRecord.max_std`) per iteration on
+    a log axis ticked at 1, 2 and 5 of every decade, with the convergence threshold.
+    Returns the matplotlib Figure (the caller closes it).
     """
     import matplotlib
 
@@ -67,11 +69,13 @@ def estimation_figure(result: Any):  # -> matplotlib.figure.Figure
         bottom.plot(it, [np.nan if e is None else e for e in err], "o-", color="tab:red",
                     label="largest |error|")
     bottom.plot(it, std.max(axis=1) if len(std) else [], "s-", color="tab:blue",
-                label="largest std")
+                label="largest std (the bands)")
+    bottom.plot(it, [r.max_std for r in recs], "^--", color="tab:purple", ms=5,
+                label="largest filter std (judges convergence)")
     bottom.axhline(result.settings.converge_std, color="gray", ls="--", lw=0.8,
                    label=f"convergence ({result.settings.converge_std:g} rad)")
     bottom.set_yscale("log")
-    bottom.yaxis.set_major_locator(LogLocator(base=10))
+    bottom.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
     bottom.yaxis.set_major_formatter(FuncFormatter(_plain_number))
     bottom.yaxis.set_minor_formatter(NullFormatter())
     bottom.set_ylabel("rad")
