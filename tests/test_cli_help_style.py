@@ -89,6 +89,21 @@ def test_shared_options_agree_across_commands() -> None:
                 assert p.default is False, path
 
 
+def test_shared_options_have_the_same_spellings_everywhere() -> None:
+    """A shared option is spelled alike (its short form too: -i for --intrinsics, -o for
+    --output) on every command that has it."""
+    seen = collections.defaultdict(dict)
+    for path, cmd in LEAVES:
+        for p in cmd.params:
+            if not isinstance(p, TyperOption) or getattr(p, "hidden", False):
+                continue
+            for opt in p.opts:
+                if opt in SHARED:
+                    seen[opt][path] = tuple(sorted(p.opts + p.secondary_opts))
+    for opt, where in seen.items():
+        assert len(set(where.values())) == 1, f"{opt}: {where}"
+
+
 WRITERS = ("calibrate hand", "calibrate camera", "calibrate extrinsics", "hands urdf",
            "twiddle", "estimate", "track", "write", "log import", "predict", "samples copy")
 

@@ -61,7 +61,7 @@ def test_import_calibrate_predict(recording):
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["rows"] == rec.rows
 
-    noise = ["--sigma-p", "0.0001", "--sigma-r", "0.002"]
+    noise = ["--sigma-pos", "0.0001", "--sigma-rot", "0.002"]
     res = runner.invoke(app, ["calibrate", "hand", "--from-log", str(d / "rec.mcap"),
                               "--hand", "model_o", "-o", str(d / "fitted.yaml"), *noise,
                               "--extrinsics-out", str(d / "ext.yaml"), "--json"])
@@ -113,7 +113,7 @@ def test_a_physics_world_recording_is_said_not_to_fit_the_model(tmp_path):
     csv = tmp_path / "rec.csv"
     csv.write_text(rec.csv_text)
     assert runner.invoke(app, _import_args(csv, tmp_path / "rec.mcap", truth)).exit_code == 0
-    noise = ["--sigma-p", "0.0001", "--sigma-r", "0.002"]
+    noise = ["--sigma-pos", "0.0001", "--sigma-rot", "0.002"]
     res = runner.invoke(app, ["calibrate", "hand", "--from-log", str(tmp_path / "rec.mcap"),
                               "--hand", "model_o", "-o", str(tmp_path / "fitted.yaml"),
                               *noise, "--json"])

@@ -23,6 +23,8 @@ import yaml
 from handcli.cli.common import (
     check_output_path,
     cli_errors,
+    from_old_spelling,
+    old_spelling,
     print_json,
     sigint_as_keyboard_interrupt,
 )
@@ -225,8 +227,11 @@ def extrinsics(
     folder: Path = typer.Option(None, "--images", help="Folder of images of the palm tag."),
     camera_index: str = typer.Option(None, "--camera", help="Capture from this camera: an "
                                      "index, a video file or a folder of images."),
-    frames: int = typer.Option(30, "--frames", help="With --camera: frames to average."),
-    intrinsics: str = typer.Option(..., "--intrinsics", "-i", help="Camera intrinsics YAML."),
+    frames: int = typer.Option(30, "--views", help="With --camera: views (frames) to "
+                               "average."),
+    frames_old: int = old_spelling("--frames", "--views", "N"),
+    intrinsics: str = typer.Option(..., "--intrinsics", "-i", help="Camera intrinsics YAML "
+                                   "(FILE or FILE#GROUP)."),
     palm_tag_in_hand: str = typer.Option(..., "--palm-tag-in-hand",
                                          help="Palm tag pose in the hand frame: a YAML file "
                                          "(position + quaternion_xyzw, e.g. a hand "
@@ -245,8 +250,8 @@ def extrinsics(
     pose and its spread over the views.
     """
     check_output_path(output, "-o", overwrite)
-
-
+    frames = from_old_spelling(frames, frames_old, "calibrate extrinsics", "--frames",
+                               "--views")
     palm_in_hand = parse_pose_arg(palm_tag_in_hand)
     default_id, default_size = palm_tag_defaults(palm_tag_in_hand)
     tag_id = palm_tag_id if palm_tag_id is not None else default_id

@@ -25,8 +25,14 @@ from typing import Any
 import numpy as np
 import typer
 
-from handcli.cli.common import check_output_path, cli_errors, print_json
-from handcli.description import load_hand
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    from_old_spelling,
+    hand_for_log,
+    old_spelling,
+    print_json,
+)
 from handcli.devices.intrinsics import save_camera_in_hand
 from handcli.errors import InputError
 from handcli.files import atomic_write_text
@@ -46,10 +52,12 @@ _OPTIONS: list[tuple[str, Any, Any]] = [
                               "or model (pulleys, contacts, springs).")),
     ("prior_scale", float, typer.Option(1.0, "--prior-scale", help="With --from-log: "
                                         "multiply every parameter's prior std.")),
-    ("sigma_p", float, typer.Option(0.0005, "--sigma-pos", "--sigma-p", metavar="M",
+    ("sigma_p", float, typer.Option(0.0005, "--sigma-pos", metavar="M",
                                     help="With --from-log: per-frame position noise, m.")),
-    ("sigma_r", float, typer.Option(0.01, "--sigma-rot", "--sigma-r", metavar="RAD",
+    ("sigma_r", float, typer.Option(0.01, "--sigma-rot", metavar="RAD",
                                     help="With --from-log: per-frame rotation noise, rad.")),
+    ("sigma_p_old", float | None, old_spelling("--sigma-p", "--sigma-pos", "M")),
+    ("sigma_r_old", float | None, old_spelling("--sigma-r", "--sigma-rot", "RAD")),
     ("max_obs", int, typer.Option(300, "--max-obs", help="With --from-log: observations "
                                   "per log the fit uses (evenly spaced).")),
     ("extrinsics_out", Path | None, typer.Option(None, "--extrinsics-out", metavar="FILE",
@@ -62,11 +70,12 @@ _OPTIONS: list[tuple[str, Any, Any]] = [
 ]
 
 
-def hand_from_log(logs: list[Path], hand_name: str, output: Path, *, fit: str = "all",
+def hand_from_log(logs: list[Path], hand_name: str | None, output: Path, *, fit: str = "all",
                   prior_scale: float = 1.0, sigma_p: float = 0.0005, sigma_r: float = 0.01,
                   max_obs: int = 300, keep_camera: bool = False,
                   extrinsics_out: Path | None = None, json_out: bool = False) -> None:
-    """The ``--from-log`` fit: read the logs, fit, write the description, print."""
+    """The ``--from-log`` fit: read the logs, fit, write the description, print. The hand
+    is ``hand_name``, or the description the first log stores."""
     if not logs:
         raise InputError("--from-log: expected at least one LOG, found none")
     if fit not in ("all", "model"):
@@ -79,8 +88,8 @@ def hand_from_log(logs: list[Path], hand_name: str, output: Path, *, fit: str = 
         raise InputError(f"--max-obs: expected at least 10, found {max_obs}")
     check_output_path(output, "-o", True)
     check_output_path(extrinsics_out, "--extrinsics-out", True)
-    hand = load_hand(hand_name)
     read = [read_log(p) for p in logs]
+    hand = hand_for_log(hand_name, read[0], logs[0])
     hf = calibrate_from_logs(read, hand, parameters=fit, prior_scale=prior_scale,
                              sigma_p=sigma_p, sigma_r=sigma_r, max_obs=max_obs,
                              fit_camera=not keep_camera,
@@ -155,9 +164,14 @@ def extend_hand_command(app: typer.Typer, name: str = "hand") -> None:
                 raise InputError("LOG arguments: give --from-log to fit the hand from logs")
             check_output_path(kw["output"], "-o", kw["overwrite"])
             check_output_path(mine["extrinsics_out"], "--extrinsics-out", kw["overwrite"])
+            cmd = "calibrate hand"
+            sigma_p = from_old_spelling(mine["sigma_p"], mine["sigma_p_old"], cmd,
+                                        "--sigma-p", "--sigma-pos")
+            sigma_r = from_old_spelling(mine["sigma_r"], mine["sigma_r_old"], cmd,
+                                        "--sigma-r", "--sigma-rot")
             return hand_from_log(list(mine["logs"] or []), kw["hand_name"], kw["output"],
                                  fit=mine["fit"], prior_scale=mine["prior_scale"],
-                                 sigma_p=mine["sigma_p"], sigma_r=mine["sigma_r"],
+                                 sigma_p=sigma_p, sigma_r=sigma_r,
                                  max_obs=mine["max_obs"], keep_camera=mine["keep_camera"],
                                  extrinsics_out=mine["extrinsics_out"],
                                  json_out=bool(kw.get("json_out")))

@@ -21,8 +21,10 @@ from typing import Any, TypeVar
 import typer
 
 from handcli import _jit
+from handcli.description import load_hand, parse_hand
 from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
 from handcli.files import check_output
+from handcli.model.hand import HandModel
 from handcli.settings import check_value, number
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -234,6 +236,33 @@ def note_first_compile(quiet: bool, model_dir: Any = None) -> bool:
     return True
 
 
+def old_spelling(old: str, new: str, metavar: str) -> Any:
+    """A hidden option ``old``: the spelling ``new`` had before, kept for one version
+    (:func:`from_old_spelling` takes its value and says so)."""
+    return typer.Option(None, old, metavar=metavar, hidden=True,
+                        help=f"Deprecated spelling of {new} (one version).")
+
+
+def from_old_spelling(value: Any, old_value: Any, command: str, old: str, new: str) -> Any:
+    """``value`` (of option ``new``), or ``old_value`` when the old spelling ``old`` was
+    given, after a one-line deprecation note on stderr."""
+    if old_value is None:
+        return value
+    print(f"handcli: note: '{command} {old}' is deprecated and will be removed in the next "
+          f"version; write '{command} {new}'", file=sys.stderr, flush=True)
+    return old_value
+
+
+def hand_for_log(hand_name: str | None, log: Any, log_path: Any) -> HandModel:
+    """The hand of a run on a recorded log: ``--hand`` when given, else the description
+    the log stores (InputError naming the log when it stores none)."""
+    if hand_name is not None:
+        return load_hand(hand_name)
+    if getattr(log, "hand_yaml", None):
+        return parse_hand(log.hand_yaml, source=f"{log_path} (hand.yaml)")
+    raise InputError(f"{log_path}: the log stores no hand description; pass --hand")
+
+
 def late_amplitude_option() -> Any:
     """``--late-amplitude``, as every command that estimates online takes it."""
     return typer.Option(None, "--late-amplitude", help="Active twiddles: the larger moves' "
@@ -287,7 +316,6 @@ _SERVO_ID = number(lo=0, hi=252, integer=True)            # Dynamixel protocol 2
 _TAG_ID = number(lo=0, hi=586, integer=True)              # tag36h11
 _TAG_SIZE = number(lo=1e-3, hi=1.0, what="a tag edge length, m,")
 _SEED = number(lo=0, hi=2**32 - 1, integer=True)          # a 32-bit seed
-_CAMERA_INDEX = number(lo=0, hi=255, integer=True)
 _TCP_PORT = number(lo=0, hi=65535, integer=True)
 _SIGMA_P = number(lo=1e-6, hi=1.0)                        # as filter.sigma_p, m
 _SIGMA_R = number(lo=1e-5, hi=3.2)                        # as filter.sigma_r, rad
@@ -322,19 +350,21 @@ OPTION_RANGES: dict[str, str | dict[str, Any]] = {
     "calibrate hand --abduction-range": number(lo=0.01, hi=3.2),               # rad
     "calibrate hand --prior-scale": number(lo=1e-3, hi=1e3),
     "calibrate hand --sigma-pos": _SIGMA_P, "calibrate hand --sigma-rot": _SIGMA_R,
+    "calibrate hand --sigma-p": _SIGMA_P, "calibrate hand --sigma-r": _SIGMA_R,
     "calibrate hand --max-obs": number(lo=10, hi=100_000, integer=True),
-    "calibrate camera --camera": _CAMERA_INDEX, "calibrate extrinsics --camera": _CAMERA_INDEX,
     "calibrate camera --square-size": number(lo=1e-4, hi=1.0),                 # m
     "calibrate camera --marker-size": number(lo=0.0, hi=1.0),                  # m; 0: derived
     "calibrate camera --views": number(lo=1, hi=1000, integer=True),
     "calibrate camera --interval": number(lo=0.0, hi=60.0),                    # s
     "calibrate camera --min-views": number(lo=1, hi=1000, integer=True),
-    "calibrate extrinsics --frames": number(lo=1, hi=10_000, integer=True),
+    "calibrate extrinsics --views": number(lo=1, hi=10_000, integer=True),
+    "calibrate extrinsics --frames": number(lo=1, hi=10_000, integer=True),    # old --views
     "tags --tag-size": _TAG_SIZE, "tags --id": _TAG_ID,
     "tags --decimate": number(lo=1.0, hi=16.0),
     "log import --ticks-per-turn": number(lo=1.0, hi=2.0**32),
     "predict --split": number(lo=0.01, hi=1.0),
     "predict --sigma-pos": _SIGMA_P, "predict --sigma-rot": _SIGMA_R,
+    "predict --sigma-p": _SIGMA_P, "predict --sigma-r": _SIGMA_R,              # old spellings
     "view --speed": number(lo=0.01, hi=1e6, zero=True),                        # x recorded
     "scan --baud": _BAUD,
     "motors set-id --id": _SERVO_ID, "motors set-id --new-id": _SERVO_ID,

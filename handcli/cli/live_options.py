@@ -18,7 +18,7 @@ SETUP = typer.Option(None, "--setup", help="Live: setup file (default ./handcli.
 CALIBRATION = typer.Option(None, "--calibration", help="Hand calibration YAML: its safe "
                            "range bounds every move.")
 BAUD = typer.Option(None, "--baud", help="Live: bus baud rate (default 57600).")
-INTRINSICS = typer.Option(None, "--intrinsics", help="Live: camera intrinsics YAML (FILE or "
+INTRINSICS = typer.Option(None, "--intrinsics", "-i", help="Live: camera intrinsics YAML (FILE or "
                           "FILE#GROUP).")
 EXTRINSICS = typer.Option(None, "--extrinsics", help="Live: camera_in_hand from `calibrate "
                           "extrinsics` (default: from the palm tag).")

@@ -1,4 +1,4 @@
-"""``handcli predict LOG --hand H``: how well the paper's model predicts a log.
+"""``handcli predict LOG``: how well the paper's model predicts a log.
 
 Fits the initial configuration (and, unless the log holds it, the camera-to-hand
 transform) on the first part of the log, predicts the object's pose over the rest
@@ -14,9 +14,15 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from handcli.cli.common import check_output_path, cli_errors, print_json
+from handcli.cli.common import (
+    check_output_path,
+    cli_errors,
+    from_old_spelling,
+    hand_for_log,
+    old_spelling,
+    print_json,
+)
 from handcli.cli.samples import SAMPLE_LOG, log_or_sample, required_log
-from handcli.description import load_hand
 from handcli.devices.intrinsics import load_camera_in_hand
 from handcli.errors import InputError
 from handcli.files import PLOT_SUFFIXES
@@ -30,7 +36,8 @@ def predict(
     log_path: Path = typer.Argument(None, metavar="LOG", help="A handcli .mcap log (or "
                                     "--sample)."),
     sample_name: str = SAMPLE_LOG,
-    hand_name: str = typer.Option(..., "--hand", help="Shipped hand name or a hand YAML."),
+    hand_name: str = typer.Option(None, "--hand", help="Hand description: model_o, t42 or a "
+                                  "YAML path (default: the one stored in the log)."),
     split: float = typer.Option(0.5, "--split", help="Fraction of the log's observations "
                                 "the fits use; the rest is predicted."),
     fit_camera: bool = typer.Option(False, "--fit-camera", help="Fit the camera-to-hand "
@@ -39,10 +46,12 @@ def predict(
                                     help="A known camera_in_hand (the YAML of 'calibrate "
                                     "extrinsics' or of 'calibrate hand --from-log "
                                     "--extrinsics-out'), not fitted."),
-    sigma_p: float = typer.Option(0.0005, "--sigma-pos", "--sigma-p", metavar="M",
+    sigma_p: float = typer.Option(0.0005, "--sigma-pos", metavar="M",
                                   help="Per-frame position noise of the poses, m."),
-    sigma_r: float = typer.Option(0.01, "--sigma-rot", "--sigma-r", metavar="RAD",
+    sigma_r: float = typer.Option(0.01, "--sigma-rot", metavar="RAD",
                                   help="Per-frame rotation noise of the poses, rad."),
+    sigma_p_old: float = old_spelling("--sigma-p", "--sigma-pos", "M"),
+    sigma_r_old: float = old_spelling("--sigma-r", "--sigma-rot", "RAD"),
     plot: Path = typer.Option(None, "--plot", metavar="FILE",
                               help="Plot the errors over time to this PNG."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --plot."),
@@ -53,6 +62,8 @@ def predict(
     Writes: stdout, the prediction errors; --plot FILE, the figure.
     """
     log_path = required_log(log_or_sample(log_path, sample_name))
+    sigma_p = from_old_spelling(sigma_p, sigma_p_old, "predict", "--sigma-p", "--sigma-pos")
+    sigma_r = from_old_spelling(sigma_r, sigma_r_old, "predict", "--sigma-r", "--sigma-rot")
     check_output_path(plot, "--plot", overwrite)
     for name, v in (("--sigma-pos", sigma_p), ("--sigma-rot", sigma_r)):
         if not (np.isfinite(v) and v > 0):
@@ -62,8 +73,8 @@ def predict(
         raise InputError("--extrinsics: not with --fit-camera (one gives the camera, the "
                          "other fits it)")
     camera = None if extrinsics is None else load_camera_in_hand(extrinsics)
-    hand = load_hand(hand_name)
     log = read_log(log_path)
+    hand = hand_for_log(hand_name, log, log_path)
     p = predict_log(log, hand, split=split, camera_in_hand=camera, fit_camera=fit_camera,
                     sigma_p=sigma_p, sigma_r=sigma_r)
     if plot is not None:

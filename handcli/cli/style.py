@@ -35,7 +35,7 @@ METAVARS: dict[str, str] = {
     "--particles": "N", "--steps": "N", "--max-steps": "N", "--object": "OBJECT",
     "--world": "WORLD", "--safe-state": "STATE", "--sample": "NAME",
     "--amplitude": "RAD", "--late-amplitude": "RAD", "--window": "RAD",
-    "--sigma-pos": "M", "--sigma-rot": "RAD", "--sigma-p": "M", "--sigma-r": "RAD",
+    "--sigma-pos": "M", "--sigma-rot": "RAD",
     "--tag-noise-pos": "M", "--tag-noise-rot": "RAD", "--motor-noise": "RAD",
     "--spacing": "M", "--height": "M", "--tol": "M", "--view-port": "PORT",
 }
