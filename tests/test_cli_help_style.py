@@ -120,3 +120,30 @@ def test_charuco_without_a_marker_size_is_one_clear_line(tmp_path) -> None:
     assert res.exit_code == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("handcli: error: --marker-size: expected")
+
+
+@pytest.mark.parametrize("path", [p for p, _ in LEAVES])
+def test_every_file_a_command_writes_is_named_in_its_writes_line(path: str) -> None:
+    """-o/--output is each command's main product, said in a 'Writes:' line of its help
+    beside --log (the recording) and --plot; the example block is in one style."""
+    cmd = dict(LEAVES)[path]
+    text = runner.invoke(app, [*path.split(), "--help"]).stdout
+    writers = [o for p in cmd.params if isinstance(p, TyperOption)
+               and not getattr(p, "hidden", False) for o in p.opts
+               if o in ("-o", "--log", "--plot")]
+    if writers:
+        assert "Writes:" in text, text
+        said = " ".join(text.split("Writes:")[1].split("Arguments:")[0]
+                        .split("Options:")[0].split())
+        for o in writers:
+            assert f"{o} FILE" in said, (o, said)
+    assert "Example: handcli" not in text        # the block form, as everywhere
+
+
+def test_samples_alone_lists_them() -> None:
+    res = runner.invoke(app, ["samples"])
+    assert res.exit_code == 0, res.output
+    assert res.stdout == runner.invoke(app, ["samples", "list"]).stdout
+    js = runner.invoke(app, ["samples", "--json"])
+    assert js.exit_code == 0 and js.stdout == runner.invoke(app, ["samples", "list",
+                                                                  "--json"]).stdout

@@ -26,7 +26,7 @@ def show(
 ) -> None:
     """Every setting with its value (the defaults, or FILE's) and one line of help.
 
-    Example: handcli config show --config run.yaml
+    Writes: stdout, the tree.
     """
     cfg = load_config(config_file)
     if json_out:

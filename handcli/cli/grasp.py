@@ -51,7 +51,11 @@ def grasp(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
     json_out: bool = json_option(),
 ) -> None:
-    """Close the fingers on an object until each has contact, and hold (or --open)."""
+    """Close the fingers on an object until each has contact, and hold (or --open).
+
+    Writes: -o FILE, the grasp's start (motor positions, YAML); stdout, each finger's
+    contact.
+    """
     if not (0 < speed <= 1.0):
         raise InputError(f"--speed: expected a speed in (0, 1] rad/s, found {speed}")
     check_output_path(output, "-o", overwrite)

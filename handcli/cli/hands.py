@@ -336,7 +336,10 @@ def urdf(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout "
                                   "(the file, links, joints)."),
 ) -> None:
-    """Write the hand's URDF, generated from its description (joint names as the estimator's)."""
+    """Write the hand's URDF, generated from its description (joint names as the estimator's).
+
+    Writes: -o FILE, the URDF ('-o -': on stdout); stdout, the file, links and joints.
+    """
     if output == "-" and json_out:
         raise InputError("-o -: prints the URDF on stdout, which --json needs; give a file")
     if output != "-":

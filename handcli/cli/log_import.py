@@ -84,7 +84,11 @@ def import_command(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing log."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Turn a CSV recording (poses and motor positions) into a handcli log."""
+    """Turn a CSV recording (poses and motor positions) into a handcli log.
+
+    Writes: -o FILE, the handcli MCAP log; stdout, what was imported (rows, steps,
+    skipped rows).
+    """
     hand = load_hand(hand_name)
     settings: dict[str, Any] = {}
     if map_file is not None:

@@ -112,8 +112,18 @@ SAMPLE_LOG = typer.Option(None, "--sample", metavar="NAME", help="A shipped samp
 """``--sample NAME`` on every command that reads a log."""
 
 
-app = typer.Typer(name="samples", help="List the shipped sample files; copy them out.",
-                  no_args_is_help=True, add_completion=False, rich_markup_mode=None)
+app = typer.Typer(name="samples", help="List the shipped sample files (the same as "
+                  "'samples list' when given alone); copy them out.",
+                  invoke_without_command=True, add_completion=False, rich_markup_mode=None)
+
+
+@app.callback()
+def _samples(ctx: typer.Context,
+             json_out: bool = typer.Option(False, "--json", help="Alone: print the list as "
+                                           "one JSON object on stdout.")) -> None:
+    """Plain ``handcli samples`` lists them, as ``handcli samples list``."""
+    if ctx.invoked_subcommand is None:
+        list_samples(json_out=json_out)
 
 
 @app.command("list")
