@@ -36,7 +36,7 @@ def test_success_is_one_object(args: list[str]) -> None:
 
 @pytest.mark.parametrize("args, code, named", [
     (["hands", "check", "/no/such/hand.yaml"], 2, "/no/such/hand.yaml"),
-    (["hands", "show", "bogus_hand"], 2, None),
+    (["hands", "show", "bogus_hand"], 2, "bogus_hand"),
     (["estimate", "/no/such/log.mcap"], 2, "/no/such/log.mcap"),
     (["estimate", "--sim", "--amplitude", "0"], 2, "--amplitude"),
     (["twiddle", "--sim", "--steps", "0", "-o", "/tmp/never-written.mcap"], 2, "--steps"),

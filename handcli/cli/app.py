@@ -223,7 +223,12 @@ def main() -> None:
         message = f"{exc.format_message()} (see '{cmd} --help')"
         print(f"handcli: error: {message}", file=sys.stderr)
         if "--json" in sys.argv[1:]:
-            name = getattr(exc, "option_name", None) or getattr(exc, "param_hint", None)
+            param = getattr(exc, "param", None)      # a missing or bad option: its name
+            opts = getattr(param, "opts", None) or []
+            name = getattr(exc, "option_name", None) or (
+                max(opts, key=len) if getattr(param, "param_type_name", "") == "option"
+                and opts else (getattr(param, "metavar", None) or str(param.name).upper())
+                if param is not None else getattr(exc, "param_hint", None))
             print(json.dumps(error_object(message, 2, name if isinstance(name, str)
                                           else cmd)))
         sys.exit(2)

@@ -62,11 +62,16 @@ def error_object(message: str, code: int, input_name: str | None = None) -> dict
     code."""
     if input_name is None:
         head, sep, _ = message.partition(": ")
-        last = head.split()[-1] if head.split() else ""
+        words = head.split()
+        last = words[-1] if words else ""
         if sep and len(head) <= 200 and " " not in head.strip("'"):
             input_name = head                       # "--amplitude: ...", "FILE: ..."
         elif sep and len(head) <= 200 and (last.startswith(("-", "/", ".")) or "/" in last):
             input_name = last                       # "log FILE: ...", "-o FILE: ..."
+        elif sep and len(words) == 2 and (words[0].startswith("-") or words[0].isupper()):
+            input_name = last                       # "--sample NAME: ...", "DIR x: ..."
+        elif sep and len(head) <= 200 and len(last) > 2 and last[0] == last[-1] == "'":
+            input_name = last[1:-1]                 # "unknown hand 'NAME': ..."
     return {"error": message, "input": input_name, "exit_code": code}
 
 
