@@ -34,11 +34,16 @@ def online_log(hand_name: str, obj: str, particles: int, seed: int) -> Path:
     """Record one online estimation run to ``<hand>_<object>.mcap`` beside this script."""
     from handcli.description import load_hand
     from handcli.estimation.filter import FilterSettings
+    from handcli.estimation.session import EstimationSettings
     from handcli.logs.writer import LogWriter
     from handcli.run.online import estimate_online
     from handcli.run.policy import TwiddleSettings
     from handcli.sim.world import Mismatch, SimWorld
 
+    # the hand-parameter fit told this world's errors: one pulley factor per hand and an
+    # exact camera-to-hand calibration
+    idealised_fit = EstimationSettings(per_finger_fit=False, camera_pos_prior=0.0,
+                                       camera_rot_prior_deg=0.0)
     out = HERE / f"{hand_name}_{obj}.mcap"
     out.unlink(missing_ok=True)
     hand = load_hand(hand_name)
@@ -50,7 +55,7 @@ def online_log(hand_name: str, obj: str, particles: int, seed: int) -> Path:
         res = estimate_online(world, FilterSettings(n_particles=particles),
                               np.random.default_rng(seed), w,
                               twiddle=TwiddleSettings(strategy="random", max_steps=30),
-                              stop_at_convergence=False)
+                              stop_at_convergence=False, estimation=idealised_fit)
     print(f"{out.name}: online estimate converged={res.converged} after "
           f"{res.iterations} iterations, {out.stat().st_size / 1e3:.0f} kB")
     return out

@@ -35,12 +35,15 @@ def runs():
         pair = {}
         for point in ("plain", "model"):
             w = SimWorld(hand, obj, seed=seed, mismatch=Mismatch.idealised())
-            # the hand-parameter fit's contact prior as this world's contacts are off
-            # (0.5 mm; 1 mm prior), not a lab's 3 mm
+            # the hand-parameter fit's priors as this world's errors are: contacts off
+            # 0.5 mm (1 mm prior), not a lab's 3 mm; one pulley factor for the hand; an
+            # exact camera-to-hand calibration
             pair[point] = estimate_online(w, FilterSettings(n_particles=4000),
                                           np.random.default_rng(seed), _Null(),
                                           estimation=EstimationSettings(
-                                              point=point, contact_prior=0.001))
+                                              point=point, contact_prior=0.001,
+                                              per_finger_fit=False, camera_pos_prior=0.0,
+                                              camera_rot_prior_deg=0.0))
         out.append(pair)
     return out
 

@@ -429,3 +429,34 @@ def test_variance_after_a_move_with_the_camera_fitted_is_the_refit(model_o):
         ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
                      max_iter=40)
         np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+
+
+@pytest.mark.parametrize("hand_name", ["model_o", "t42"])
+def test_per_finger_ratios_answer_fingers_strung_apart(hand_name):
+    """Noise-free data from hands whose every finger has its own pulley ratios (and, on
+    two fingers, springs) and contact points, drawn at 0.7 of the per-finger prior
+    (seeded, 6 runs): the fit with per-finger parameters covers its error within 3 std
+    on every joint of every run and lands closer to the truth on average than the fit
+    with one ratio for the hand."""
+    from handcli.estimation.refine import hand_with, model_parameters
+
+    hand = load_hand(hand_name)
+    names, std = model_parameters(hand, per_finger=True)
+    F = hand.n_fingers
+    assert len(names) == len(set(names)) == (5 * F if F == 2 else 4 * F)
+    rng = np.random.default_rng(2)
+    e_hand, e_finger = [], []
+    for seed in range(6):
+        true_hand = hand_with(hand, rng.normal(0.0, 1.0, len(std)) * std * 0.7)
+        assert np.ndim(true_hand.r_m) == 1 and len(true_hand.r_m) == F
+        cs, du, _, z = _run(true_hand, seed=40 + seed, T=10, amplitude=0.3)
+        hist = _history(z, du)
+        guess = cs[-1] + rng.normal(0.0, 0.01, hand.d_c)
+        one = refine(hand, hist, guess, SP, SR, with_model=True)
+        per = refine(hand, hist, guess, SP, SR, with_model=True, per_finger=True)
+        assert one.ok and per.ok and len(per.theta) == len(std)
+        err = np.abs(per.c - cs[-1])
+        assert np.all(err < 3 * per.std), (seed, err, per.std)
+        e_hand.append(np.max(np.abs(one.c - cs[-1])))
+        e_finger.append(np.max(err))
+    assert np.mean(e_finger) < np.mean(e_hand), (e_finger, e_hand)

@@ -224,35 +224,48 @@ def _residuals(hand: HandModel, hist: History, x: Array, psi0: Array, sigma_p: f
 
 
 def model_parameters(hand: HandModel, contact_prior: float = 0.001,
-                     pulley_prior: float = 0.03) -> tuple[list[str], Array]:
+                     pulley_prior: float = 0.03, per_finger: bool = False
+                     ) -> tuple[list[str], Array]:
     """The uncertain hand parameters that :func:`refine` can estimate with the grasp:
     names and prior standard deviations (P,).
 
     log r_m and log r_p (r_d fixes the scale: eq. 18 only depends on the ratios),
-    prior ``pulley_prior`` (relative); every finger's contact point in its distal frame
-    [along, inward], prior ``contact_prior`` (m): where the object touches a round
-    fingertip is known to a few mm at best; and, with two fingers (the springs settle
-    a free direction), log k_d, prior 20 %.
+    prior ``pulley_prior`` (relative), one pair for the hand or, ``per_finger``, one
+    per finger (F pairs: every finger's pulleys are machined and strung apart); every
+    finger's contact point in its distal frame [along, inward], prior
+    ``contact_prior`` (m): where the object touches a round fingertip is known to a
+    few mm at best; and, with two fingers (the springs settle a free direction),
+    log k_d, prior 20 %, for the hand or per finger.
     """
-    names = ["log_r_m", "log_r_p"]
-    std = [pulley_prior, pulley_prior]
-    for f in hand.finger_names:
+    fingers = list(hand.finger_names)
+    pre = [f"{f}_" for f in fingers] if per_finger else [""]
+    names = [f"{p}log_r_m" for p in pre] + [f"{p}log_r_p" for p in pre]
+    std = [pulley_prior] * (2 * len(pre))
+    for f in fingers:
         names += [f"{f}_contact_along", f"{f}_contact_inward"]
         std += [contact_prior, contact_prior]
     if hand.n_fingers == 2:
-        names.append("log_k_d")
-        std.append(0.2)
+        names += [f"{p}log_k_d" for p in pre]
+        std += [0.2] * len(pre)
     return names, np.array(std)
 
 
 def hand_with(hand: HandModel, theta: Array) -> HandModel:
-    """The hand with parameters theta (see :func:`model_parameters`) applied."""
+    """The hand with parameters theta (see :func:`model_parameters`, per hand or per
+    finger: told apart by theta's length) applied."""
     F = hand.n_fingers
-    out = hand.replace(r_m=hand.r_m * float(np.exp(theta[0])),
-                       r_p=hand.r_p * float(np.exp(theta[1])),
-                       contact_st=hand.contact_st + np.asarray(theta[2 : 2 + 2 * F]).reshape(F, 2))
+    theta = np.asarray(theta, dtype=float)
+    k = F if len(theta) == (5 * F if F == 2 else 4 * F) else 1   # per finger: F each
+
+    def factor(v: Array) -> float | Array:      # exp of a log parameter, per hand or finger
+        return float(np.exp(v[0])) if k == 1 else np.exp(v)
+
+    out = hand.replace(r_m=hand.r_m * factor(theta[:k]),
+                       r_p=hand.r_p * factor(theta[k : 2 * k]),
+                       contact_st=hand.contact_st +
+                       np.asarray(theta[2 * k : 2 * k + 2 * F]).reshape(F, 2))
     if F == 2:
-        out = out.replace(k_d=hand.k_d * float(np.exp(theta[2 + 2 * F])))
+        out = out.replace(k_d=hand.k_d * factor(theta[2 * k + 2 * F :]))
     return out
 
 
@@ -260,7 +273,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
            prior_u: Array | None = None, slack: float = 0.05, max_iter: int = 15,
            eps: float = 1e-6, with_model: bool = False, contact_prior: float = 0.001,
            pulley_prior: float = 0.03, c0_guess: Array | None = None,
-           camera_prior: tuple[float, float] | None = None) -> Refined:
+           camera_prior: tuple[float, float] | None = None,
+           per_finger: bool = False) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -268,7 +282,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         prior_u: (F,) absolute motor positions at step 0 for the tendon prior, or None.
         with_model: also estimate the uncertain hand parameters of
             :func:`model_parameters` (pulley ratios, contact points) under their priors
-            (``contact_prior`` m, ``pulley_prior`` relative);
+            (``contact_prior`` m, ``pulley_prior`` relative; ``per_finger``: the
+            pulley ratios, and two fingers' springs, per finger);
             the reported covariance then includes their uncertainty.
         c0_guess: (2F,) a start for c_0 (e.g. the previous step's fitted c_0), used when
             undoing the moves from ``c_T_guess`` fails: the particles' mean of a hand
@@ -293,8 +308,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     n = d + 6
     E = np.eye(d) * eps
     D = np.eye(6) * eps
-    prior_std = model_parameters(hand, contact_prior, pulley_prior)[1] if with_model \
-        else np.zeros(0)
+    prior_std = model_parameters(hand, contact_prior, pulley_prior, per_finger)[1] \
+        if with_model else np.zeros(0)
     P = len(prior_std)
     cam_std = np.zeros(0) if camera_prior is None else \
         np.repeat(np.asarray(camera_prior, dtype=float), 3)

@@ -96,6 +96,9 @@ class EstimationSettings:
     camera_rot_prior_deg: float = setting(0.5, lo=0.0, hi=45.0,
                                           doc="std of the camera-to-hand calibration's "
                                           "rotation in the hand-parameter fit, degrees")
+    per_finger_fit: bool = setting(True, doc="fit the pulley ratios (and two fingers' "
+                                   "springs) per finger in the hand-parameter fit (false: "
+                                   "one ratio for the hand)")
     model_when_rejected: bool = setting(True, doc="when the fit with the hand as described "
                                         "is rejected, try the fit with its parameters")
     prior_when_unexplained: bool = setting(True, doc="report at least the prior's "
@@ -574,7 +577,8 @@ class Estimation:
         cam = None if c.camera_pos_prior == 0 and c.camera_rot_prior_deg == 0 else \
             (max(c.camera_pos_prior, 1e-9), max(np.radians(c.camera_rot_prior_deg), 1e-9))
         return {"with_model": True, "contact_prior": c.contact_prior,
-                "pulley_prior": c.pulley_prior, "camera_prior": cam}
+                "pulley_prior": c.pulley_prior, "camera_prior": cam,
+                "per_finger": c.per_finger_fit}
 
     def _fits(self, r: Refined) -> bool:
         """The refinement ran and its cost is one the noise model can explain."""
