@@ -153,7 +153,8 @@ def _accept(c_prev: np.ndarray, m: int, out: np.ndarray, good: bool, limits: np.
 @njit(cache=True, nogil=True)
 def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.ndarray,
                  up: np.ndarray, inward: np.ndarray, contact_st: np.ndarray, L: float,
-                 r_m: float, r_p: float, r_d: float, max_iter: int, tol_h: float,
+                 r_m: np.ndarray, r_p: np.ndarray, r_d: np.ndarray, max_iter: int,
+                 tol_h: float,
                  tol_x: float, min_pivot: float, limits: np.ndarray, limit_slack: float,
                  max_joint_step: float, max_newton_step: float, x_init: np.ndarray,
                  out: np.ndarray, failed: np.ndarray, curv: np.ndarray, cs: np.ndarray
@@ -167,6 +168,9 @@ def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         du: (M, 3) finger motor increments, rad.
         base, up, inward: (3, 3) finger geometry, m and unit vectors.
         contact_st: (3, 2) contact in the distal frame, m.
+        r_m, r_p, r_d: (3,) float64 motor, proximal and distal pulley radii of each
+            finger, m (a hand with one value each passes it three times); finger f
+            follows eq. 18 with its own, rho_f = r_p[f] / r_d[f].
         limits: (2, 2) [[p_lo, p_hi], [d_lo, d_hi]] joint limits, rad.
         x_init: (M, 3) proximal angles to start Newton from (a warm start: the distal
             angles follow by eq. 18), or (0, 3) to start from c_prev.
@@ -183,7 +187,7 @@ def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         (zeros where c_prev itself was not finite), and cs of what they hold.
     """
     M = c_prev.shape[0]
-    rho = r_p / r_d
+    rho0, rho1, rho2 = r_p[0] / r_d[0], r_p[1] / r_d[1], r_p[2] / r_d[2]
     st = contact_st
     for m in range(lo, hi):
         if _bad_input(c_prev, du, m, out):
@@ -196,35 +200,35 @@ def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         cx2, sx2 = math.cos(x2), math.sin(x2)
         cf0, sf0, cf1, sf1 = math.cos(f0), math.sin(f0), math.cos(f1), math.sin(f1)
         cf2, sf2 = math.cos(f2), math.sin(f2)
-        p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
-        p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
-        p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho)
+        p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho0)
+        p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho1)
+        p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho2)
         D0, D1, D2 = _dist(p0, p1), _dist(p0, p2), _dist(p1, p2)           # eq. 6 targets
-        # eq. 18 at fixed th_p: phi moves by r_m du / r_d
-        d = r_m * du[m, 0] / r_d
+        # eq. 18 at fixed th_p: phi moves by r_m du / r_d (each finger its own)
+        d = r_m[0] * du[m, 0] / r_d[0]
         f0 += d
         cf0, sf0 = _step_cs(cf0, sf0, d)
-        d = r_m * du[m, 1] / r_d
+        d = r_m[1] * du[m, 1] / r_d[1]
         f1 += d
         cf1, sf1 = _step_cs(cf1, sf1, d)
-        d = r_m * du[m, 2] / r_d
+        d = r_m[2] * du[m, 2] / r_d[2]
         f2 += d
         cf2, sf2 = _step_cs(cf2, sf2, d)
         first = True
         if x_init.shape[0] == M:     # warm start: move x there, phi along eq. 18
             x0, cx0, sx0, f0, cf0, sf0 = _along_tendon(x0, cx0, sx0, f0, cf0, sf0,
-                                                       x_init[m, 0] - x0, rho)
+                                                       x_init[m, 0] - x0, rho0)
             x1, cx1, sx1, f1, cf1, sf1 = _along_tendon(x1, cx1, sx1, f1, cf1, sf1,
-                                                       x_init[m, 1] - x1, rho)
+                                                       x_init[m, 1] - x1, rho1)
             x2, cx2, sx2, f2, cf2, sf2 = _along_tendon(x2, cx2, sx2, f2, cf2, sf2,
-                                                       x_init[m, 2] - x2, rho)
+                                                       x_init[m, 2] - x2, rho2)
             first = False            # curvature: the distance from the warm start
         converged = False
         lx0, lx1, lx2 = x0, x1, x2   # the first-order (tangent) prediction
         for _ in range(max_iter):
-            p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
-            p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
-            p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho)
+            p0 = _finger(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho0)
+            p1 = _finger(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho1)
+            p2 = _finger(cx2, sx2, cf2, sf2, 2, base, up, inward, st, L, rho2)
             r0, a0, b0 = _pair(p0, p1, D0)
             r1, a1, b1 = _pair(p0, p2, D1)
             r2, a2, b2 = _pair(p1, p2, D2)
@@ -248,9 +252,9 @@ def _gamma3_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
                 dx0 *= max_newton_step / big
                 dx1 *= max_newton_step / big
                 dx2 *= max_newton_step / big
-            x0, cx0, sx0, f0, cf0, sf0 = _along_tendon(x0, cx0, sx0, f0, cf0, sf0, dx0, rho)
-            x1, cx1, sx1, f1, cf1, sf1 = _along_tendon(x1, cx1, sx1, f1, cf1, sf1, dx1, rho)
-            x2, cx2, sx2, f2, cf2, sf2 = _along_tendon(x2, cx2, sx2, f2, cf2, sf2, dx2, rho)
+            x0, cx0, sx0, f0, cf0, sf0 = _along_tendon(x0, cx0, sx0, f0, cf0, sf0, dx0, rho0)
+            x1, cx1, sx1, f1, cf1, sf1 = _along_tendon(x1, cx1, sx1, f1, cf1, sf1, dx1, rho1)
+            x2, cx2, sx2, f2, cf2, sf2 = _along_tendon(x2, cx2, sx2, f2, cf2, sf2, dx2, rho2)
             rmax = max(abs(r0), abs(r1), abs(r2))
             if rmax < tol_h and max(abs(dx0), abs(dx1), abs(dx2)) < tol_x:
                 converged = True
@@ -337,8 +341,8 @@ def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarra
 @njit(cache=True, nogil=True)
 def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.ndarray,
                  up: np.ndarray, inward: np.ndarray, contact_st: np.ndarray, L: float,
-                 r_m: float, r_p: float, r_d: float, k_p: float, k_d: float,
-                 max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
+                 r_m: np.ndarray, r_p: np.ndarray, r_d: np.ndarray, k_p: np.ndarray,
+                 k_d: np.ndarray, max_iter: int, tol_h: float, tol_x: float, min_pivot: float,
                  limits: np.ndarray, limit_slack: float, max_joint_step: float,
                  max_newton_step: float, min_reduced_hessian: float,
                  tol_stationary: float, check_minimum: bool, convexify: bool,
@@ -352,36 +356,49 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
     The same iteration as the numpy path of :func:`handcli.model.motion._gamma_once`
     (exact Lagrangian Hessian, Cramer's rule on the 3x3 KKT matrix, trust region),
     with cos and sin advanced by :func:`_step_cs`. Arguments and returns as
-    :func:`_gamma3`, for (M, 4) configurations and (M, 2) moves, and:
+    :func:`_gamma3_rows`, for (M, 4) configurations and (M, 2) moves, and:
 
     Args:
+        r_m, r_p, r_d: (2,) float64 pulley radii of each finger, m; k_p, k_d: (2,)
+            float64 joint springs of each finger, N m/rad (a hand with one value each
+            passes it twice). Finger f has rho_f = r_p[f] / r_d[f] and the energy
+            diagonal kdiag_f = k_p[f] + rho_f^2 k_d[f] (d2E/dx_f^2, eq. 15 with eq. 18
+            eliminated). The tests along the tangent take one stiffness, as the numpy
+            path does: min(kdiag) for the curvature (and for convexify), max(kdiag) for
+            stationarity, kdiag_0 kdiag_1 for the KKT pivot.
         min_reduced_hessian, tol_stationary: the test that a converged, feasible
             solution is a minimum, at the solution with the least-squares multiplier
             lam = -(j . grad E) / |j|^2 (j = grad h). With t = (j1, -j0) tangent to
-            h = 0: first order, |t . grad E| / |t| <= tol_stationary * kdiag (N m;
+            h = 0: first order, |t . grad E| / |t| <= tol_stationary * max(kdiag) (N m;
             Newton's step test alone can pass at a non-stationary point when its
             multiplier has run away); second order, the reduced Hessian of the
             Lagrangian q = t^T (grad2 E + lam grad2 h) t / |t|^2 (N m/rad^2) above
-            min_reduced_hessian * kdiag (q > 0 with the first-order condition is
+            min_reduced_hessian * min(kdiag) (q > 0 with the first-order condition is
             sufficient for a strict local minimum; the KKT determinant is -q |t|^2).
             A solution failing either is not a minimum (typically a maximum of E along
             the constraint): failed, and ``not_min``.
         check_minimum: apply the test (False: the iteration as before the test).
-        convexify: at an iterate where q <= min_reduced_hessian * kdiag, replace the
-            tangent curvature of the Lagrangian Hessian by kdiag (the springs' own,
-            H + (kdiag - q) t t^T / |t|^2), so the Newton step descends along the
+        convexify: at an iterate where q <= min_reduced_hessian * min(kdiag), replace
+            the tangent curvature of the Lagrangian Hessian by min(kdiag) (the springs'
+            own, H + (min(kdiag) - q) t t^T / |t|^2), so the Newton step descends along the
             constraint instead of climbing to a maximum (an inertia correction), and
             take the least-squares multiplier at every iterate instead of Newton's
             update; used to re-solve the particles that failed the test.
     Returns:
-        c_new, failed, curvature as :func:`_gamma3`, and not_min (M,): the particles
+        c_new, failed, curvature as :func:`_gamma3_rows`, and not_min (M,): the particles
         that converged to a feasible stationary point (inside the limits, no jump)
         and failed only the second-order test.
     """
-    rho = r_p / r_d
-    kdiag = k_p + rho * rho * k_d
-    qmin = min_reduced_hessian * kdiag
-    gmax = tol_stationary * kdiag
+    rho0, rho1 = r_p[0] / r_d[0], r_p[1] / r_d[1]
+    kdiag0 = k_p[0] + rho0 * rho0 * k_d[0]            # d2E/dx2 of each finger, N m/rad^2
+    kdiag1 = k_p[1] + rho1 * rho1 * k_d[1]
+    # one stiffness for the tests along the tangent, as the numpy path: the smaller
+    # diagonal for the curvature, the larger for stationarity, their product for the
+    # pivot (all the one value of a hand with equal fingers)
+    k_lo = min(kdiag0, kdiag1)
+    qmin = min_reduced_hessian * k_lo
+    gmax = tol_stationary * max(kdiag0, kdiag1)
+    kscale = kdiag0 * kdiag1
     st = contact_st
     for m in range(lo, hi):
         if _bad_input(c_prev, du, m, out):
@@ -391,18 +408,18 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         f0, f1 = x0 + c_prev[m, 1], x1 + c_prev[m, 3]
         cx0, sx0, cx1, sx1 = math.cos(x0), math.sin(x0), math.cos(x1), math.sin(x1)
         cf0, sf0, cf1, sf1 = math.cos(f0), math.sin(f0), math.cos(f1), math.sin(f1)
-        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
-        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho0)
+        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho1)
         D = math.sqrt((p0[0] - p1[0]) ** 2 + (p0[1] - p1[1]) ** 2 + (p0[2] - p1[2]) ** 2)
         if D < 1e-9:
             D = 1e-9
-        # eq. 18 at fixed th_p; th_d = base_d - rho x
-        bd0 = c_prev[m, 1] + (r_m * du[m, 0] + r_p * x0) / r_d
-        bd1 = c_prev[m, 3] + (r_m * du[m, 1] + r_p * x1) / r_d
-        d = r_m * du[m, 0] / r_d
+        # eq. 18 at fixed th_p (each finger its own radii); th_d = base_d - rho_f x
+        bd0 = c_prev[m, 1] + (r_m[0] * du[m, 0] + r_p[0] * x0) / r_d[0]
+        bd1 = c_prev[m, 3] + (r_m[1] * du[m, 1] + r_p[1] * x1) / r_d[1]
+        d = r_m[0] * du[m, 0] / r_d[0]
         f0 += d
         cf0, sf0 = _step_cs(cf0, sf0, d)
-        d = r_m * du[m, 1] / r_d
+        d = r_m[1] * du[m, 1] / r_d[1]
         f1 += d
         cf1, sf1 = _step_cs(cf1, sf1, d)
         lam = 0.0
@@ -410,14 +427,14 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         first = True
         lx0, lx1 = x0, x1
         for _ in range(max_iter):
-            p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
-            p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+            p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho0)
+            p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho1)
             e0, e1, e2 = p0[0] - p1[0], p0[1] - p1[1], p0[2] - p1[2]
             h = (e0 * e0 + e1 * e1 + e2 * e2 - D * D) / (2.0 * D)
             j0 = (e0 * p0[3] + e1 * p0[4] + e2 * p0[5]) / D
             j1 = -(e0 * p1[3] + e1 * p1[4] + e2 * p1[5]) / D
-            g0 = k_p * x0 - rho * k_d * (bd0 - rho * x0)
-            g1 = k_p * x1 - rho * k_d * (bd1 - rho * x1)
+            g0 = k_p[0] * x0 - rho0 * k_d[0] * (bd0 - rho0 * x0)
+            g1 = k_p[1] * x1 - rho1 * k_d[1] * (bd1 - rho1 * x1)
             if first or convexify:
                 # least-squares multiplier (convexify: at every iterate, so that lam
                 # cannot run away when the trust region cuts the steps)
@@ -428,15 +445,15 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             hgg = (p1[3] * p1[3] + p1[4] * p1[4] + p1[5] * p1[5]
                    - e0 * p1[6] - e1 * p1[7] - e2 * p1[8]) / D
             hfg = -(p0[3] * p1[3] + p0[4] * p1[4] + p0[5] * p1[5]) / D
-            a00 = kdiag + lam * hff
-            a11 = kdiag + lam * hgg
+            a00 = kdiag0 + lam * hff
+            a11 = kdiag1 + lam * hgg
             a01 = lam * hfg
             if convexify:
                 jj = j0 * j0 + j1 * j1
                 if jj > 1e-300:
                     q = (a00 * j1 * j1 - 2.0 * a01 * j0 * j1 + a11 * j0 * j0) / jj
                     if q <= qmin:
-                        mu = (kdiag - q) / jj
+                        mu = (k_lo - q) / jj
                         a00 += mu * j1 * j1
                         a11 += mu * j0 * j0
                         a01 -= mu * j0 * j1
@@ -445,7 +462,7 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             r2 = -h
             # KKT [[a00, a01, j0], [a01, a11, j1], [j0, j1, 0]] [dx0, dx1, dl] = r
             det = a00 * (-j1 * j1) - a01 * (-j1 * j0) + j0 * (a01 * j1 - a11 * j0)
-            scale = kdiag * kdiag * (j0 * j0 + j1 * j1)
+            scale = kscale * (j0 * j0 + j1 * j1)
             if not abs(det) > min_pivot * scale:
                 break
             inv = 1.0 / det
@@ -468,16 +485,16 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             x1 += dx1
             cx0, sx0 = _step_cs(cx0, sx0, dx0)
             cx1, sx1 = _step_cs(cx1, sx1, dx1)
-            f0 += (1.0 - rho) * dx0
-            f1 += (1.0 - rho) * dx1
-            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho) * dx0)
-            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho) * dx1)
+            f0 += (1.0 - rho0) * dx0
+            f1 += (1.0 - rho1) * dx1
+            cf0, sf0 = _step_cs(cf0, sf0, (1.0 - rho0) * dx0)
+            cf1, sf1 = _step_cs(cf1, sf1, (1.0 - rho1) * dx1)
             if abs(h) < tol_h and max(abs(dx0), abs(dx1)) < tol_x:
                 converged = True
                 break
         # final rigidity check on the returned configuration
-        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho)
-        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho)
+        p0 = _finger2(cx0, sx0, cf0, sf0, 0, base, up, inward, st, L, rho0)
+        p1 = _finger2(cx1, sx1, cf1, sf1, 1, base, up, inward, st, L, rho1)
         dfin = math.sqrt((p0[0] - p1[0]) ** 2 + (p0[1] - p1[1]) ** 2 + (p0[2] - p1[2]) ** 2)
         out[m, 0], out[m, 1] = x0, f0 - x0
         out[m, 2], out[m, 3] = x1, f1 - x1
@@ -489,8 +506,8 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             e0, e1, e2 = p0[0] - p1[0], p0[1] - p1[1], p0[2] - p1[2]
             j0 = (e0 * p0[3] + e1 * p0[4] + e2 * p0[5]) / D
             j1 = -(e0 * p1[3] + e1 * p1[4] + e2 * p1[5]) / D
-            g0 = k_p * x0 - rho * k_d * (bd0 - rho * x0)
-            g1 = k_p * x1 - rho * k_d * (bd1 - rho * x1)
+            g0 = k_p[0] * x0 - rho0 * k_d[0] * (bd0 - rho0 * x0)
+            g1 = k_p[1] * x1 - rho1 * k_d[1] * (bd1 - rho1 * x1)
             jj = j0 * j0 + j1 * j1
             lam = -(j0 * g0 + j1 * g1) / (jj if jj > 1e-300 else 1e-300)
             hff = (p0[3] * p0[3] + p0[4] * p0[4] + p0[5] * p0[5]
@@ -498,8 +515,8 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
             hgg = (p1[3] * p1[3] + p1[4] * p1[4] + p1[5] * p1[5]
                    - e0 * p1[6] - e1 * p1[7] - e2 * p1[8]) / D
             hfg = -(p0[3] * p1[3] + p0[4] * p1[4] + p0[5] * p1[5]) / D
-            qt = ((kdiag + lam * hff) * j1 * j1 - 2.0 * lam * hfg * j0 * j1
-                  + (kdiag + lam * hgg) * j0 * j0)
+            qt = ((kdiag0 + lam * hff) * j1 * j1 - 2.0 * lam * hfg * j0 * j1
+                  + (kdiag1 + lam * hgg) * j0 * j0)
             tangent_g = abs(g0 * j1 - g1 * j0)          # |t . grad E|, t = (j1, -j0)
             if not (qt > qmin * jj and tangent_g <= gmax * math.sqrt(jj)):
                 # not_min: failed by this test alone (not also by the limits or a jump)

@@ -60,6 +60,7 @@ import dataclasses
 import numpy as np
 from numpy.typing import NDArray
 
+from handcli.errors import InputError
 from handcli.model import compliance
 from handcli.model.gamma_options import DEFAULT_OPTIONS, GammaOptions
 from handcli.model.hand import HandModel
@@ -103,6 +104,21 @@ def per_finger(hand: HandModel) -> bool:
     """Whether the hand's pulley radii or springs are per-finger (F,) arrays (the
     simulator's true hand) rather than one value each (a description)."""
     return any(np.ndim(v) for v in (hand.r_m, hand.r_p, hand.r_d, hand.k_p, hand.k_d))
+
+
+def _per_finger_arrays(hand: HandModel, *names: str) -> list[Array]:
+    """The hand's parameters ``names`` (r_m, r_p, r_d: m; k_p, k_d: N m/rad) as (F,)
+    contiguous float64 arrays, a scalar repeated for every finger: the one signature
+    the compiled kernels take for scalar and per-finger hands alike."""
+    F = hand.n_fingers
+    out = []
+    for name in names:
+        v = np.asarray(getattr(hand, name), dtype=np.float64)
+        if v.shape not in ((), (F,)):
+            raise InputError(f"hand.{name}: expected one value or one per finger ({F},), "
+                             f"found shape {v.shape}")
+        out.append(np.ascontiguousarray(np.broadcast_to(v, (F,))))
+    return out
 
 
 def _column(v: float | Array) -> float | Array:
@@ -406,30 +422,29 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     Hessian positive; see :class:`GammaOptions`); those rows are also failed. None
     for three fingers.
     convexify: two fingers, make the tangent curvature of the Newton matrix positive
-    where it is not (see :func:`handcli.model._kernels._gamma2`).
+    where it is not (see :func:`handcli.model._kernels._gamma2_rows`).
     """
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
     F = hand.n_fingers
     du = np.broadcast_to(np.asarray(du, dtype=float), (M, F))
     rho = hand.r_p / hand.r_d
-    if per_finger(hand):         # the kernels take one set of parameters: numpy path
-        compiled = False
     if F == 3 and compiled and _kernels is not None:
         return *_kernels.gamma3(
             np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
+            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
+                hand, "r_m", "r_p", "r_d"),
             options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
             options.limit_slack, options.max_joint_step, options.max_newton_step,
             _NO_INIT if x_init is None else np.ascontiguousarray(x_init, dtype=float)), None
     if F == 2 and compiled and _kernels is not None:
         out, failed, curv, not_min = _kernels.gamma2(
             np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, hand.r_m, hand.r_p, hand.r_d,
-            hand.k_p, hand.k_d, options.max_iter, options.tol_h, options.tol_x,
-            options.min_pivot, hand.limits, options.limit_slack, options.max_joint_step,
-            options.max_newton_step, options.min_reduced_hessian, options.tol_stationary,
-            options.check_minimum, convexify)
+            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
+                hand, "r_m", "r_p", "r_d", "k_p", "k_d"), options.max_iter, options.tol_h,
+            options.tol_x, options.min_pivot, hand.limits, options.limit_slack,
+            options.max_joint_step, options.max_newton_step, options.min_reduced_hessian,
+            options.tol_stationary, options.check_minimum, convexify)
         return out, failed, curv, None, not_min
     bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
     c_safe = np.where(bad[:, None], 0.3, c_prev)      # flagged below; keeps NaN out
@@ -488,7 +503,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             (d2cen,) = rest
             gradE = hand.k_p * x - rho * hand.k_d * th_d                 # (M, F)
             jv = J[:, 0, :]                                              # (M, F)
-            if it == 0 or convexify:      # least squares (see _kernels._gamma2)
+            if it == 0 or convexify:      # least squares (see _kernels._gamma2_rows)
                 lam[:, 0] = -np.einsum("mf,mf->m", jv, gradE) / np.maximum(
                     np.einsum("mf,mf->m", jv, jv), 1e-300)
             f0, g0 = fi[0], gi[0]
@@ -506,7 +521,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
             H[:, f0, g0] += lam[:, 0] * hfg
             H[:, g0, f0] += lam[:, 0] * hfg
             if convexify:
-                # tangent curvature q <= qmin: set it to kdiag (see _kernels._gamma2)
+                # tangent curvature q <= qmin: set it to kdiag (see _kernels._gamma2_rows)
                 j0, j1 = jv[:, f0], jv[:, g0]
                 jj = j0 * j0 + j1 * j1
                 jjs = np.where(jj > 1e-300, jj, 1.0)
@@ -554,7 +569,7 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     ok = converged & ~singular & ~bad & (np.max(np.abs(h_final), axis=1) <= 1e-9)
     not_min = np.zeros(M, dtype=bool)
     if options.check_minimum:
-        # the solution is a minimum (see _kernels._gamma2): stationary along the
+        # the solution is a minimum (see _kernels._gamma2_rows): stationary along the
         # tangent (j1, -j0) of h = 0, and the reduced Hessian of the Lagrangian there
         # positive, with the least-squares multiplier
         f0, g0 = fi[0], gi[0]
