@@ -73,7 +73,7 @@ def test_equal_per_finger_values_are_the_scalar_hand(hand_name):
     c = sample_grasps(hand, rng, 40)
     du = rng.uniform(-0.15, 0.15, (40, F))
     a, fa = gamma(hand, c, du, compiled=False)
-    b, fb = gamma(same, c, du)               # per finger: the numpy path
+    b, fb = gamma(same, c, du, compiled=False)   # the numpy path, per finger
     np.testing.assert_array_equal(fa, fb)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-13)
 
