@@ -12,6 +12,11 @@ The maths is exactly that of :func:`handcli.model.motion._gamma_three_fingers`:
 tendon equations (eq. 18) eliminated, Newton on the three rigidity equations
 (eq. 6) by Cramer's rule, cos and sin advanced by Taylor series after the first
 evaluation. Tests compare the two and both against scipy SLSQP.
+
+The pulley radii (and the two-finger kernel's springs) come as (F,) arrays, one value
+per finger, so a hand whose fingers differ (the simulator's true hand, a fit of
+per-finger pulley ratios) runs compiled too; a hand with one value each passes it F
+times, with bit-identical results.
 """
 
 from __future__ import annotations
