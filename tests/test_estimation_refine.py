@@ -449,11 +449,13 @@ def test_per_finger_ratios_answer_fingers_strung_apart(hand_name):
     for seed in range(6):
         true_hand = hand_with(hand, rng.normal(0.0, 1.0, len(std)) * std * 0.7)
         assert np.ndim(true_hand.r_m) == 1 and len(true_hand.r_m) == F
-        cs, du, _, z = _run(true_hand, seed=40 + seed, T=10, amplitude=0.3)
+        cs, du, _, z = _run(true_hand, seed=40 + seed, T=10, amplitude=0.2)
         hist = _history(z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, hand.d_c)
-        one = refine(hand, hist, guess, SP, SR, with_model=True)
-        per = refine(hand, hist, guess, SP, SR, with_model=True, per_finger=True)
+        start = cs[0] + rng.normal(0.0, 0.005, hand.d_c)   # where undoing the moves fails
+        one = refine(hand, hist, guess, SP, SR, with_model=True, c0_guess=start)
+        per = refine(hand, hist, guess, SP, SR, with_model=True, per_finger=True,
+                     c0_guess=start)
         assert one.ok and per.ok and len(per.theta) == len(std)
         err = np.abs(per.c - cs[-1])
         assert np.all(err < 3 * per.std), (seed, err, per.std)

@@ -98,7 +98,8 @@ class EstimationSettings:
                                           "rotation in the hand-parameter fit, degrees")
     per_finger_fit: bool = setting(True, doc="fit the pulley ratios (and two fingers' "
                                    "springs) per finger in the hand-parameter fit (false: "
-                                   "one ratio for the hand)")
+                                   "one ratio for the hand; the elastic tendon's fit is "
+                                   "always per hand)")
     model_when_rejected: bool = setting(True, doc="when the fit with the hand as described "
                                         "is rejected, try the fit with its parameters")
     prior_when_unexplained: bool = setting(True, doc="report at least the prior's "
@@ -578,7 +579,8 @@ class Estimation:
             (max(c.camera_pos_prior, 1e-9), max(np.radians(c.camera_rot_prior_deg), 1e-9))
         return {"with_model": True, "contact_prior": c.contact_prior,
                 "pulley_prior": c.pulley_prior, "camera_prior": cam,
-                "per_finger": c.per_finger_fit}
+                # the elastic Gamma takes one set of pulleys and springs for the hand
+                "per_finger": c.per_finger_fit and not np.isfinite(self.hand.tendon_stiffness)}
 
     def _fits(self, r: Refined) -> bool:
         """The refinement ran and its cost is one the noise model can explain."""
