@@ -139,20 +139,46 @@ def _start_without_scipy() -> None:
             arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
 
 
+def _cache_saves_best_effort() -> None:
+    """Make a failure to save a compiled kernel to numba's on-disk cache (a full disk,
+    a file size limit, a read-only cache folder) cost only the cache: the kernel was
+    compiled and runs from memory, and the next run compiles it again. numba lets the
+    ``OSError`` of the cache write escape from the call that compiled the kernel, so a
+    full disk on the first run after install was an "internal error" (exit 1) in the
+    middle of the work instead of exit 7 naming the output that could not be written.
+    numba removes its own temporary cache file when the write fails."""
+    from numba.core import caching
+
+    save = caching.Cache.save_overload
+    if getattr(save, "_handcli_best_effort", False):
+        return
+
+    def save_overload(self: Any, sig: Any, data: Any) -> None:
+        try:
+            save(self, sig, data)
+        except OSError:
+            _note["cache_failed"] = True
+
+    save_overload._handcli_best_effort = True  # type: ignore[attr-defined]
+    caching.Cache.save_overload = save_overload  # type: ignore[method-assign]
+
+
 _started = False
 
 
 def start() -> None:
     """Initialise numba once per process before the first kernel is compiled or
-    loaded from the cache (cheap after the first call)."""
+    loaded from the cache (cheap after the first call); a cache that cannot be
+    written is no error (:func:`_cache_saves_best_effort`)."""
     global _started
     if not _started:
         _started = True
+        _cache_saves_best_effort()
         _start_without_scipy()
 
 
 _note: dict[str, Any] = {"on": False, "said": False, "about": "", "depth": 0,
-                         "t0": 0.0, "total_s": 0.0}
+                         "t0": 0.0, "total_s": 0.0, "cache_failed": False}
 
 
 def _compile_started(event: Any) -> None:
@@ -184,6 +210,11 @@ def _compile_ended(event: Any) -> None:
 
 
 def _said_done() -> None:
+    if _note["cache_failed"]:
+        print(f"handcli: the kernels were compiled in {_note['total_s']:.0f} s; numba's "
+              "cache could not be written, so the next run compiles them again",
+              file=sys.stderr, flush=True)
+        return
     print(f"handcli: the kernels were compiled in {_note['total_s']:.0f} s, once",
           file=sys.stderr, flush=True)
 

@@ -1032,3 +1032,32 @@ def test_a_file_name_that_is_not_utf8_under_a_strict_stdout(corpus: Path, tmp_pa
                        preexec_fn=_limits, timeout=LIMIT_S + 30, cwd=REPO)
     assert p.returncode == 0 and not p.stderr, p.stderr
     assert b"\xff.mcap" in p.stdout.splitlines()[0]
+
+
+_CACHE_ON_A_FULL_DISK = textwrap.dedent("""
+    import os, resource, signal, sys
+    sys.path.insert(0, sys.argv[1])
+    from handcli import _jit
+    _jit.start()
+    import kern
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() fails with EFBIG instead
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64, 64))
+    print(kern.twice(21))
+""")
+
+
+def test_a_kernel_cache_that_cannot_be_written_is_no_error(tmp_path: Path) -> None:
+    """The first run after install compiles the kernels and saves them to numba's
+    cache: on a full disk (RLIMIT_FSIZE) that save fails, and the kernel must still
+    run from memory (before: the OSError escaped the kernel's call, exit 1 as an
+    internal error in the middle of the work). No temporary cache file is left."""
+    (tmp_path / "kern.py").write_text("import numba\n\n@numba.njit(cache=True)\n"
+                                      "def twice(x):\n    return 2 * x\n")
+    cache = tmp_path / "cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
+           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.run([sys.executable, "-c", _CACHE_ON_A_FULL_DISK, str(tmp_path)],
+                       capture_output=True, text=True, env=env, preexec_fn=_limits,
+                       timeout=LIMIT_S + 60, cwd=REPO)
+    assert p.returncode == 0 and p.stdout.strip() == "42", p.stderr[-1500:]
+    assert not [f for f in cache.rglob("*") if ".tmp." in f.name]
