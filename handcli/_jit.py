@@ -157,13 +157,15 @@ def _cache_saves_best_effort() -> None:
         try:
             save(self, sig, data)
         except OSError:
-            _note["cache_failed"] = True
+            _cache_failed.append(True)
 
     save_overload._handcli_best_effort = True  # type: ignore[attr-defined]
     caching.Cache.save_overload = save_overload  # type: ignore[method-assign]
 
 
 _started = False
+_cache_failed: list[bool] = []
+"""Not empty once a compiled kernel could not be saved to numba's cache."""
 
 
 def start() -> None:
@@ -178,7 +180,7 @@ def start() -> None:
 
 
 _note: dict[str, Any] = {"on": False, "said": False, "about": "", "depth": 0,
-                         "t0": 0.0, "total_s": 0.0, "cache_failed": False}
+                         "t0": 0.0, "total_s": 0.0}
 
 
 def _compile_started(event: Any) -> None:
@@ -210,7 +212,7 @@ def _compile_ended(event: Any) -> None:
 
 
 def _said_done() -> None:
-    if _note["cache_failed"]:
+    if _cache_failed:
         print(f"handcli: the kernels were compiled in {_note['total_s']:.0f} s; numba's "
               "cache could not be written, so the next run compiles them again",
               file=sys.stderr, flush=True)
