@@ -69,6 +69,8 @@ def check_regular_file(path: str | os.PathLike[str], error: type[InputError] = I
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as exc:  # permission, a loop of symlinks, a NUL in the name
+        if isinstance(exc, OSError) and exc.errno == errno.ENAMETOOLONG:
+            raise error(str(name_too_long(exc))) from None
         why = getattr(exc, "strerror", None) or type(exc).__name__
         raise error(f"{label}: cannot read it ({why})") from None
     if not stat.S_ISREG(st.st_mode):
@@ -118,6 +120,25 @@ def read_bytes(path: str | os.PathLike[str], limit: int, error: type[InputError]
         raise error(f"{label}: expected a {what} of at most {_size(limit)}, found a larger "
                     "file")
     return data
+
+
+def name_too_long(exc: OSError) -> InputError:
+    """The one-line InputError of an ``ENAMETOOLONG`` OSError (a name component longer
+    than the file system's NAME_MAX, or a path longer than PATH_MAX): ``{path}...:
+    expected file names of at most 255 bytes, found one of 300``. Python's
+    ``Path.exists()`` and ``is_file()`` raise it rather than answer False, so any reader
+    asked about such a path meets it before it opens anything. The path is shown by
+    its first 40 and last 37 characters."""
+    path = exc.filename if exc.filename is not None else ""
+    text = os.fsdecode(path) if isinstance(path, bytes) else str(path)
+    shown = text if len(text) <= 80 else text[:40] + "..." + text[-37:]
+    name_max, path_max = _limits(Path(text or ".").parent)
+    longest = max((len(os.fsencode(part)) for part in Path(text).parts), default=0)
+    if longest > name_max:
+        return InputError(f"{shown}: expected file names of at most {name_max} bytes, "
+                          f"found one of {longest}")
+    return InputError(f"{shown}: expected a path of at most {path_max - 1} bytes, found "
+                      f"{len(os.fsencode(os.path.abspath(text)))}")
 
 
 def _size(n: int) -> str:

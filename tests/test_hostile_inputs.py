@@ -1061,3 +1061,35 @@ def test_a_kernel_cache_that_cannot_be_written_is_no_error(tmp_path: Path) -> No
                        timeout=LIMIT_S + 60, cwd=REPO)
     assert p.returncode == 0 and p.stdout.strip() == "42", p.stderr[-1500:]
     assert not [f for f in cache.rglob("*") if ".tmp." in f.name]
+
+
+def test_an_input_name_longer_than_the_file_system_takes(corpus: Path, tmp_path: Path) -> None:
+    """An input whose name is over NAME_MAX (or whose path is over PATH_MAX), given to
+    every kind of reader: exit 2 and one line naming it (before: Python's
+    ``Path.exists()`` raised ``OSError: File name too long``, exit 1 as an internal
+    error)."""
+    long = str(tmp_path / ("x" * 300))
+    deep = "/" + "/".join(["a" * 200] * 25)
+    log = str(corpus / "run31.mcap")
+    img = str(REPO / "samples" / "tags_model_o.png")
+    cases = [  # (argv, needle)
+        (["log", "info", long + ".mcap"], "at most 255 bytes, found one of 305"),
+        (["log", "info", deep + ".mcap"], "expected a path of at most"),
+        (["hands", "check", long + ".yaml"], "at most 255 bytes"),
+        (["hands", "show", long], "at most 255 bytes"),
+        (["estimate", long + ".mcap", "-q"], "at most 255 bytes"),
+        (["estimate", log, "--hand", long + ".yaml", "-q"], "at most 255 bytes"),
+        (["track", log, "--estimate", long + ".npz", "-q"], "at most 255 bytes"),
+        (["tags", img, "-i", long + ".yaml", "--tag-size", "0.03"], "at most 255 bytes"),
+        (["twiddle", "--sim", "--hand", "t42", "--calibration", long + ".yaml", "-o",
+          str(tmp_path / "tw.mcap")], "at most 255 bytes"),
+        (["scan", "--port", "virtual", "--setup", long + ".yaml"], "at most 255 bytes"),
+    ]
+    results = run_batch([a for a, _ in cases])
+    for (argv, needle), (code, _out, err) in zip(cases, results, strict=True):
+        lines = _lines(err)
+        where = f"{argv[:2]}: exit {code}, stderr {err[-300:]!r}"
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("handcli: error: "), where
+        assert needle in lines[0] and ("x" * 30 in lines[0] or "a" * 30 in lines[0]), where
+        assert len(lines[0]) < 300, where
+    assert sorted(os.listdir(tmp_path)) == []

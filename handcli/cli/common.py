@@ -7,6 +7,7 @@ animation only when stderr is a terminal.
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import math
@@ -22,7 +23,7 @@ import typer
 
 from handcli import _jit
 from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
-from handcli.files import check_output
+from handcli.files import check_output, name_too_long
 from handcli.settings import check_value, number
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -72,8 +73,10 @@ def cli_errors(func: F) -> F:
     """Decorate a command so that our errors become one stderr line and an exit code.
 
     HandcliError -> its exit_code; KeyboardInterrupt -> 130 (after the command's own
-    cleanup has run in its ``finally`` blocks). Anything else is a bug: one line
-    naming the exception, exit 1, and the traceback only with HANDCLI_DEBUG=1.
+    cleanup has run in its ``finally`` blocks); an input path longer than the file
+    system takes (``ENAMETOOLONG``, which ``Path.exists()`` raises) -> exit 2 naming
+    it. Anything else is a bug: one line naming the exception, exit 1, and the
+    traceback only with HANDCLI_DEBUG=1.
     """
 
     @functools.wraps(func)
@@ -91,6 +94,10 @@ def cli_errors(func: F) -> F:
         except BrokenPipeError:
             raise typer.Exit(0) from None
         except Exception as exc:
+            if isinstance(exc, OSError) and exc.errno == errno.ENAMETOOLONG:
+                # an input path longer than the file system takes (the outputs are
+                # checked before the work): Path.exists() raises it, at any reader
+                raise fail(str(name_too_long(exc)), InputError.exit_code, js) from None
             if _interrupted(exc):  # Ctrl-C inside compiled code (numba) -> SystemError
                 raise fail("interrupted; motion stopped and the log was closed",
                            EXIT_INTERRUPTED, js) from None
