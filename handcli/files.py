@@ -163,7 +163,9 @@ def output_error(path: str | os.PathLike[str], exc: OSError, name: str | None = 
     if why is None:
         why = ("the folder is not writable" if exc.errno in _NOT_WRITABLE
                else exc.strerror or type(exc).__name__)
-    return OutputError(f"{label}: cannot write it ({why}); {kept}")
+    err = OutputError(f"{label}: cannot write it ({why}); {kept}")
+    err.reason = why  # type: ignore[attr-defined]  (for a caller that rewords it)
+    return err
 
 
 def check_output(path: str | os.PathLike[str] | None, option: str, overwrite: bool = False,

@@ -1093,3 +1093,23 @@ def test_an_input_name_longer_than_the_file_system_takes(corpus: Path, tmp_path:
         assert needle in lines[0] and ("x" * 30 in lines[0] or "a" * 30 in lines[0]), where
         assert len(lines[0]) < 300, where
     assert sorted(os.listdir(tmp_path)) == []
+
+
+def test_a_full_disk_under_the_temporary_log_of_a_run(tmp_path: Path) -> None:
+    """``write`` records its run to a temporary log when no --log is given; when that
+    log meets a full disk the one line says so and that it was removed (before: "log
+    /tmp/handcli-write-....mcap: ... cut off at byte N (every complete chunk before it
+    is readable)", a file the user never named and that was deleted at exit). The plot
+    keeps its old bytes."""
+    plot = tmp_path / "p.png"
+    plot.write_bytes(b"the previous plot")
+    p = _cli(["write", "I", "--sim", "--hand", "t42", "-q", "--plot", str(plot), "--overwrite"],
+             _fsize_limit(2000))
+    lines = _lines(p.stderr)
+    assert p.returncode == 7 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert lines[0].startswith("handcli: error: the run's temporary log ") and \
+        lines[0].endswith("(no --log given): cannot write it (the file size limit was "
+                          "reached); it was removed"), lines[0]
+    assert not Path(lines[0].split("temporary log ")[1].split(" ")[0]).exists()
+    assert plot.read_bytes() == b"the previous plot"
+    assert sorted(os.listdir(tmp_path)) == ["p.png"]

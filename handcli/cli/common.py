@@ -22,7 +22,13 @@ from typing import Any, TypeVar
 import typer
 
 from handcli import _jit
-from handcli.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, HandcliError, InputError
+from handcli.errors import (
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    HandcliError,
+    InputError,
+    OutputError,
+)
 from handcli.files import check_output, name_too_long
 from handcli.settings import check_value, number
 
@@ -206,9 +212,15 @@ class recording_path:
         self.tmp = Path(tmp)
         return self.tmp
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, kind: object, exc: object, tb: object) -> None:
         if self.tmp is not None:
             self.tmp.unlink(missing_ok=True)
+            reason = getattr(exc, "reason", None)
+            if isinstance(exc, OutputError) and reason is not None and \
+                    str(exc).startswith(f"log {self.tmp}:"):
+                # the writer's message keeps the cut-off log, which is removed here
+                raise OutputError(f"the run's temporary log {self.tmp} (no --log given): "
+                                  f"cannot write it ({reason}); it was removed") from None
 
 
 FIRST_COMPILE = "about 10-20 s on a quiet 2-core machine, longer when it is busy"
