@@ -31,6 +31,7 @@ import sys
 import tempfile
 import textwrap
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -685,9 +686,13 @@ def test_mutated_hand_files_load_or_give_one_line(text: str) -> None:
 # --- the CLI, in a subprocess under time and memory limits -----------------------------
 
 _DRIVER = textwrap.dedent("""
-    import json, signal, sys
+    import functools, json, signal, sys
     from typer.testing import CliRunner
+    from handcli.cli import app as app_module
     from handcli.cli.app import app
+
+    # each subcommand built once, as in a real process (not once per case)
+    app_module.load_command = functools.cache(app_module.load_command)
 
     def on_alarm(signum, frame):
         raise TimeoutError("case took too long")
@@ -966,18 +971,27 @@ def test_two_writers_of_one_log(tmp_path: Path) -> None:
 
 _INTERRUPTER = textwrap.dedent("""
     import os, signal, sys
-    delay, argv = float(sys.argv[1]), sys.argv[2:]
+    delay, watch, argv = float(sys.argv[1]), sys.argv[2], sys.argv[3:]
+    state = {"seen": not watch, "handled": False}
 
     def fire(signum, frame):
-        # the SIGINT goes out once handcli's handler is in place: until then (the
-        # interpreter starting) try again 1 ms of CPU time later
-        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        # the SIGINT goes out once handcli's start-up handler has been put in place
+        # (until then, the interpreter starting, try again 1 ms of CPU time later; the
+        # command later puts Python's default handler back while it runs) and, with a
+        # file to watch, ``delay`` s of CPU time after that file appeared (checked
+        # every 1 ms)
+        state["handled"] = state["handled"] or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+        if not state["handled"]:
             signal.setitimer(signal.ITIMER_PROF, 0.001)
+        elif not state["seen"]:
+            state["seen"] = os.path.exists(watch)
+            signal.setitimer(signal.ITIMER_PROF, delay if state["seen"] else 0.001)
         else:
             os.kill(os.getpid(), signal.SIGINT)
 
     signal.signal(signal.SIGPROF, fire)
-    signal.setitimer(signal.ITIMER_PROF, delay)
+    signal.setitimer(signal.ITIMER_PROF, 0.001 if watch else max(delay, 1e-6))
     sys.argv = ["handcli", *argv]
     from handcli.cli.app import main
     main()
@@ -986,29 +1000,43 @@ _INTERRUPTER = textwrap.dedent("""
 
 def test_ctrl_c_from_the_first_statement_of_the_command(tmp_path: Path) -> None:
     """A SIGINT after a seeded amount of the process's own CPU time (not wall-clock:
-    ITIMER_PROF), from the first statement of the entry point (imports, option
-    parsing) to the end of the run: always exit 130, one line, no traceback, and a log
-    that is absent or complete."""
+    ITIMER_PROF): from the first statement of the entry point (imports, option
+    parsing), and 0 to 40 ms (and up to 120 ms) of CPU time after the log file
+    appeared: always exit 130, one error line (after the line saying where the run
+    is recorded, once it has started), no traceback, and a log that is absent or
+    complete."""
     out = tmp_path / "run.mcap"
-    argv = ["twiddle", "--sim", "--hand", "t42", "--steps", "4", "-o", str(out)]
+    argv = ["twiddle", "--sim", "--hand", "t42", "--steps", "4", "--log", str(out)]
     usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    p = subprocess.run([sys.executable, "-c", _INTERRUPTER, "1000", *argv],
+    p = subprocess.run([sys.executable, "-c", _INTERRUPTER, "1000", "", *argv],
                        capture_output=True, text=True, timeout=LIMIT_S + 60, cwd=REPO)
     usage1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert p.returncode == 0, p.stderr
     cpu = (usage1.ru_utime + usage1.ru_stime) - (usage0.ru_utime + usage0.ru_stime)
     rng = np.random.default_rng(19)
-    delays = sorted(float(cpu * x) for x in 10 ** rng.uniform(-3, np.log10(0.6), 6))
-    for delay in delays:
-        out.unlink(missing_ok=True)
-        p = subprocess.run([sys.executable, "-c", _INTERRUPTER, repr(delay), *argv],
-                           capture_output=True, text=True, timeout=LIMIT_S + 60, cwd=REPO)
+    # the command's own code starts at about half of a run's CPU time (the imports)
+    trials = [(float(cpu * x), "") for x in sorted(10 ** rng.uniform(-3, np.log10(0.45), 6))]
+    # the log appears about 0.3 s of CPU time before the run ends (T42, 4 steps)
+    trials += [(float(x), "log") for x in [*rng.uniform(0, 0.04, 2), rng.uniform(0.04, 0.12)]]
+
+    def trial(k: int, delay: float, watch: str) -> tuple[subprocess.CompletedProcess, Path]:
+        log = tmp_path / f"run{k}.mcap"  # a log per trial: two trials run at once
+        args = [a if a != str(out) else str(log) for a in argv]
+        return subprocess.run([sys.executable, "-c", _INTERRUPTER, repr(delay),
+                               str(log) if watch else "", *args], capture_output=True,
+                              text=True, timeout=LIMIT_S + 60, cwd=REPO), log
+
+    # the delays are CPU time of each process, so running two at once changes nothing
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(trial, range(len(trials)), *zip(*trials, strict=True)))
+    for (delay, watch), (p, out) in zip(trials, runs, strict=True):
         lines = _lines(p.stderr)
-        where = f"SIGINT after {delay:.3f} s CPU: exit {p.returncode}, {p.stderr[-500:]!r}"
-        assert p.returncode == 130 and len(lines) == 1, where
-        assert lines[0].startswith("handcli: error: interrupted") and \
-            "Traceback" not in p.stderr, where
-        if out.exists():
+        where = (f"SIGINT after {delay:.3f} s CPU{' from the log appearing' if watch else ''}:"
+                 f" exit {p.returncode}, {p.stderr[-500:]!r}")
+        assert p.returncode == 130 and lines and "Traceback" not in p.stderr, where
+        assert lines[-1].startswith("handcli: error: interrupted"), where
+        assert lines[:-1] in ([], [f"handcli: recording the run to {out}"]), where
+        if out.exists():  # (interrupted while its preamble was written: removed)
             assert not read_log(out).recovered, where  # closed: a summary and a footer
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib
 import io
 import math
@@ -156,7 +157,11 @@ def _main(argv: list[str]) -> tuple[int, str, str]:
 
 
 def test_every_hostile_value_outside_an_options_range_exits_2_naming_it(
-        tmp_path: Path) -> None:
+        tmp_path: Path, monkeypatch) -> None:
+    # one click command per subcommand for the whole sweep, as a real process builds
+    # it once: typer builds each parameter's converter on its first use, and building
+    # the commands and converters anew for each of the ~830 calls was 70 % of the time
+    monkeypatch.setattr(app_module, "load_command", functools.cache(app_module.load_command))
     bases = _bases(tmp_path)
     refused = accepted = 0
     for command, flag, typ in OPTIONS:
