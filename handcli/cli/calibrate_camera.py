@@ -69,14 +69,16 @@ def camera(
     camera_index: str = typer.Option(None, "--camera", help="Capture views from this camera "
                                      "instead: a camera index, a video file or a folder of "
                                      "images (as the live commands take it)."),
-    board: str = typer.Option("charuco", "--board", help="charuco or chessboard."),
+    board: str = typer.Option("charuco", "--board", help="The board in the views (charuco "
+                              "needs --marker-size)."),
     squares: str = typer.Option("9x6", "--squares", help="Board size in squares, COLSxROWS."),
     square_size: float = typer.Option(..., "--square-size", help="Side of a square, m."),
     marker_size: float = typer.Option(None, "--marker-size", help="Side of an ArUco marker "
                                       "of the ChArUco board, m (required with --board "
                                       "charuco: print sizes vary, e.g. 0.75 x the square)."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary",
-                                   help="ArUco dictionary of the ChArUco board."),
+                                   help="OpenCV ArUco dictionary of the ChArUco "
+                                   "board: DICT_NxN_M, e.g. DICT_4X4_50."),
     output: Path = typer.Option(..., "-o", "--output", help="Intrinsics YAML to write."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing -o file."),
     views: int = typer.Option(20, "--views", help="With --camera: views to capture."),

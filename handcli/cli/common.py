@@ -278,7 +278,7 @@ def late_amplitude_option() -> Any:
 
 def world_option() -> Any:
     """``--world model|physics``: which simulated world ``--sim`` runs on."""
-    return typer.Option(None, "--world", metavar="WORLD", help="--sim: model (the default: "
+    return typer.Option(None, "--world", help="--sim: model (the default: "
                         "the paper's motion model of a mis-described hand, fast) or physics "
                         "(a MuJoCo hand: stretching tendons, rolling and sliding contacts, "
                         "gravity; needs the physics extra).")

@@ -48,23 +48,26 @@ def import_command(
                                   "given on the command line win)."),
     time_col: str = typer.Option(None, "--time", metavar="COL",
                                  help="Time column [time]."),
-    time_unit: str = typer.Option(None, "--time-unit", help="s|ms|us|ns [s]."),
+    time_unit: str = typer.Option(None, "--time-unit", help="Unit of the time column [s]."),
     position: str = typer.Option(None, "--position", metavar="X,Y,Z",
                                  help="Position columns [tx,ty,tz]."),
-    position_unit: str = typer.Option(None, "--position-unit", help="m|mm|cm [m]."),
+    position_unit: str = typer.Option(None, "--position-unit",
+                                      help="Unit of the position columns [m]."),
     orientation: str = typer.Option(None, "--orientation", metavar="COLS",
                                     help="Orientation columns [rx,ry,rz]."),
     orientation_kind: str = typer.Option(None, "--orientation-kind",
-                                         help="euler|quaternion|rotvec [euler]."),
+                                         help="What the orientation columns hold [euler]."),
     euler_order: str = typer.Option(None, "--euler-order",
                                     help="Euler axes, scipy convention: lower case "
                                     "extrinsic ('xyz' is R = Rz Ry Rx), upper case "
                                     "intrinsic [xyz]."),
-    quaternion_order: str = typer.Option(None, "--quaternion-order", help="xyzw|wxyz [xyzw]."),
-    angle_unit: str = typer.Option(None, "--angle-unit", help="rad|deg [rad]."),
+    quaternion_order: str = typer.Option(None, "--quaternion-order",
+                                         help="Order of a quaternion's columns [xyzw]."),
+    angle_unit: str = typer.Option(None, "--angle-unit",
+                                   help="Unit of Euler angles and rotation vectors [rad]."),
     motor: list[str] = typer.Option(None, "--motor", metavar="NAME=COL",
                                     help="The column of a hand motor (repeat per motor)."),
-    motor_unit: str = typer.Option(None, "--motor-unit", help="ticks|rad|deg [ticks]."),
+    motor_unit: str = typer.Option(None, "--motor-unit", help="Unit of the motor columns [ticks]."),
     ticks_per_turn: float = typer.Option(None, "--ticks-per-turn", help="[4096]."),
     motor_sign: list[str] = typer.Option(None, "--motor-sign", metavar="NAME=+-1",
                                          help="-1 when the motor's reading falls as the "
@@ -72,8 +75,8 @@ def import_command(
     motor_zero: list[str] = typer.Option(None, "--motor-zero", metavar="NAME=VALUE",
                                          help="The reading (in the motor unit) at the "
                                          "calibrated zero (tendon just taut) [0]."),
-    frame: str = typer.Option(None, "--frame", help="The poses' frame: tracker|camera "
-                              "[tracker]."),
+    frame: str = typer.Option(None, "--frame", help="The poses' frame: a fixed tracker's or "
+                              "the camera's [tracker]."),
     steps: str = typer.Option(None, "--steps", metavar="SECONDS",
                               help="A twiddle step every SECONDS, or 'change': one at every "
                               "motor change [change]."),

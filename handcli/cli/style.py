@@ -8,6 +8,9 @@ their options:
   thing for the options every command shares (``--hand HAND``, ``--port PORT``,
   ``--seed SEED``, ``--log FILE``; :data:`METAVARS`), else the unit or kind of its
   type (``N``, ``NUM``, ``FILE``, ``TEXT``); an option's own explicit metavar wins;
+- every option that takes one of a fixed set of values lists them, as typed, in
+  brackets: ``--board [charuco|chessboard]`` (:data:`CHOICES`; lower-case literals
+  where an upper-case name stands for a value of your own);
 - every positional argument is shown by its upper-case name, without typer's type
   label, and usage lines read ``LOG``, ``[LOG]``, ``IMAGE...`` (not ``{text}`` or
   ``[[LOG]]``);
@@ -32,14 +35,39 @@ METAVARS: dict[str, str] = {
     "--images": "DIR", "--pom-tag-id": "ID", "--palm-tag-id": "ID", "--id": "ID",
     "--new-id": "ID", "--new-baud": "BAUD", "--pom-tag-size": "M", "--palm-tag-size": "M",
     "--tag-size": "M", "--square-size": "M", "--marker-size": "M", "--seed": "SEED",
-    "--particles": "N", "--steps": "N", "--max-steps": "N", "--object": "OBJECT",
-    "--world": "WORLD", "--safe-state": "STATE", "--sample": "NAME",
+    "--particles": "N", "--steps": "N", "--max-steps": "N",
+    "--sample": "NAME", "--font": "FONT", "--dictionary": "DICT",
     "--amplitude": "RAD", "--late-amplitude": "RAD", "--window": "RAD",
     "--sigma-pos": "M", "--sigma-rot": "RAD",
     "--tag-noise-pos": "M", "--tag-noise-rot": "RAD", "--motor-noise": "RAD",
     "--spacing": "M", "--height": "M", "--tol": "M", "--view-port": "PORT",
 }
 """The metavar of each option shared by several commands (or naming a unit)."""
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "--world": ("model", "physics"), "--safe-state": ("hold", "release"),
+    "--object": ("C", "SC", "TTP", "TP", "DC", "TC", "MC", "LC"),
+    "--board": ("charuco", "chessboard"), "--fit": ("all", "model"),
+    "--prior": ("tendon", "box"), "--frames": ("all", "first"),
+    "--resampling": ("systematic", "stratified", "multinomial", "residual"),
+    "--twiddle": ("random", "active"), "--controller": ("dls", "transpose"),
+    "--place": ("auto", "centre"),
+    "--time-unit": ("s", "ms", "us", "ns"), "--position-unit": ("m", "mm", "cm"),
+    "--angle-unit": ("rad", "deg"), "--motor-unit": ("ticks", "rad", "deg"),
+    "--orientation-kind": ("euler", "quaternion", "rotvec"),
+    "--quaternion-order": ("xyzw", "wxyz"), "--frame": ("tracker", "camera"),
+}
+"""The values of each option that takes one of a fixed set, shown as its metavar by
+:func:`choice_metavar` (the lists the commands check them against, literal here so that
+``--help`` imports no numerics; tests/test_cli_help_style.py holds them to those).
+The Hershey fonts (32) and OpenCV's ArUco dictionaries are too many to list: ``FONT``
+and ``DICT``, their help names them."""
+
+
+def choice_metavar(values: typing.Sequence[str]) -> str:
+    """The metavar of an option taking one of ``values``: ``[charuco|chessboard]``."""
+    return "[" + "|".join(values) + "]"
+
 
 _BY_TYPE: dict[type, str] = {int: "N", float: "NUM", Path: "FILE", str: "TEXT"}
 
@@ -115,7 +143,9 @@ def apply_style(cmd: click_core.Command, path: str) -> None:
             p.__class__ = StyledArgument
         elif isinstance(p, TyperOption) and not p.is_flag and p.metavar is None:
             long = [o for o in p.opts if o.startswith("--")]
-            p.metavar = METAVARS.get(long[0] if long else "", None) or _type_metavar(p)
+            name = long[0] if long else ""
+            p.metavar = (choice_metavar(CHOICES[name]) if name in CHOICES else
+                         METAVARS.get(name) or _type_metavar(p))
     example = EXAMPLES.get(path)
     if example and "Example:" not in (cmd.help or ""):
         cmd.help = (cmd.help or "").rstrip() + f"\n\n\b\nExample:\n  {example}"

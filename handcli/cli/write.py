@@ -203,8 +203,9 @@ def write(
                                      "fused POM is this close, m (default 0.3 mm: one "
                                      "step's perception in the simulator is ~0.27 mm off, "
                                      "the fused POM ~0.17 mm)."),
-    font: str = typer.Option(None, "--font", help="Hershey font for text (default "
-                             "futural)."),
+    font: str = typer.Option(None, "--font", help="Hershey font for text: futural (the "
+                             "default), futuram, timesr, scripts, ... (the 32 of the "
+                             "hershey-fonts package)."),
     place: str = typer.Option(None, "--place", help="auto (the default): shift the text in "
                               "its plane (up to 6 mm each way) to where the model predicts "
                               "the hand can reach it; centre: centred on the POM."),
