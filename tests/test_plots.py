@@ -3,7 +3,9 @@ labels, legend entries, tick values, titles."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,11 +13,17 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
+from typer.testing import CliRunner
+
+from handcli.cli.app import app
 from handcli.control.plot import plot_writing, writing_figure
 from handcli.description import load_hand
 from handcli.estimation.filter import FilterSettings
 from handcli.estimation.plot import estimation_figure, plot_estimation
 from handcli.estimation.session import IterationRecord
+from handcli.logs.reader import read_log
+from handcli.run.recorded import plot_prediction, predict_log, prediction_figure
+from handcli.run.synthetic_recording import make_recording, true_hand_of
 
 
 def _result(status: str, n_iter: int = 7, seed: int = 0):
@@ -215,3 +223,141 @@ def test_writing_figure_labels_do_not_overlap_on_a_long_word() -> None:
             assert t.get_text() == str(its[k - 1])
     finally:
         plt.close(fig)
+
+
+# ------------------------------------------------------------------ predict
+
+
+@pytest.fixture(scope="module")
+def predicted_log(tmp_path_factory):
+    """``predict`` on a generated log: 20 s of continuous twiddles in the model world of
+    the described Model O, imported by ``log import`` as a lab's CSV would be."""
+    hand = load_hand("model_o")
+    rec = make_recording(true_hand_of(hand, 0.0, 1.0), seconds=20.0, seed=3,
+                         tag_pos_sigma=0.0001, tag_rot_sigma=0.002, window=0.4,
+                         amplitude=0.1)
+    d = tmp_path_factory.mktemp("predict")
+    (d / "rec.csv").write_text(rec.csv_text)
+    args = ["log", "import", str(d / "rec.csv"), "--hand", "model_o", "-o",
+            str(d / "rec.mcap")]
+    t = rec.truth
+    for name, zero, sign in zip(t["motor_names"], t["motor_zero_ticks"], t["motor_sign"],
+                                strict=True):
+        args += ["--motor", f"{name}=motor_{name}", "--motor-zero", f"{name}={zero}",
+                 "--motor-sign", f"{name}={sign}"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    return predict_log(read_log(d / "rec.mcap"), hand, sigma_p=0.0001, sigma_r=0.002)
+
+
+def _said(js: dict, what: str) -> str:
+    """The verdict in ``what`` as predict's JSON says it (the title's words)."""
+    lost = [b for b in ("still", "linear") if not js[f"model_beats_{b}_{what}"]]
+    return {(): "beats both baselines", ("still",): "LOSES to the object staying still",
+            ("linear",): "LOSES to the linear map",
+            ("still", "linear"): "LOSES to both baselines"}[tuple(lost)]
+
+
+def _check_prediction_figure(p) -> None:
+    import matplotlib.pyplot as plt
+
+    js = p.to_json()
+    for b in ("still", "linear"):                    # the JSON's verdict is the RMS order
+        for what, key in (("position", "rms_position_mm"),
+                          ("rotation", "rms_rotation_deg")):
+            assert js[f"model_beats_{b}_{what}"] == (js["model"][key] < js[b][key])
+    pos, rot = _said(js, "position"), _said(js, "rotation")
+    verdict = " ".join(p.verdict)
+    assert ("LOSES to the linear map in position" in verdict) == \
+        (not js["model_beats_linear_position"])
+    assert ("LOSES to the object staying still in rotation" in verdict) == \
+        (not js["model_beats_still_rotation"])
+    fig = prediction_figure(p)
+    try:
+        fig.savefig(io.BytesIO(), format="png", dpi=110)      # the layout as saved
+        title = fig._suptitle.get_text()
+        assert title == (f"{p.hand}: the model {pos} in position and rotation" if pos == rot
+                         else f"{p.hand}: the model {pos} in position, {rot} in rotation")
+        axes = fig.axes
+        assert len(axes) == 2
+        legends = [a.get_legend() for a in axes if a.get_legend() is not None]
+        assert len(legends) + len(fig.legends) == 1              # one legend
+        assert [t.get_text() for t in legends[0].get_texts()] == [
+            "model (Gamma from the motor moves)", "object stays still",
+            "linear map (motor to pose)"]
+        for a, k, scale, unit, key in ((axes[0], 0, 1e3, "mm", "rms_position_mm"),
+                                       (axes[1], 1, None, "deg", "rms_rotation_deg")):
+            lines = {ln.get_label(): ln for ln in a.get_lines()}
+            for name, label in (("model", "model (Gamma from the motor moves)"),
+                                ("still", "object stays still"),
+                                ("linear", "linear map (motor to pose)")):
+                e = p.errors[name][k]
+                want = e * scale if scale else np.degrees(e)
+                np.testing.assert_allclose(lines[label].get_ydata(), want)
+                np.testing.assert_allclose(lines[label].get_xdata(), p.t_s)
+            assert a.get_ylabel().endswith(f"error, {unit}")
+            shown = a.get_title()
+            for name in ("model", "still", "linear map"):
+                b = js["linear" if name == "linear map" else name][key]
+                assert f"{name} {b:.3g}" in shown, shown
+            assert a.get_ylim()[0] == 0.0                 # errors read from zero
+            labels = [t.get_text() for t in a.get_yticklabels() if t.get_text()]
+            assert len(labels) >= 3 and all(re_plain(s) for s in labels), labels
+        bottom = axes[1]
+        assert bottom.get_xlabel() == "time from the log's start, s"
+        lo, hi = bottom.get_xlim()
+        ticks = [t for t in bottom.get_xticks() if lo <= t <= hi]
+        assert len(ticks) >= 3 and all(float(t).is_integer() for t in ticks), ticks
+        labels = [t.get_text() for t in bottom.get_xticklabels() if t.get_text()]
+        assert labels and all(re.fullmatch(r"[0-9]+", s) for s in labels), labels
+    finally:
+        plt.close(fig)
+
+
+def test_prediction_figure_on_a_generated_log(predicted_log) -> None:
+    """The model describes this world: the title says it beats both baselines, as the
+    JSON's verdict does."""
+    js = predicted_log.to_json()
+    assert all(js[f"model_beats_{b}_{w}"] for b in ("still", "linear")
+               for w in ("position", "rotation"))
+    _check_prediction_figure(predicted_log)
+
+
+def _rms(ep, er) -> dict[str, float]:
+    """A summary as predict's (RMS and worst errors, mm and deg) of errors in m, rad."""
+    return {"rms_position_mm": float(np.sqrt(np.mean(ep**2)) * 1e3),
+            "max_position_mm": float(np.max(ep) * 1e3),
+            "rms_rotation_deg": float(np.degrees(np.sqrt(np.mean(er**2)))),
+            "max_rotation_deg": float(np.degrees(np.max(er)))}
+
+
+def test_prediction_figure_says_where_the_model_loses(predicted_log) -> None:
+    """The same prediction with the baselines' errors rescaled below the model's, one
+    each way: the title names each loss in the words of predict's verdict."""
+    p = predicted_log
+    em_p, em_r = p.errors["model"]
+    still = (0.5 * em_p, p.errors["still"][1])              # still wins in position
+    linear = (p.errors["linear"][0], 0.5 * em_r)            # linear wins in rotation
+    q = dataclasses.replace(p, still=_rms(*still), linear=_rms(*linear),
+                            errors={"model": (em_p, em_r), "still": still,
+                                    "linear": linear}, verdict=[])
+    js = q.to_json()
+    assert not js["model_beats_still_position"] and js["model_beats_still_rotation"]
+    assert js["model_beats_linear_position"] and not js["model_beats_linear_rotation"]
+    import matplotlib.pyplot as plt
+
+    fig = prediction_figure(q)
+    try:
+        assert fig._suptitle.get_text() == ("model_o: the model LOSES to the object "
+                                            "staying still in position, LOSES to the "
+                                            "linear map in rotation")
+    finally:
+        plt.close(fig)
+
+
+def test_plot_prediction_writes_the_figure(predicted_log, tmp_path) -> None:
+    from matplotlib.image import imread
+
+    out = tmp_path / "p.png"
+    plot_prediction(predicted_log, str(out))
+    assert imread(out).shape[1] > 800

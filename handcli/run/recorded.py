@@ -171,12 +171,27 @@ class Prediction:
             "fit_cost_per_residual": self.fit_cost_per_residual,
             "model": self.model, "still": self.still, "linear": self.linear,
             "gamma_failures": self.gamma_failures, "first_failure": self.first_failure,
-            "model_beats_linear_position": self.model["rms_position_mm"]
-            < self.linear["rms_position_mm"],
-            "model_beats_linear_rotation": self.model["rms_rotation_deg"]
-            < self.linear["rms_rotation_deg"],
+            "model_beats_linear_position": self.beats("linear", "position"),
+            "model_beats_linear_rotation": self.beats("linear", "rotation"),
+            "model_beats_still_position": self.beats("still", "position"),
+            "model_beats_still_rotation": self.beats("still", "rotation"),
             "verdict": self.verdict,
         }
+
+    def beats(self, baseline: str, what: str) -> bool:
+        """Whether the model's RMS error is below the baseline's ("still" or "linear")
+        in ``what`` ("position" or "rotation"), the comparison of :attr:`verdict`."""
+        base = {"still": self.still, "linear": self.linear}[baseline]
+        return _beats(self.model, base, what)
+
+
+RMS_KEY = {"position": "rms_position_mm", "rotation": "rms_rotation_deg"}
+"""The summary key each verdict compares (RMS error, mm / deg)."""
+
+
+def _beats(model: dict[str, float], baseline: dict[str, float], what: str) -> bool:
+    """The model's RMS error in ``what`` below the baseline's (a tie loses)."""
+    return model[RMS_KEY[what]] < baseline[RMS_KEY[what]]
 
 
 def predict_poses(hand: HandModel, c: Array, u: Array, psi: Array, camera_in_hand: Array
@@ -246,16 +261,16 @@ def predict_log(log: Any, hand: HandModel, *, split: float = 0.5,
     el = _errors(lin.predict(test.u[1:]), obs)
     model, still, linear = _summary(*em), _summary(*es), _summary(*el)
     verdict = []
-    for what, key in (("position", "rms_position_mm"), ("rotation", "rms_rotation_deg")):
+    for what, key in RMS_KEY.items():
         unit = "mm" if what == "position" else "deg"
-        if model[key] >= linear[key]:
+        if not _beats(model, linear, what):
             verdict.append(f"the model LOSES to the linear map in {what}: RMS "
                            f"{model[key]:.3g} {unit} against {linear[key]:.3g} {unit}")
         else:
             verdict.append(f"the model beats the linear map in {what} by "
                            f"{linear[key] / max(model[key], 1e-12):.2g}x "
                            f"({model[key]:.3g} against {linear[key]:.3g} {unit})")
-        if model[key] >= still[key]:
+        if not _beats(model, still, what):
             verdict.append(f"the model LOSES to the object staying still in {what}: RMS "
                            f"{model[key]:.3g} {unit} against {still[key]:.3g} {unit}")
     if camera_in_hand is None and is_planar(hand):
@@ -272,23 +287,73 @@ def predict_log(log: Any, hand: HandModel, *, split: float = 0.5,
                       t, {"model": em, "still": es, "linear": el})
 
 
-def plot_prediction(p: Prediction, path: str) -> None:
-    """Position and rotation errors of the model and the baselines over time (PNG)."""
+BASELINE_LABELS = {"model": "model (Gamma from the motor moves)",
+                   "still": "object stays still", "linear": "linear map (motor to pose)"}
+"""The legend entry of each error series of :attr:`Prediction.errors`."""
+
+
+def _verdict_phrase(p: Prediction, what: str) -> str:
+    """'beats both baselines', 'LOSES to the linear map', ... in ``what``."""
+    lost = [name for name in ("still", "linear") if not p.beats(name, what)]
+    if not lost:
+        return "beats both baselines"
+    if len(lost) == 2:
+        return "LOSES to both baselines"
+    return ("LOSES to the object staying still" if lost == ["still"]
+            else "LOSES to the linear map")
+
+
+def prediction_title(p: Prediction) -> str:
+    """The verdict of ``predict`` in one line: ``model_o: the model beats both baselines
+    in position and rotation`` (or where it loses), as its table and JSON say."""
+    pos, rot = _verdict_phrase(p, "position"), _verdict_phrase(p, "rotation")
+    said = (f"{pos} in position and rotation" if pos == rot
+            else f"{pos} in position, {rot} in rotation")
+    return f"{p.hand}: the model {said}"
+
+
+def prediction_figure(p: Prediction):  # -> matplotlib.figure.Figure
+    """Position (mm) and rotation (deg) errors of the model and both baselines over the
+    predicted part of the log (s from its start): the verdict as the figure's title,
+    each panel's RMS errors as its title, one legend, plain ticks from zero."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
-    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for name, (ep, er) in p.errors.items():
-        ax[0].plot(p.t_s, ep * 1e3, label=name, lw=0.8)
-        ax[1].plot(p.t_s, np.degrees(er), label=name, lw=0.8)
-    ax[0].set_ylabel("position error, mm")
-    ax[1].set_ylabel("rotation error, deg")
+        ax[0].plot(p.t_s, ep * 1e3, label=BASELINE_LABELS.get(name, name), lw=0.8)
+        ax[1].plot(p.t_s, np.degrees(er), label=BASELINE_LABELS.get(name, name), lw=0.8)
+    for a, what, unit in ((ax[0], "position", "mm"), (ax[1], "rotation", "deg")):
+        key = RMS_KEY[what]
+        a.set_ylabel(f"{what} error, {unit}")
+        a.set_title(f"{what}: RMS model {p.model[key]:.3g}, still {p.still[key]:.3g}, "
+                    f"linear map {p.linear[key]:.3g} {unit}", fontsize=9)
+        a.set_ylim(bottom=0.0)
+        a.yaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 5, 10]))
+        a.grid(alpha=0.3)
+    span = float(p.t_s[-1] - p.t_s[0]) if len(p.t_s) else 0.0
+    ax[1].xaxis.set_major_locator(MaxNLocator(nbins=8, steps=[1, 2, 5, 10],
+                                              integer=span >= 4.0))
+    for a in ax:
+        for axis in (a.xaxis, a.yaxis):
+            fmt = ScalarFormatter(useOffset=False)
+            fmt.set_scientific(False)
+            axis.set_major_formatter(fmt)
     ax[1].set_xlabel("time from the log's start, s")
-    ax[0].legend()
-    ax[0].set_title(f"predict ({p.hand}): from the motor moves alone after the split")
+    ax[0].legend(fontsize=8)
+    fig.suptitle(prediction_title(p), fontsize=10)
     fig.tight_layout()
+    return fig
+
+
+def plot_prediction(p: Prediction, path: str) -> None:
+    """:func:`prediction_figure` written to ``path`` (PNG, or the suffix's format)."""
+    import matplotlib.pyplot as plt
+
+    fig = prediction_figure(p)
     try:
         with atomic_output(path) as tmp:  # whole or not at all
             fig.savefig(tmp, dpi=110, format=plot_format(path))
