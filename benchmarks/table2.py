@@ -32,6 +32,18 @@ The real loop, as ``handcli write --sim`` runs it (:mod:`handcli.run.write`):
   reachability check). "reachable": the TRUE POM after a random move of the true hand
   within +-0.4 rad, kept when inside the same ranges (with the reachability check).
 
+``--world physics``: the same pipeline in the MuJoCo physics world
+(:class:`~handcli.sim.physics.world.PhysicsWorld` at its defaults, docs/physics-world.md;
+``run.worlds.make_world``), a fresh grasp per trial and regrasp. As on hardware the
+controller steers by the estimate and the observed tag only (the physics has no
+motion model to ask), ``write`` refuses to start on an estimate that is not converged
+(``--force``: writes anyway, to measure the steering there), and the errors are the
+physics world's true POM against the waypoint. SE(3) there: the paper-style goals as
+above; the reachable goals are the true POM after a random move (+-0.4 rad) of a copy
+of the world, driven by its own physics (``copy.deepcopy`` of a PhysicsWorld is exact);
+the oracle is not run (it searches with Gamma, the model world's motion, which is no
+ground truth for the physics world).
+
 Errors are TRUE errors (the simulated POM against the waypoint at the end of its
 iterations). Unreachable waypoints (predicted before moving, skipped) count with their
 error at skip time in the first mean; the bracketed mean is over the others.
@@ -39,7 +51,8 @@ Compute per iteration = everything the loop spends outside the backend (Jacobian
 step, the model check of the move) + the tracking update.
 
     python benchmarks/table2.py [--trials 5] [--se3-trials 30] [--seed 0]
-        [--place auto|centre] [--jobs N | --scheduler ADDRESS] [--json [PATH]]
+        [--world model|physics] [--force] [--place auto|centre]
+        [--jobs N | --scheduler ADDRESS] [--json [PATH]]
 
 Trials are independent and run in parallel with ``--jobs N`` (local processes) or on
 a Dask cluster with ``--scheduler ADDRESS`` (benchmarks/_parallel.py); the results do
@@ -47,15 +60,18 @@ not depend on where they ran.
 
 Per letter (and SE(3) mode) the document gives the waypoints' error mean, std,
 median and worst, and their iterations' mean, median and worst.
-``benchmarks/results/table2.json`` is the document the README's Table 2 is rendered
-from (``benchmarks/render_readme.py``).
+``benchmarks/results/table2.json`` (model world) and ``table2_physics.json`` (physics
+world) are the documents the README's Table 2 blocks are rendered from
+(``benchmarks/render_readme.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
+import re
 import time
 from typing import Any
 
@@ -69,7 +85,7 @@ from _results import STDOUT, add_json_option, write_document  # benchmarks/_resu
 
 from handcli.control.controller import ROT_WEIGHT, WRITE_TOL, ControlSettings
 from handcli.description import load_hand
-from handcli.errors import NotConvergedError
+from handcli.errors import GraspError, NotConvergedError
 from handcli.estimation.filter import FilterSettings
 from handcli.model.motion import gamma
 from handcli.model.pom import lambda_pom
@@ -77,15 +93,24 @@ from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec, rot
 from handcli.run.config import Config, load_config
 from handcli.run.online import estimate_online
 from handcli.run.recorder import NullRecorder
+from handcli.run.worlds import make_world
 from handcli.run.write import REGRASP_SEED, choose_grasp, start_session, text_path, write_path
-from handcli.sim.world import Mismatch, NoiseModel, SimWorld
+from handcli.sim.world import Mismatch
 
 PAPER = {"I": (0.73, 4.2), "J": (1.02, 6.1), "R": (0.96, 7.1), "SE3": (1.9, 0.09)}
+ORACLE_NOTE = ("the SE(3) oracle (the best move on the true hand) searches with the "
+               "paper's motion model Gamma, which is the model world's motion but not the "
+               "physics world's: it is run in the model world only")
+
+
+def world_kind(a: argparse.Namespace) -> str:
+    """The simulated world of the run: "model" (SimWorld) or "physics" (PhysicsWorld)."""
+    return getattr(a, "world", "model")
 
 
 def _trial(seed: int, a: argparse.Namespace):
     hand = load_hand("model_o")
-    world = SimWorld(hand, a.object, seed=seed, window=a.window)
+    world = make_world(hand, _config(a, "dls").world, seed, window=a.window)
     settings = FilterSettings(n_particles=a.particles)
     rng = np.random.default_rng([seed, 5])
     est = estimate_online(world, settings, rng, NullRecorder(), return_to_start=True)  # as write
@@ -126,11 +151,14 @@ def _stats(outcomes: list, key_iters: bool = True) -> dict:
 def _config(a: argparse.Namespace, controller: str) -> Config:
     """The write pipeline's configuration of this benchmark (as ``handcli write`` takes
     it, with the benchmark's window, tolerance, placement and regrasps)."""
+    steps = getattr(a, "max_steps", None)
     return load_config(None, {"particles": a.particles, "control.controller": controller,
+                              **({} if steps is None else {"twiddle.max_steps": steps}),
                               "control.tol": a.tol, "writing.window": a.window,
                               "writing.height": a.height, "writing.place": a.place,
                               "writing.max_regrasps": a.regrasps,
-                              "world.object": a.object})
+                              "writing.require_converged": not getattr(a, "force", False),
+                              "world.kind": world_kind(a), "world.object": a.object})
 
 
 def trial_seed(L: str, t: int, a: argparse.Namespace) -> int:
@@ -141,16 +169,20 @@ def trial_seed(L: str, t: int, a: argparse.Namespace) -> int:
 def write_trial(L: str, t: int, c: str, a: argparse.Namespace,
                 mismatch: Mismatch | None = None) -> tuple[int, Any, list]:
     """Letter ``L``, trial ``t``, with controller ``c``: the write pipeline as ``handcli
-    write`` runs it (estimate, regrasps, place, write) in worlds of ``mismatch`` (None:
-    the model world's default, a lab's errors). Returns the trial's seed, the grasp
-    written on and the outcomes of its waypoints; NotConvergedError where the pipeline
-    refuses to write."""
+    write`` runs it (estimate, regrasps, place, write) in the worlds of ``--world`` (the
+    model world: of ``mismatch``, None: its default, a lab's errors). The controller
+    steers by the estimate and the observed tag; the errors are measured from the
+    world's true POM. Returns the trial's seed, the grasp written on and the outcomes
+    of its waypoints; NotConvergedError where the pipeline refuses to write, GraspError
+    where a physics world's grasp does not close or hold."""
     hand = load_hand("model_o")
     base = trial_seed(L, t, a)
     cfg = _config(a, c)
     path = text_path(L, cfg.writing)
-    worlds = (SimWorld(hand, a.object, seed=base + REGRASP_SEED * r, window=a.window,
-                       mismatch=mismatch) for r in range(a.regrasps + 1))
+    world = cfg.world if mismatch is None else dataclasses.replace(cfg.world,
+                                                                   mismatch=mismatch)
+    worlds = (make_world(hand, world, base + REGRASP_SEED * r, window=a.window)
+              for r in range(a.regrasps + 1))
     grasp = choose_grasp(worlds, cfg, np.random.default_rng([base, 5]), NullRecorder(),
                          path, true_pom=lambda b: (lambda: b.pom_in_hand))
     return base, grasp, write_path(grasp, L, path).outcomes
@@ -165,7 +197,12 @@ def letter_run(spec: tuple) -> dict:
     try:
         base, grasp, outcomes = write_trial(L, t, c, a)
     except NotConvergedError as exc:   # write refuses, as the CLI does
-        return {"letter": L, "trial": t, "seed": trial_seed(L, t, a), "refused": str(exc)}
+        m = re.search(r"the estimate of the grasp is (\w+)", str(exc))
+        return {"letter": L, "trial": t, "seed": trial_seed(L, t, a), "refused": str(exc),
+                "status": m.group(1) if m else None}
+    except GraspError as exc:          # a physics world's grasp: the CLI exits 5
+        return {"letter": L, "trial": t, "seed": trial_seed(L, t, a),
+                "refused": f"no grasp: {exc}", "status": None, "grasp_error": True}
     est = grasp.estimate
     return {"letter": L, "trial": t, "seed": base, "refused": None, "outcomes": outcomes,
             "regrasps": grasp.regrasps, "status": est.status,
@@ -181,12 +218,17 @@ def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) ->
     est_err = []
     todo = [(L, t, c, a) for L in "IJR" for t in range(a.trials) for c in controllers]
     runs: dict = {(L, c): [] for L in "IJR" for c in controllers}
-    counts = {L: {"regrasps": 0, "refused": 0} for L in "IJR"}
+    counts = {L: {"regrasps": 0, "refused": 0, "grasp_errors": 0,
+                  "statuses": {"converged": 0, "not_converged": 0, "model_mismatch": 0}}
+              for L in "IJR"}
     for (L, t, c, _a), r in zip(todo, pool.map(letter_run, todo), strict=True):
         first = c == controllers[0]
+        if first and r.get("status") in counts[L]["statuses"]:
+            counts[L]["statuses"][r["status"]] += 1
         if r["refused"] is not None:
             if first:
                 counts[L]["refused"] += 1
+                counts[L]["grasp_errors"] += int(r.get("grasp_error", False))
                 log(f"{L} trial {t + 1}/{a.trials} (seed {r['seed']}): not written: "
                     f"{r['refused']}")
             continue
@@ -201,7 +243,9 @@ def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) ->
         for c in controllers:
             st = _stats(runs[L, c])
             st.update(paper_error_mm=PAPER[L][0], paper_iterations=PAPER[L][1],
-                      regrasps=counts[L]["regrasps"], refused_trials=counts[L]["refused"])
+                      regrasps=counts[L]["regrasps"], refused_trials=counts[L]["refused"],
+                      grasp_error_trials=counts[L]["grasp_errors"],
+                      estimate_statuses=counts[L]["statuses"])
             out[c][L] = st
     return {"by_controller": out, "estimate_max_error_rad": est_err}
 
@@ -223,6 +267,25 @@ def _reachable_goal(rng: np.random.Generator, world) -> np.ndarray | None:
         if failed[0]:
             continue
         g = lambda_pom(world.true_hand, world.c[None], c_new, world.pom_in_hand)[0]
+        if np.all(np.abs(g[:3, 3] - p0) <= 0.005) and float(geodesic_angle(g[:3, :3],
+                                                                           R0)) <= 0.2:
+            return g
+    return None
+
+
+def _driven_goal(rng: np.random.Generator, world) -> np.ndarray | None:
+    """A reachable SE(3) goal in a world without a motion model to ask (the physics
+    world): the TRUE POM after a random move (each motor within +-0.4 rad) of a copy of
+    the world, driven by its own physics from the current state, kept when it is
+    within +-5 mm and 0.2 rad of the POM now (as :func:`_reachable_goal`). The world
+    itself does not move; its copies draw their motor noise from copies of its noise
+    generator. None when 50 moves gave no such goal."""
+    p0, R0 = world.pom_in_hand[:3, 3], world.pom_in_hand[:3, :3]
+    for _ in range(50):
+        probe = copy.deepcopy(world)
+        if not probe.move(rng.uniform(-0.4, 0.4, 3)):
+            continue                    # the physics refused the move (the grasp breaks)
+        g = probe.pom_in_hand
         if np.all(np.abs(g[:3, 3] - p0) <= 0.005) and float(geodesic_angle(g[:3, :3],
                                                                            R0)) <= 0.2:
             return g
@@ -272,22 +335,31 @@ def se3_oracle(world, goal: np.ndarray, rot_weight: float, window: float
 def se3_run(spec: tuple) -> dict:
     """One SE(3) trial (picklable, for --jobs): spec = (trial, controllers, args). A
     fresh estimate, then one paper-style and one reachable goal for every controller
-    from the same world and estimate; the oracle's answers for the goals."""
+    from the same world and estimate; the oracle's answers for the goals (the model
+    world only: :data:`ORACLE_NOTE`). In the physics world the reachable goal is one
+    the world reached when driven (:func:`_driven_goal`)."""
     t, controllers, a = spec
     single_threaded_kernels()
     seed = a.seed + 1000 + t
-    weights = [float(x) for x in a.oracle_weights.split(",") if x]
-    world, settings, rng, est = _trial(seed, a)
-    grng = np.random.default_rng([seed, 99])
+    physics = world_kind(a) == "physics"
+    weights = [] if physics else [float(x) for x in a.oracle_weights.split(",") if x]
     out: dict = {"seed": seed, "outcomes": {m: {} for m in ("paper", "reachable")},
-                 "oracle": {w: [] for w in weights}, "oracle_check": [], "skipped": 0}
+                 "oracle": {w: [] for w in weights}, "oracle_check": [], "skipped": 0,
+                 "status": None, "grasp_error": None}
+    try:
+        world, settings, rng, est = _trial(seed, a)
+    except GraspError as exc:          # a physics world's grasp does not close or hold
+        out["grasp_error"] = str(exc)
+        return out
+    out["status"] = est.status
+    grng = np.random.default_rng([seed, 99])
     for mode in ("paper", "reachable"):
         goal = None
         for c in controllers:
             w, s = _session(world, settings, rng, est, a, c)
             if goal is None:
                 goal = (_paper_goal(grng, w.pom_in_hand) if mode == "paper"
-                        else _reachable_goal(grng, w))
+                        else _driven_goal(grng, w) if physics else _reachable_goal(grng, w))
                 if goal is None:
                     out["skipped"] += 1
                     break
@@ -307,8 +379,17 @@ def se3(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dic
     oracle: dict = {w: [] for w in weights}
     oracle_check: list = []
     skipped = 0
+    statuses = {"converged": 0, "not_converged": 0, "model_mismatch": 0}
+    grasp_errors = 0
     todo = [(t, controllers, a) for t in range(a.se3_trials)]
     for t, r in enumerate(pool.map(se3_run, todo)):
+        if r.get("grasp_error"):
+            grasp_errors += 1
+            log(f"SE(3) trial {t + 1}/{a.se3_trials} (seed {r['seed']}): no grasp: "
+                f"{r['grasp_error']}")
+            continue
+        if r.get("status") in statuses:
+            statuses[r["status"]] += 1
         for mode, by_c in r["outcomes"].items():
             for c, o in by_c.items():
                 res[mode][c].append(o)
@@ -331,6 +412,11 @@ def se3(a: argparse.Namespace, controllers: list[str], log, pool: Runner) -> dic
             st.update(paper_error_mm=PAPER["SE3"][0], paper_error_rad=PAPER["SE3"][1])
             out[mode][c] = st
     out["skipped_no_reachable_goal"] = skipped
+    out["estimate_statuses"] = statuses
+    out["grasp_error_trials"] = grasp_errors
+    if world_kind(a) == "physics":
+        out["reachable_goals"] = "driven: the true POM after a random move of the physics world"
+        out["oracle_note"] = ORACLE_NOTE
     out["oracle_paper"] = [
         {"rot_weight_m_per_rad": wt, "controller_weight": wt == ROT_WEIGHT,
          "mean_error_mm": 1e3 * float(np.mean([e[0] for e in v])),
@@ -383,7 +469,16 @@ def main() -> None:
                          "write on the first grasp whatever the prediction)")
     ap.add_argument("--oracle-weights", default="0.005,0.02,0.05",
                     help="rotation weights (m/rad) at which the SE(3) oracle solves the "
-                         "paper-style goals (empty: no oracle)")
+                         "paper-style goals (empty: no oracle; the model world only)")
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="at most this many twiddles per estimate (default: the "
+                         "configuration's)")
+    ap.add_argument("--world", default="model", choices=("model", "physics"),
+                    help="the simulated world: the model world (SimWorld, a lab's errors) "
+                         "or the MuJoCo physics world (PhysicsWorld, its defaults)")
+    ap.add_argument("--force", action="store_true",
+                    help="write on estimates that have not converged (as `handcli write "
+                         "--force`): the steering measured where write would refuse")
     add_parallel_options(ap)
     add_json_option(ap, "one JSON object on stdout")
     ap.add_argument("--quiet", action="store_true")
@@ -397,14 +492,23 @@ def main() -> None:
             print(msg, file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    noise = {"sim_noise": NoiseModel().to_dict(), "mismatch": Mismatch().to_dict(),
+    physics = a.world == "physics"
+    w = _config(a, controllers[0]).world
+    noise = {"sim_noise": w.noise.to_dict(),
+             "mismatch": None if physics else w.mismatch.to_dict(),
              "object": a.object, "window_rad": a.window, "tol_m": a.tol,
              "particles": a.particles, "tracking_particles": 100, "height_m": a.height,
              "place": a.place}
+    if physics:
+        noise.update(world="physics", physics=w.physics.to_dict())
+        log(f"SE(3): {ORACLE_NOTE}")
+    if a.force:
+        noise["require_converged"] = False
     with Runner(a.jobs, a.scheduler) as pool:
         L = letters(a, controllers, log, pool)
         S = se3(a, controllers, log, pool)
-    res = {"loop": "handcli.run.write (SimWorld + estimate_online + Tracker)",
+    res = {"loop": f"handcli.run.write ({'PhysicsWorld' if physics else 'SimWorld'} + "
+                   "estimate_online + Tracker)",
            "trials": a.trials, "se3_trials": a.se3_trials, "seed": a.seed,
            "noise_model": noise, "letters": L, "se3": S,
            "compute_per_iteration": {c: _compute(L, S, c) for c in controllers}}
@@ -444,6 +548,8 @@ def main() -> None:
                       f"{o['rot_weight_m_per_rad']} m/rad: {o['mean_error_mm']:.3f} mm, "
                       f"{o['mean_error_rad']:.4f} rad"
                       + (" (the controllers' weighting)" if o["controller_weight"] else ""))
+            if "oracle_note" in S:
+                print(f"  SE(3): {S['oracle_note']}")
             o = S.get("oracle_reachable")
             if o:
                 print(f"  SE(3) reachable, oracle (its self-check): {o['mean_error_mm']:.4f} "

@@ -33,6 +33,7 @@ and motor readings whose currents come from the simulated tendon tension.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -189,6 +190,31 @@ class PhysicsWorld(SensedWorld):
         self.refused = 0
         self.last_settle_s = float("nan")
         self.settle_times_s: list[float] = []
+
+    # -------------------------------------------------------------- copying
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> PhysicsWorld:
+        """An independent world in the same state: the next step of the copy and of
+        this world, given the same move, are the same bit for bit, and stepping one
+        leaves the other as it was.
+
+        MuJoCo's MjModel is copied too (not shared), since a step changes a model field
+        (the tendon springs' rest lengths); the MjData is copied whole with
+        ``mj_copyData`` (the integration state, the warm start and the derived
+        quantities), so even the solver's first iterate is the same. Every other
+        attribute (the noise generator, the motor positions, the clocks) is deep-copied.
+        """
+        mj = self._mj
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            if k not in ("_mj", "model", "data"):
+                new.__dict__[k] = copy.deepcopy(v, memo)
+        new._mj = mj
+        new.model = copy.deepcopy(self.model)      # mj_copyModel: every field, as now
+        new.data = mj.MjData(new.model)
+        mj.mj_copyData(new.data, new.model, self.data)
+        return new
 
     # -------------------------------------------------------------- state
 
