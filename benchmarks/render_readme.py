@@ -8,6 +8,12 @@ committed result holds, with the command that produced it:
 - ``sample-logs``: ``results/sample_logs.json`` (``benchmarks/sample_logs.py``);
 - ``table1``: ``results/table1.json`` (``benchmarks/table1.py``);
 - ``table2``: ``results/table2.json`` (``benchmarks/table2.py``);
+- ``table1-physics``, ``table2-physics``: ``results/table1_physics.json`` and
+  ``results/table2_physics.json`` (the same scripts with ``--world physics``): the
+  tables in the MuJoCo physics world, each right after its model-world block. These
+  two are optional: when the README does not hold one and its document exists, the
+  block is added after the model world's (so a physics table appears once its result
+  is committed);
 - ``speed``: ``results/bench_filter.json``, ``results/bench_control.json`` and the
   write loop's compute in ``results/table2.json``.
 
@@ -137,9 +143,31 @@ def _table1_met(summary: dict, objects: list[str], config: str) -> int:
                and summary[(o, config)]["error_mean"] <= TABLE1_TARGET_ERROR for o in objects)
 
 
+def _world(kind: str) -> str:
+    return "physics" if kind == "physics" else "model"
+
+
+def _sim_physics(noise: dict, physics: dict | None) -> str:
+    """The physics world's settings and sensor noise, in words."""
+    frames = round(noise["frame_rate"] * noise["dwell_s"])
+    if physics is None:
+        params = "at its default settings"
+    else:
+        params = (f"tendon stiffness {physics['tendon_stiffness']:g} N/m, friction "
+                  f"{physics['friction']:g}, grip force {physics['grip_force']:g} N")
+    return (f"the MuJoCo physics world ([docs/physics-world.md](docs/physics-world.md)), "
+            f"{params}, built from the hand's description (the estimator's motion model is "
+            "not what moves it: springs, a stretching tendon, round fingertips that roll "
+            f"and slide, a free object under gravity); tag noise "
+            f"{noise['tag_pos_sigma'] * 1e3:g} mm and {noise['tag_rot_sigma']:g} rad per "
+            f"frame at {noise['frame_rate']:g} Hz, {frames} frames after each move settles, "
+            f"motor noise {noise['motor_sigma']:g} rad")
+
+
 def render_table1(doc: dict) -> str:
     res = doc["result"]
     runs = res["runs"]
+    physics = _world(runs[0].get("world", "model")) == "physics"
     configs = list(dict.fromkeys(r["config"] for r in runs))
     objects = list(dict.fromkeys(r["object"] for r in runs))
     summary = {(s["object"], s["config"]): s for s in res["summary"]}
@@ -197,8 +225,12 @@ def render_table1(doc: dict) -> str:
               "per motor (active twiddles: up to twice that once the estimate is sharp); "
               f"a run that has not converged after {res['max_steps']} "
               f"iterations counts at {res['max_steps']}, with its error then. Simulation: "
-              f"{_sim_model(res['sim_noise'], res['mismatch'])}.",
+              + (_sim_physics(res["sim_noise"], res.get("physics")) if physics else
+                 _sim_model(res["sim_noise"], res["mismatch"])) + ".",
               "", f"From {_provenance(doc)}."]
+    if physics:
+        lines[:0] = ["In the MuJoCo physics world, the same estimator on the same objects "
+                     f"({_seeds(res['seeds'])}, every configuration of the script):", ""]
     return "\n".join(lines)
 
 
@@ -206,11 +238,16 @@ TABLE2_TARGET_MM = 0.3          # mean error over a letter's waypoints
 TABLE2_TARGET_ITERATIONS = 3    # mean moves per waypoint
 TABLE2_TARGET_SE3_MM = 0.5
 TABLE2_TARGET_SE3_RAD = 0.02
+TABLE2_PHYSICS_TARGET_MM = 0.5          # the physics world's letters (issue 16)
+TABLE2_PHYSICS_TARGET_ITERATIONS = 4
 
 
 def render_table2(doc: dict) -> str:
     res = doc["result"]
     noise = res["noise_model"]
+    physics = _world(noise.get("world", "model")) == "physics"
+    target_mm = TABLE2_PHYSICS_TARGET_MM if physics else TABLE2_TARGET_MM
+    target_it = TABLE2_PHYSICS_TARGET_ITERATIONS if physics else TABLE2_TARGET_ITERATIONS
     by_c = res["letters"]["by_controller"]
     controllers = list(by_c)
     names = {"dls": "damped least squares", "transpose": "Jacobian transpose (baseline)"}
@@ -221,6 +258,9 @@ def render_table2(doc: dict) -> str:
 
     def row(label: str, c: str, v: dict, trials: str, regrasps: str, paper: str,
             rad: bool) -> str:
+        if not v["waypoints"]:          # every trial refused: nothing written
+            return (f"| {label} | {names.get(c, c)} | 0 / 0 / 0 | - | - | {trials} | "
+                    f"{regrasps} | {paper} |")
         err = " / ".join(_g(v[k], 2) for k in ("mean_error_mm", "median_error_mm",
                                                 "max_error_mm"))
         if rad:
@@ -241,7 +281,8 @@ def render_table2(doc: dict) -> str:
             lines.append(row(f'letter "{L}"' if k == 0 else "", c, v, trials,
                              str(v["regrasps"]) if k == 0 else "", paper, False))
     se3 = res["se3"]
-    for mode, label in (("reachable", "SE(3), reachable goals"),
+    for mode, label in (("reachable", "SE(3), reachable goals"
+                         + (" (driven)" if physics else "")),
                         ("paper", "SE(3), paper-style goals")):
         for k, c in enumerate(controllers):
             v = se3[mode][c]
@@ -253,8 +294,8 @@ def render_table2(doc: dict) -> str:
     lines.append("")
     first = by_c[controllers[0]]
     met = [L for L, v in first.items() if v["waypoints"]
-           and v["mean_error_mm"] <= TABLE2_TARGET_MM
-           and v["mean_iterations"] <= TABLE2_TARGET_ITERATIONS
+           and v["mean_error_mm"] <= target_mm
+           and v["mean_iterations"] <= target_it
            and not v.get("refused_trials", 0)]
     refused = sum(v.get("refused_trials", 0) for v in first.values())
     se3_met = [label for mode, label in (("reachable", "the reachable"),
@@ -262,23 +303,48 @@ def render_table2(doc: dict) -> str:
                if se3[mode][controllers[0]]["waypoints"]
                and se3[mode][controllers[0]]["mean_error_mm"] <= TABLE2_TARGET_SE3_MM
                and se3[mode][controllers[0]]["mean_error_rad"] <= TABLE2_TARGET_SE3_RAD]
-    lines.append(f"Against the targets (on each letter a mean of at most {TABLE2_TARGET_MM:g} "
-                 f"mm in at most {TABLE2_TARGET_ITERATIONS:g} iterations per waypoint; on "
-                 f"SE(3) goals at most {TABLE2_TARGET_SE3_MM:g} mm and "
-                 f"{TABLE2_TARGET_SE3_RAD:g} rad), {names.get(controllers[0])} meets them on "
+    se3_target = "" if physics else (f"; on SE(3) goals at most {TABLE2_TARGET_SE3_MM:g} "
+                                     f"mm and {TABLE2_TARGET_SE3_RAD:g} rad")
+    se3_verdict = "" if physics else (" and on " + (" and ".join(se3_met) if se3_met
+                                                    else "none of the") + " SE(3) goals")
+    lines.append(f"Against the targets (on each letter a mean of at most {target_mm:g} "
+                 f"mm in at most {target_it:g} iterations per waypoint{se3_target}), "
+                 f"{names.get(controllers[0])} meets them on "
                  f"{len(met)} of {len(first)} letters"
                  + (f" ({', '.join(met)})" if met and len(met) < len(first) else "")
-                 + " and on " + (" and ".join(se3_met) if se3_met else "none of the")
-                 + " SE(3) goals (a letter with a refused trial does not meet them). A "
+                 + se3_verdict
+                 + " (a letter with a refused trial does not meet them). A "
                  "waypoint not reached and not given up stopped after the moves allowed per "
-                 "waypoint (the paper's maxIter). Both controllers write on the same grasps "
-                 "and estimates. "
+                 "waypoint (the paper's maxIter). "
+                 + ("Both controllers write on the same grasps and estimates. "
+                    if len(controllers) > 1 else "")
                  + (f"`write` refused {refused} of {res['trials'] * len(first)} letter "
                     "trials: after its regrasps the estimate had not converged, or the data "
                     "contradicted the model (status model_mismatch); such a trial writes "
                     "nothing, and its letter's figures are over the trials written."
                     if refused else "`write` wrote every letter trial."))
+    statuses = [v["estimate_statuses"] for v in first.values() if "estimate_statuses" in v]
+    if statuses:
+        n = {k: sum(st[k] for st in statuses) for k in statuses[0]}
+        grasp = sum(v.get("grasp_error_trials", 0) for v in first.values())
+        lines[-1] += (f" The estimates the letter trials ended on: {n['converged']} "
+                      f"converged, {n['not_converged']} not converged, "
+                      f"{n['model_mismatch']} model mismatch"
+                      + (f"; {grasp} trials found no grasp that held" if grasp else "") + ".")
+    if noise.get("require_converged") is False:
+        lines[-1] += (" Run with `--force`: `write` wrote on estimates that had not "
+                      "converged, to measure the steering there.")
     lines.append("")
+    if "oracle_note" in se3:
+        st = se3.get("estimate_statuses", {})
+        lines.append("SE(3) here: the reachable goals are the true POM after a random move "
+                     "of a copy of the world, driven by its own physics; the estimates they "
+                     f"start from: {st.get('converged', 0)} converged, "
+                     f"{st.get('not_converged', 0)} not converged, "
+                     f"{st.get('model_mismatch', 0)} model mismatch. No best-possible "
+                     "search is reported: it would search with the paper's motion model, "
+                     "which is not what moves this world.")
+        lines.append("")
     oracle = [o for o in se3.get("oracle_paper", []) if o["controller_weight"]]
     if oracle:
         o = oracle[0]
@@ -292,6 +358,8 @@ def render_table2(doc: dict) -> str:
             lines.append(f"On the reachable goals the same search ends "
                          f"{check['mean_error_mm']:.4f} mm from them on average (its check).")
         lines.append("")
+    world = (_sim_physics(noise["sim_noise"], noise.get("physics")) if physics else
+             _sim_model(noise["sim_noise"], noise["mismatch"]))
     lines.append(f"{res['trials']} trials per letter (seeds from {res['seed']}) and "
                  f"{res['se3_trials']} SE(3) goals, on the Model O holding the object "
                  f"{noise['object']}. Letters {noise['height_m'] * 1e3:g} mm high, a fresh "
@@ -299,9 +367,12 @@ def render_table2(doc: dict) -> str:
                  f"estimate ({noise['particles']:,} particles, then "
                  f"{noise['tracking_particles']} for tracking) per trial; a waypoint is reached "
                  f"within {noise['tol_m'] * 1e3:g} mm of the fused POM; errors are true "
-                 "errors, and a waypoint given up counts at its distance. Simulation: "
-                 f"{_sim_model(noise['sim_noise'], noise['mismatch'])}.")
+                 f"errors, and a waypoint given up counts at its distance. Simulation: {world}.")
     lines += ["", f"From {_provenance(doc)}."]
+    if physics:
+        lines[:0] = ["In the MuJoCo physics world, where the controller steers by the "
+                     "estimate and the observed tag alone, as on hardware, and `write` "
+                     "refuses to start on an estimate that has not converged:", ""]
     return "\n".join(lines)
 
 
@@ -371,8 +442,14 @@ BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "sample-logs": (("sample_logs.json",), render_sample_logs),
     "table1": (("table1.json",), render_table1),
     "table2": (("table2.json",), render_table2),
+    "table1-physics": (("table1_physics.json",), render_table1),
+    "table2-physics": (("table2_physics.json",), render_table2),
     "speed": (("bench_filter.json", "bench_control.json", "table2.json"), render_speed),
 }
+
+
+OPTIONAL: dict[str, str] = {"table1-physics": "table1", "table2-physics": "table2"}
+"""Blocks added when their documents exist: name -> the block they follow."""
 
 
 # --------------------------------------------------------------------------- README
@@ -383,8 +460,23 @@ def block_names(text: str) -> list[str]:
     return re.findall(r"<!-- BEGIN ([\w-]+) -->", text)
 
 
+def add_optional_blocks(text: str) -> str:
+    """text with the empty markers of each optional block it does not hold but whose
+    result documents exist, right after the block it follows (when text holds that)."""
+    names = block_names(text)
+    for name, after in OPTIONAL.items():
+        end = f"<!-- END {after} -->\n"
+        if name in names or after not in names or end not in text or not all(
+                (RESULTS / f).is_file() for f in BLOCKS[name][0]):
+            continue
+        text = text.replace(end, f"{end}\n<!-- BEGIN {name} -->\n<!-- END {name} -->\n", 1)
+    return text
+
+
 def render(text: str) -> str:
-    """text with every block it holds rendered from its result document."""
+    """text with every block it holds rendered from its result document (and the
+    optional blocks whose documents exist added: :func:`add_optional_blocks`)."""
+    text = add_optional_blocks(text)
     for name in block_names(text):
         if name not in BLOCKS:
             raise RenderError(f"README.md: block {name!r}: expected one of "

@@ -166,6 +166,9 @@ def main() -> None:
                     "max_steps": args.max_steps, "amplitude_rad": args.amplitude,
                     "particles": {"model_o": 10_000, "t42": 1_000},
                     "sim_noise": NoiseModel().to_dict(), "mismatch": Mismatch().to_dict(),
+                    "world": args.world, **({"physics": load_config(
+                        None, {"world.kind": "physics"}).world.physics.to_dict()}
+                        if args.world == "physics" else {}),
                     "summary": rows, "runs": all_runs})
     pool.__exit__(None, None, None)
     if not to_stdout:
