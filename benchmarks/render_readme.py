@@ -278,8 +278,11 @@ def render_table2(doc: dict) -> str:
             paper = f"{v['paper_error_mm']} mm / {v['paper_iterations']}" if k == 0 else ""
             refused = v.get("refused_trials", 0)
             trials = f"{res['trials'] - refused} / {refused}" if k == 0 else ""
+            rg = str(v["regrasps"])
+            if v.get("regrasps_in_refused_trials"):
+                rg += f" (+ {v['regrasps_in_refused_trials']} in the refused trials)"
             lines.append(row(f'letter "{L}"' if k == 0 else "", c, v, trials,
-                             str(v["regrasps"]) if k == 0 else "", paper, False))
+                             rg if k == 0 else "", paper, False))
     se3 = res["se3"]
     for mode, label in (("reachable", "SE(3), reachable goals"
                          + (" (driven)" if physics else "")),

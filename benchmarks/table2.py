@@ -198,8 +198,9 @@ def letter_run(spec: tuple) -> dict:
         base, grasp, outcomes = write_trial(L, t, c, a)
     except NotConvergedError as exc:   # write refuses, as the CLI does
         m = re.search(r"the estimate of the grasp is (\w+)", str(exc))
+        # choose_grasp refuses only once it has regrasped max_regrasps times
         return {"letter": L, "trial": t, "seed": trial_seed(L, t, a), "refused": str(exc),
-                "status": m.group(1) if m else None}
+                "status": m.group(1) if m else None, "regrasps": a.regrasps}
     except GraspError as exc:          # a physics world's grasp: the CLI exits 5
         return {"letter": L, "trial": t, "seed": trial_seed(L, t, a),
                 "refused": f"no grasp: {exc}", "status": None, "grasp_error": True}
@@ -218,7 +219,7 @@ def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) ->
     est_err = []
     todo = [(L, t, c, a) for L in "IJR" for t in range(a.trials) for c in controllers]
     runs: dict = {(L, c): [] for L in "IJR" for c in controllers}
-    counts = {L: {"regrasps": 0, "refused": 0, "grasp_errors": 0,
+    counts = {L: {"regrasps": 0, "refused": 0, "grasp_errors": 0, "refused_regrasps": 0,
                   "statuses": {"converged": 0, "not_converged": 0, "model_mismatch": 0}}
               for L in "IJR"}
     for (L, t, c, _a), r in zip(todo, pool.map(letter_run, todo), strict=True):
@@ -229,6 +230,7 @@ def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) ->
             if first:
                 counts[L]["refused"] += 1
                 counts[L]["grasp_errors"] += int(r.get("grasp_error", False))
+                counts[L]["refused_regrasps"] += r.get("regrasps", 0)
                 log(f"{L} trial {t + 1}/{a.trials} (seed {r['seed']}): not written: "
                     f"{r['refused']}")
             continue
@@ -245,6 +247,7 @@ def letters(a: argparse.Namespace, controllers: list[str], log, pool: Runner) ->
             st.update(paper_error_mm=PAPER[L][0], paper_iterations=PAPER[L][1],
                       regrasps=counts[L]["regrasps"], refused_trials=counts[L]["refused"],
                       grasp_error_trials=counts[L]["grasp_errors"],
+                      regrasps_in_refused_trials=counts[L]["refused_regrasps"],
                       estimate_statuses=counts[L]["statuses"])
             out[c][L] = st
     return {"by_controller": out, "estimate_max_error_rad": est_err}
@@ -498,7 +501,7 @@ def main() -> None:
              "mismatch": None if physics else w.mismatch.to_dict(),
              "object": a.object, "window_rad": a.window, "tol_m": a.tol,
              "particles": a.particles, "tracking_particles": 100, "height_m": a.height,
-             "place": a.place}
+             "place": a.place, "max_regrasps": a.regrasps}
     if physics:
         noise.update(world="physics", physics=w.physics.to_dict())
         log(f"SE(3): {ORACLE_NOTE}")
