@@ -90,7 +90,7 @@ from handcli.estimation.filter import FilterSettings
 from handcli.model.motion import gamma
 from handcli.model.pom import lambda_pom
 from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec, rotvec_from_matrix
-from handcli.run.config import Config, load_config
+from handcli.run.config import Config, WorldSettings, load_config
 from handcli.run.online import estimate_online
 from handcli.run.recorder import NullRecorder
 from handcli.run.worlds import make_world
@@ -108,9 +108,15 @@ def world_kind(a: argparse.Namespace) -> str:
     return getattr(a, "world", "model")
 
 
+def world_settings(a: argparse.Namespace) -> WorldSettings:
+    """The world section of the run's configuration (its kind and object, the rest the
+    defaults: the model world's noise and a lab's errors, the physics world's settings)."""
+    return load_config(None, {"world.kind": world_kind(a), "world.object": a.object}).world
+
+
 def _trial(seed: int, a: argparse.Namespace):
     hand = load_hand("model_o")
-    world = make_world(hand, _config(a, "dls").world, seed, window=a.window)
+    world = make_world(hand, world_settings(a), seed, window=a.window)
     settings = FilterSettings(n_particles=a.particles)
     rng = np.random.default_rng([seed, 5])
     est = estimate_online(world, settings, rng, NullRecorder(), return_to_start=True)  # as write
@@ -496,7 +502,7 @@ def main() -> None:
 
     t0 = time.perf_counter()
     physics = a.world == "physics"
-    w = _config(a, controllers[0]).world
+    w = world_settings(a)
     noise = {"sim_noise": w.noise.to_dict(),
              "mismatch": None if physics else w.mismatch.to_dict(),
              "object": a.object, "window_rad": a.window, "tol_m": a.tol,
