@@ -10,3 +10,9 @@ world:
     camera_pos_error: 0.0
     camera_rot_error_deg: 0.0
     screen_grasp: true
+# the hand-parameter fit told this world's errors: one pulley factor for the hand and
+# an exact camera-to-hand calibration
+estimation:
+  per_finger_fit: false
+  camera_pos_prior: 0.0
+  camera_rot_prior_deg: 0.0

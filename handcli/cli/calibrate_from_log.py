@@ -29,10 +29,10 @@ from handcli.cli.common import (
     check_output_path,
     cli_errors,
     from_old_spelling,
-    hand_for_log,
     old_spelling,
     print_json,
 )
+from handcli.cli.log_hand import hand_for_log
 from handcli.devices.intrinsics import save_camera_in_hand
 from handcli.errors import InputError
 from handcli.files import atomic_write_text

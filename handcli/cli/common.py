@@ -22,7 +22,6 @@ from typing import Any, TypeVar
 import typer
 
 from handcli import _jit
-from handcli.description import load_hand, parse_hand
 from handcli.errors import (
     EXIT_INTERNAL,
     EXIT_INTERRUPTED,
@@ -31,7 +30,6 @@ from handcli.errors import (
     OutputError,
 )
 from handcli.files import check_output, name_too_long
-from handcli.model.hand import HandModel
 from handcli.settings import check_value, number
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -275,16 +273,6 @@ def from_old_spelling(value: Any, old_value: Any, command: str, old: str, new: s
     print(f"handcli: note: '{command} {old}' is deprecated and will be removed in the next "
           f"version; write '{command} {new}'", file=sys.stderr, flush=True)
     return old_value
-
-
-def hand_for_log(hand_name: str | None, log: Any, log_path: Any) -> HandModel:
-    """The hand of a run on a recorded log: ``--hand`` when given, else the description
-    the log stores (InputError naming the log when it stores none)."""
-    if hand_name is not None:
-        return load_hand(hand_name)
-    if getattr(log, "hand_yaml", None):
-        return parse_hand(log.hand_yaml, source=f"{log_path} (hand.yaml)")
-    raise InputError(f"{log_path}: the log stores no hand description; pass --hand")
 
 
 def late_amplitude_option() -> Any:

@@ -18,10 +18,10 @@ from handcli.cli.common import (
     check_output_path,
     cli_errors,
     from_old_spelling,
-    hand_for_log,
     old_spelling,
     print_json,
 )
+from handcli.cli.log_hand import hand_for_log
 from handcli.cli.samples import SAMPLE_LOG, log_or_sample, required_log
 from handcli.devices.intrinsics import load_camera_in_hand
 from handcli.errors import InputError
