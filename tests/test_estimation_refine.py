@@ -326,6 +326,16 @@ def _camera_error(rng: np.random.Generator, pos: float, rot: float) -> np.ndarra
                      pos * a / np.linalg.norm(a))
 
 
+def _fit_through_a_camera_error(hand, cs, du, z, rng: np.random.Generator):
+    """The noisy history of a run seen through a camera-to-hand error drawn at the prior
+    (CAM), and its fit with the hand's parameters and the camera's error."""
+    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
+    fit = refine(hand, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
+                 max_iter=40)
+    assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
+    return hist, fit
+
+
 def test_a_negligible_camera_prior_is_the_exact_calibration(model_o, run8):
     """With a prior std of 1e-9 the six camera parameters cannot move: the fit, its
     cost and its covariance are those of the fit that takes the calibration as exact."""
@@ -375,11 +385,7 @@ def test_the_fitted_camera_error_minimises_the_whole_cost(model_o, run8):
     from handcli.estimation.refine import _residuals, hand_with, model_parameters
 
     cs, du, _, z = run8
-    rng = np.random.default_rng(8)
-    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
-    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
-                 max_iter=40)
-    assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
+    hist, fit = _fit_through_a_camera_error(model_o, cs, du, z, np.random.default_rng(8))
     h = hand_with(model_o, fit.theta)
     x = np.concatenate([fit.c0, fit.dpsi])[None]
     std = np.repeat(np.asarray(CAM), 3)
@@ -412,11 +418,7 @@ def test_variance_after_a_move_with_the_camera_fitted_is_the_refit(model_o):
     from handcli.estimation.refine import hand_with, max_variance_after
 
     cs, du, _, z = _run(model_o, seed=3, T=5)
-    rng = np.random.default_rng(4)
-    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
-    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
-                 max_iter=40)
-    assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
+    hist, fit = _fit_through_a_camera_error(model_o, cs, du, z, np.random.default_rng(4))
     h = hand_with(model_o, fit.theta)
     E = pose_of_offset(fit.dcam[None])[0]
     moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(1))
