@@ -87,3 +87,24 @@ def test_point_is_checked():
         Estimation(hand, FilterSettings(n_particles=10, prior="box"),
                    np.random.default_rng(0), Observation(np.eye(4), 1), np.zeros(3),
                    estimation=EstimationSettings(point="best"))
+
+
+def test_the_hand_parameter_fit_takes_the_calibration_prior_from_the_settings():
+    """The camera-to-hand prior reaches the fit in radians, both stds 0 mean an exact
+    calibration (no camera parameters), and the elastic tendon's fit stays per hand."""
+    hand = load_hand("model_o")
+
+    def args(**kw):
+        return Estimation(hand, FilterSettings(n_particles=10, prior="box"),
+                          np.random.default_rng(0), Observation(np.eye(4), 1), np.zeros(3),
+                          estimation=EstimationSettings(**kw))._model_fit_args()
+
+    a = args()
+    assert a["with_model"] and a["per_finger"]
+    assert a["camera_prior"] == pytest.approx((0.001, np.radians(0.5)))
+    assert args(camera_pos_prior=0.0, camera_rot_prior_deg=0.0)["camera_prior"] is None
+    assert args(camera_pos_prior=0.002, camera_rot_prior_deg=0.0)["camera_prior"][0] == 0.002
+    assert not args(per_finger_fit=False)["per_finger"]
+    assert not args(tendon_stiffness=1e5)["per_finger"]
+    with pytest.raises(InputError, match="camera_pos_prior"):
+        args(camera_pos_prior=-1.0)
