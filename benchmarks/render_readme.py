@@ -229,8 +229,9 @@ def render_table1(doc: dict) -> str:
                  _sim_model(res["sim_noise"], res["mismatch"])) + ".",
               "", f"From {_provenance(doc)}."]
     if physics:
-        lines[:0] = ["In the MuJoCo physics world, the same estimator on the same objects "
-                     f"({_seeds(res['seeds'])}, every configuration of the script):", ""]
+        lines[:0] = ["In the MuJoCo physics world, on the same objects "
+                     f"({_seeds(res['seeds'])}, every configuration of the script; the "
+                     "estimator of the commit named below the table):", ""]
     return "\n".join(lines)
 
 
