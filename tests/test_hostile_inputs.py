@@ -994,7 +994,10 @@ _INTERRUPTER = textwrap.dedent("""
     signal.setitimer(signal.ITIMER_PROF, 0.001 if watch else max(delay, 1e-6))
     sys.argv = ["handcli", *argv]
     from handcli.cli.app import main
-    main()
+    try:
+        main()
+    finally:  # a run that ended first exits as it ended (a timer left armed would kill
+        signal.setitimer(signal.ITIMER_PROF, 0)  # the interpreter as it shuts down)
 """)
 
 
@@ -1006,7 +1009,7 @@ def test_ctrl_c_from_the_first_statement_of_the_command(tmp_path: Path) -> None:
     is recorded, once it has started), no traceback, and a log that is absent or
     complete."""
     out = tmp_path / "run.mcap"
-    argv = ["twiddle", "--sim", "--hand", "t42", "--steps", "4", "--log", str(out)]
+    argv = ["twiddle", "--sim", "--hand", "t42", "--steps", "10", "--log", str(out)]
     usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     p = subprocess.run([sys.executable, "-c", _INTERRUPTER, "1000", "", *argv],
                        capture_output=True, text=True, timeout=LIMIT_S + 60, cwd=REPO)
@@ -1016,7 +1019,7 @@ def test_ctrl_c_from_the_first_statement_of_the_command(tmp_path: Path) -> None:
     rng = np.random.default_rng(19)
     # the command's own code starts at about half of a run's CPU time (the imports)
     trials = [(float(cpu * x), "") for x in sorted(10 ** rng.uniform(-3, np.log10(0.45), 6))]
-    # the log appears about 0.3 s of CPU time before the run ends (T42, 4 steps)
+    # the log appears about 0.45 s before the run ends (T42, 10 steps, a quiet machine)
     trials += [(float(x), "log") for x in [*rng.uniform(0, 0.04, 2), rng.uniform(0.04, 0.12)]]
 
     def trial(k: int, delay: float, watch: str) -> tuple[subprocess.CompletedProcess, Path]:
