@@ -80,6 +80,12 @@ class OutputError(HandcliError):
     limit, a read-only or unwritable folder, or another process writing the same log.
     The message names the file; an output written whole (an estimate, a plot, a YAML
     or JSON file) keeps the old file or leaves nothing, a log streamed to its path is
-    kept up to the last complete chunk (exit 7)."""
+    kept up to the last complete chunk (exit 7). ``path`` and ``reason`` (e.g. "no
+    space left on the device"), when given, let a caller reword the message."""
 
     exit_code = EXIT_OUTPUT
+
+    def __init__(self, message: str, path: object = None, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.reason = reason

@@ -163,9 +163,8 @@ def output_error(path: str | os.PathLike[str], exc: OSError, name: str | None = 
     if why is None:
         why = ("the folder is not writable" if exc.errno in _NOT_WRITABLE
                else exc.strerror or type(exc).__name__)
-    err = OutputError(f"{label}: cannot write it ({why}); {kept}")
-    err.reason = why  # type: ignore[attr-defined]  (for a caller that rewords it)
-    return err
+    return OutputError(f"{label}: cannot write it ({why}); {kept}", path=Path(path),
+                       reason=why)
 
 
 def check_output(path: str | os.PathLike[str] | None, option: str, overwrite: bool = False,

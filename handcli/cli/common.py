@@ -220,12 +220,12 @@ class recording_path:
     def __exit__(self, kind: object, exc: object, tb: object) -> None:
         if self.tmp is not None:
             self.tmp.unlink(missing_ok=True)
-            reason = getattr(exc, "reason", None)
-            if isinstance(exc, OutputError) and reason is not None and \
-                    str(exc).startswith(f"log {self.tmp}:"):
+            if isinstance(exc, OutputError) and exc.reason is not None and \
+                    exc.path == self.tmp:
                 # the writer's message keeps the cut-off log, which is removed here
                 raise OutputError(f"the run's temporary log {self.tmp} (no --log given): "
-                                  f"cannot write it ({reason}); it was removed") from None
+                                  f"cannot write it ({exc.reason}); it was removed",
+                                  path=self.tmp, reason=exc.reason) from None
 
 
 FIRST_COMPILE = "about 10-20 s on a quiet 2-core machine, longer when it is busy"
