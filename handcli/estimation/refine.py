@@ -438,7 +438,8 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     dcam = np.zeros(0) if fit.dcam is None else fit.dcam
     Q = len(dcam)
     cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
-    G = cam @ grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    G_raw = grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    G = cam @ G_raw                                  # as the camera sees them (eq. 5-6)
     z = G[:K] @ fit.psi                                                   # (K, 4, 4)
     Gp = G[K:].reshape(K, 2 * d, 4, 4)
     D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
@@ -474,7 +475,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     Hcam = np.zeros((K, 6, Q))        # d r_new / d dcam, the camera-to-hand error
     if Q:
         Tcam = pose_of_offset(dcam + np.concatenate([D, -D]))            # (12, 4, 4)
-        raw = grasp_frames_of(h, c_new) @ fit.psi                         # (K, 4, 4)
+        raw = G_raw[:K] @ fit.psi                                         # (K, 4, 4)
         rcam = resid(Tcam[None] @ raw[:, None])                           # (K, 12, 6)
         Hcam = np.swapaxes((rcam[:, :6] - rcam[:, 6:]) / (2 * eps), 1, 2)
     n = d + 6 + P + Q
