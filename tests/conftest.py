@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -68,3 +69,18 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     warm_up(elastic=True)
     print(f"handcli tests: kernels ready in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr, flush=True)
+
+
+def _one_object(res) -> dict:
+    """The single JSON object a CliRunner result printed on stdout."""
+    out = res.stdout.strip()
+    assert out, f"nothing on stdout (stderr: {res.stderr!r})"
+    obj = json.loads(out)                      # exactly one JSON document
+    assert isinstance(obj, dict), type(obj)
+    return obj
+
+
+@pytest.fixture
+def one_object():
+    """The --json tests' check: stdout holds exactly one JSON object (returned)."""
+    return _one_object

@@ -3,7 +3,6 @@ with ``error``, ``input`` and ``exit_code``, beside the usual line on stderr).""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
@@ -16,22 +15,14 @@ LOG = str(REPO / "sample_logs" / "model_o_C.mcap")
 runner = CliRunner()
 
 
-def _one_object(res) -> dict:
-    out = res.stdout.strip()
-    assert out, f"nothing on stdout (stderr: {res.stderr!r})"
-    obj = json.loads(out)                      # exactly one JSON document
-    assert isinstance(obj, dict), type(obj)
-    return obj
-
-
 @pytest.mark.parametrize("args", [
     ["hands"], ["hands", "list"], ["hands", "show", "t42"], ["config", "show"],
     ["log", "info", LOG],
 ])
-def test_success_is_one_object(args: list[str]) -> None:
+def test_success_is_one_object(one_object, args: list[str]) -> None:
     res = runner.invoke(app, [*args, "--json"])
     assert res.exit_code == 0, res.output
-    _one_object(res)
+    one_object(res)
 
 
 @pytest.mark.parametrize("args, code, named", [
@@ -43,11 +34,11 @@ def test_success_is_one_object(args: list[str]) -> None:
     (["write", "", "--sim"], 2, "TEXT"),
     (["config", "show", "--config", "/no/such/config.yaml"], 2, "/no/such/config.yaml"),
 ])
-def test_failure_is_one_object_naming_the_input(args: list[str], code: int,
+def test_failure_is_one_object_naming_the_input(one_object, args: list[str], code: int,
                                                named: str | None) -> None:
     res = runner.invoke(app, [*args, "--json"])
     assert res.exit_code == code, res.output
-    obj = _one_object(res)
+    obj = one_object(res)
     assert set(obj) == {"error", "input", "exit_code"}
     assert obj["exit_code"] == code
     if named is not None:
@@ -65,14 +56,15 @@ def test_failure_is_one_object_naming_the_input(args: list[str], code: int,
      "--plot"),
     (["track", LOG, "--estimate", "/tmp/e.npz", "--log", LOG], "--log"),
 ])
-def test_no_output_names_an_input_or_another_output(args: list[str], named: str) -> None:
+def test_no_output_names_an_input_or_another_output(one_object, args: list[str],
+                                                    named: str) -> None:
     """An output that would overwrite an input of the same run, or another of its
     outputs, is refused before any work (one line, exit 2, nothing written)."""
     before = Path(LOG).read_bytes()
     res = runner.invoke(app, [*args, "--overwrite", "--json"] if args[0] != "track"
                         else [*args, "--json"])
     assert res.exit_code == 2, res.output
-    obj = _one_object(res)
+    obj = one_object(res)
     assert obj["input"].startswith(named) or named in obj["error"], obj
     assert "same file" in obj["error"]
     assert Path(LOG).read_bytes() == before

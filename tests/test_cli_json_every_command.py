@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -145,23 +144,15 @@ def _args(args: list[str], d: Path) -> list[str]:
     return [a.replace("{d}", str(d)) for a in args]
 
 
-def _one_object(res) -> dict:
-    out = res.stdout.strip()
-    assert out, f"nothing on stdout (stderr: {res.stderr!r})"
-    obj = json.loads(out)                      # exactly one JSON document
-    assert isinstance(obj, dict), type(obj)
-    return obj
-
-
 def test_every_command_has_a_good_and_a_bad_case() -> None:
     assert set(GOOD) == set(BAD) == set(PATHS), set(PATHS) ^ set(GOOD)
 
 
 @pytest.mark.parametrize("path", PATHS)
-def test_good_input_is_one_object(path: str, d: Path) -> None:
+def test_good_input_is_one_object(one_object, path: str, d: Path) -> None:
     res = runner.invoke(app, [*path.split(), *_args(GOOD[path], d), "--json"])
     assert res.exit_code in (0, 3), (res.exit_code, res.output)
-    obj = _one_object(res)
+    obj = one_object(res)
     assert "error" not in obj, obj
 
 
@@ -184,11 +175,11 @@ def _main(args: list[str]) -> SimpleNamespace:
 
 
 @pytest.mark.parametrize("path", PATHS)
-def test_bad_input_is_one_error_object(path: str, d: Path) -> None:
+def test_bad_input_is_one_error_object(one_object, path: str, d: Path) -> None:
     args, code, named = BAD[path]
     res = _main([*path.split(), *_args(args, d), "--json"])
     assert res.exit_code == code, res.output
-    obj = _one_object(res)
+    obj = one_object(res)
     assert set(obj) == {"error", "input", "exit_code"} and obj["exit_code"] == code, obj
     if named is not None:
         assert obj["input"] == named, obj
