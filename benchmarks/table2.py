@@ -71,7 +71,6 @@ import argparse
 import copy
 import dataclasses
 import json
-import re
 import time
 from typing import Any
 
@@ -203,10 +202,9 @@ def letter_run(spec: tuple) -> dict:
     try:
         base, grasp, outcomes = write_trial(L, t, c, a)
     except NotConvergedError as exc:   # write refuses, as the CLI does
-        m = re.search(r"the estimate of the grasp is (\w+)", str(exc))
         # choose_grasp refuses only once it has regrasped max_regrasps times
         return {"letter": L, "trial": t, "seed": trial_seed(L, t, a), "refused": str(exc),
-                "status": m.group(1) if m else None, "regrasps": a.regrasps}
+                "status": exc.status, "regrasps": a.regrasps}
     except GraspError as exc:          # a physics world's grasp: the CLI exits 5
         return {"letter": L, "trial": t, "seed": trial_seed(L, t, a),
                 "refused": f"no grasp: {exc}", "status": None, "grasp_error": True}

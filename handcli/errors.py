@@ -51,9 +51,14 @@ class SafetyError(InputError):
 
 
 class NotConvergedError(HandcliError):
-    """The estimator ran out of data before it converged (exit 3)."""
+    """The estimator ran out of data before it converged (exit 3); ``status``, when
+    given, is the estimate's (``not_converged`` or ``model_mismatch``)."""
 
     exit_code = EXIT_NOT_CONVERGED
+
+    def __init__(self, message: str, status: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 class DeviceError(HandcliError):

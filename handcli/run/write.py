@@ -638,7 +638,7 @@ def choose_grasp(backends: Iterator[Backend], cfg: Config, rng: np.random.Genera
             reason = f" ({est.status_reason})" if est.status_reason else ""
             raise NotConvergedError(
                 f"write: the estimate of the grasp is {est.status}{reason}; not writing "
-                "on it (--force writes anyway)")
+                "on it (--force writes anyway)", status=est.status)
         placement = None if w.place == "centre" or not trusted else \
             session.place(path.points)
         if trusted and (placement is None or fits(placement) or regrasps >= w.max_regrasps):
