@@ -89,7 +89,8 @@ def run_one(spec: dict) -> dict:
                max_abs_error_rad=res.max_abs_error_rad, notes=res.notes[-3:],
                fits={k: {q: (np.asarray(v).tolist() if q == "std" else v)
                          for q, v in f.items()} for k, f in res.fits.items()},
-               std_filter=None if res.std_filter is None else res.std_filter.tolist())
+               std_filter=None if res.std_filter is None else res.std_filter.tolist(),
+               transmission=None if res.transmission is None else list(res.transmission))
     return out
 
 

@@ -211,6 +211,7 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
     else:
         raise InputError(f"{log_path}: the log stores no hand description; pass --hand")
     est = load_estimate(estimate_path, hand)
+    hand = est.hand_for(hand)
     s = est.meta.get("settings", {})
     settings = FilterSettings(n_particles=particles, prior="box",
                               sigma_p=float(s.get("sigma_p", 0.0005)),

@@ -488,7 +488,8 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
                 session = start_session(backend, saved.particles, cfg.filter_for(hand), rng,
                                         cfg.writing.window, writer, u_range=backend.u_range,
                                         settings=cfg.control, true_pom=true_pom,
-                                        point=saved.mean, n_track=cfg.tracking.particles)
+                                        point=saved.mean, n_track=cfg.tracking.particles,
+                                        hand=saved.hand_for(hand))
                 placement = None if cfg.writing.place == "centre" else \
                     session.place(path2d.points)
                 grasp = Grasp(backend, None, session, placement, 0)

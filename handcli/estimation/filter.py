@@ -118,6 +118,17 @@ class FilterSettings:
                                   doc="the same per rad of observed POM rotation")
     tendon_slack: float = setting(0.05, lo=1e-4, hi=10.0,
                                   doc="the tendon prior's band, rad")
+    model_error_p: float = setting(0.0, lo=0.0, hi=10.0,
+                                   doc="the model's own error on the POM's motion in the "
+                                   "likelihood, m per m moved since the anchor")
+    model_error_r: float = setting(0.0, lo=0.0, hi=10.0,
+                                   doc="the same for its rotation, rad per rad turned")
+    transmission_min: float = setting(1.0, lo=0.01, hi=1.0,
+                                      doc="the tendon's take-up per motor move, as a "
+                                      "fraction of r_m du: lower end of its log-uniform "
+                                      "prior (equal to transmission_max: not estimated)")
+    transmission_max: float = setting(1.0, lo=0.01, hi=2.0,
+                                      doc="upper end of that prior")
     box: PriorBox = field(default_factory=PriorBox)
 
     def validate(self) -> None:
@@ -136,9 +147,18 @@ class FilterSettings:
                 raise InputError(f"{name}: expected a positive number, found {v}")
         if not 0 < self.shrinkage <= 1:
             raise InputError(f"shrinkage: expected a number in (0, 1], found {self.shrinkage}")
+        if self.transmission_min > self.transmission_max:
+            raise InputError(f"transmission_min: expected at most transmission_max "
+                             f"({self.transmission_max:g}), found {self.transmission_min:g}")
         for f in dataclasses.fields(self):   # every other field, by its declared range
             if f.metadata:
                 check_value(f.name, getattr(self, f.name), f.metadata)
+
+
+def transmission_prior_std(settings: FilterSettings) -> float:
+    """The std of the log transmission under its log-uniform prior
+    [transmission_min, transmission_max] (0 for a point)."""
+    return float(np.log(settings.transmission_max / settings.transmission_min) / np.sqrt(12))
 
 
 REINFLATE_STD = 0.02
@@ -183,7 +203,7 @@ class ParticleFilter:
             c = np.array(particles, dtype=float)
         else:
             c = self.model.draw_prior(settings.n_particles, rng, motor_u)
-        self.smc = TemperedSMC(self.model, self.model.initial_state(c), rng,
+        self.smc = TemperedSMC(self.model, self.model.initial_state(c, rng), rng,
                                smc_settings(settings))
 
     def __copy__(self) -> ParticleFilter:
@@ -264,11 +284,28 @@ class ParticleFilter:
 
     def mean(self) -> Array:
         """Weighted mean configuration (2F,), rad."""
-        return self.smc.mean()
+        return self.smc.mean()[: self.hand.d_c]
 
     def std(self) -> Array:
         """Weighted per-joint standard deviation (2F,), rad."""
-        return self.smc.std()
+        return self.smc.std()[: self.hand.d_c]
+
+    @property
+    def estimates_transmission(self) -> bool:
+        """Whether the particles carry the tendon's take-up (transmission) as a state."""
+        return self.model.n_gain > 0
+
+    @property
+    def log_transmission(self) -> Array | None:
+        """(M,) each particle's log transmission (None when not estimated)."""
+        return self.smc.state.get("log_g")
+
+    def transmission(self) -> tuple[float, float]:
+        """The weighted mean and std of the log transmission ((0, 0) when not
+        estimated: the description's take-up)."""
+        if not self.estimates_transmission:
+            return 0.0, 0.0
+        return float(self.smc.mean()[-1]), float(self.smc.std()[-1])
 
     def ess(self) -> float:
         return self.smc.ess()

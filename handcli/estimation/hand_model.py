@@ -5,6 +5,9 @@ weighs, and keeps each particle's memory consistent when the core moves particle
 
 - State (a :data:`handcli.smc.model.State` bundle, M rows):
     c: (M, 2F) joint angles [th_p1, th_d1, ...], rad (the vector the kernels move);
+    log_g: (M,) only when the settings' transmission prior is not a point: each
+        particle's log transmission, the tendon's take-up per motor move as a
+        fraction of r_m du (the vector is then [c, log_g], (M, 2F + 1));
     G: (M, 4, 4) grasp_in_hand at c (eq. 5);
     anchor_G: (M, 4, 4) grasp_in_hand of each particle's configuration at the anchor,
         the last step whose observation was used.
@@ -13,7 +16,8 @@ weighs, and keeps each particle's memory consistent when the core moves particle
   ``anchor_current``: whether the anchor is the latest step (then anchor_G = G).
 - Prior C_0 ~ pi_0 (Sec. 3.3): the tendon prior (eq. 16) or the paper's box
   (:mod:`handcli.estimation.priors`).
-- Transition: Gamma (eq. 7), deterministic; the grasp frames of the result (eq. 5).
+- Transition: Gamma (eq. 7), deterministic, of the move scaled by each particle's
+  transmission (the tendon taken up, eq. 18); the grasp frames of the result (eq. 5).
   The motion noise of eq. 10 is the core's jitter.
 - Observation: the POM predicted from the anchor through each particle's grasp-frame
   motion since (eq. 8-9), weighted by eq. 11 in log space with separate position and
@@ -60,6 +64,16 @@ class HandObjectModel:
         self.settings = settings
         self.anchor: Observation | None = None
         self.anchor_current = True
+        # the transmission is a state (one column) when its prior is not a point
+        self.n_gain = int(settings.transmission_min < settings.transmission_max)
+
+    def draw_transmission(self, n: int, rng: np.random.Generator) -> Array:
+        """(n,) log transmissions from the log-uniform prior [transmission_min,
+        transmission_max]; the empty (n, 0) column when it is a point."""
+        s = self.settings
+        if not self.n_gain:
+            return np.zeros((n, 0))
+        return rng.uniform(np.log(s.transmission_min), np.log(s.transmission_max), (n, 1))
 
     # ------------------------------------------------------------------ the prior
     def draw_prior(self, n: int, rng: np.random.Generator, motor_u: Array | None) -> Array:
@@ -77,9 +91,17 @@ class HandObjectModel:
             return tendon_prior(self.hand, n, rng, motor_u, s.tendon_slack, s.box)
         return box_prior(self.hand, n, rng, s.box)
 
-    def initial_state(self, c: Array) -> State:
-        """The state of configurations c (M, 2F), anchored where they are."""
-        return self.restart(c)
+    def initial_state(self, x: Array, rng: np.random.Generator | None = None) -> State:
+        """The state of vectors x (M, 2F) or (M, 2F + 1), anchored where they are; a
+        configuration without a transmission draws one from the prior (``rng``), or
+        takes the prior's geometric centre without one."""
+        x = np.asarray(x, dtype=float)
+        if self.n_gain and x.shape[1] == self.hand.d_c:
+            s = self.settings
+            g = self.draw_transmission(len(x), rng) if rng is not None else \
+                np.full((len(x), 1), 0.5 * np.log(s.transmission_min * s.transmission_max))
+            x = np.concatenate([x, g], axis=1)
+        return self.restart(x)
 
     def observe_initial(self, state: State, obs: Observation) -> State:
         """The perceived POM before the first move (phi_bar_0) becomes the anchor, at the
@@ -91,15 +113,26 @@ class HandObjectModel:
 
     # ------------------------------------------------------------------ moving particles
     def vector(self, state: State) -> Array:
+        """(M, 2F) joint angles, or (M, 2F + 1) with the log transmission."""
+        if self.n_gain:
+            return np.concatenate([state["c"], state["log_g"][:, None]], axis=1)
         return state["c"]
 
-    def with_vector(self, state: State, idx: NDArray[np.int64] | None, c: Array) -> State:
+    def _split(self, x: Array) -> tuple[Array, dict[str, Array]]:
+        """A vector (n, 2F [+ 1]) as its configurations and its transmission entry."""
+        d = self.hand.d_c
+        if self.n_gain:
+            return np.ascontiguousarray(x[:, :d]), {"log_g": x[:, d].copy()}
+        return x, {}
+
+    def with_vector(self, state: State, idx: NDArray[np.int64] | None, x: Array) -> State:
         """Configurations c (n, 2F) descended from ``state``'s rows ``idx``, each with its
         anchor grasp frame consistent with its configuration: its own grasp frame when
         the anchor is the latest step; otherwise the ancestor's anchor frame carried by
         the move's change of grasp frame, G(c) G(c_ancestor)^-1 anchor_G_ancestor.
         (G of the ancestor is evaluated from its c, not taken from the state's G, which
         after Gamma comes from its carried trigonometry; they agree to about 1e-15.)"""
+        c, extra = self._split(x)
         G_moved = grasp_frames_of(self.hand, c)
         if self.anchor_current:
             anchor_G = G_moved
@@ -107,13 +140,14 @@ class HandObjectModel:
             old = state["c"] if idx is None else state["c"][idx]
             A = state["anchor_G"] if idx is None else state["anchor_G"][idx]
             anchor_G = G_moved @ np.linalg.inv(grasp_frames_of(self.hand, old)) @ A
-        return {"c": c, "G": G_moved, "anchor_G": anchor_G}
+        return {"c": c, "G": G_moved, "anchor_G": anchor_G, **extra}
 
-    def restart(self, c: Array) -> State:
-        """Configurations c (M, 2F) anchored where they are (re-inflation: the anchor's
+    def restart(self, x: Array) -> State:
+        """Vectors x (M, 2F [+ 1]) anchored where they are (re-inflation: the anchor's
         grasp frames are taken to be the present ones)."""
+        c, extra = self._split(np.asarray(x, dtype=float))
         G = grasp_frames_of(self.hand, c)
-        return {"c": c, "G": G, "anchor_G": G}
+        return {"c": c, "G": G, "anchor_G": G, **extra}
 
     # ------------------------------------------------------------------ transition
     def propagate(self, state: State, du: Array, rng: np.random.Generator,
@@ -124,6 +158,9 @@ class HandObjectModel:
         idx), Newton starts at each ancestor's solution shifted by its kernel move (the
         ancestors' proximal motion carried over): fewer Newton iterations."""
         c = state["c"]
+        extra = {"log_g": state["log_g"]} if self.n_gain else {}
+        if self.n_gain:       # each particle's tendon take-up of the move (eq. 18)
+            du = np.exp(state["log_g"])[:, None] * np.asarray(du, dtype=float)[None]
         if guide is None:
             new, failed, cs = gamma(self.hand, c, du, with_cs=True)           # eq. 7
         else:
@@ -131,12 +168,23 @@ class HandObjectModel:
             new, failed, cs = gamma(self.hand, c, du, with_cs=True,
                                     x_init=(after["c"][idx] + (c - before["c"][idx]))[:, 0::2])
         G = grasp_frames_of(self.hand, new, cs=cs)                            # eq. 5
-        return {"c": new, "G": G, "anchor_G": state["anchor_G"]}, failed
+        return {"c": new, "G": G, "anchor_G": state["anchor_G"], **extra}, failed
 
     # ------------------------------------------------------------------ observation
     def _sigmas(self, obs: Observation) -> tuple[float, float]:
+        """The residual's std (position m, rotation rad): the tag noise of the
+        observation and the anchor (eq. 11), and the model's own error on the POM's
+        motion since the anchor, ``model_error_p`` per m moved and ``model_error_r``
+        per rad turned, added in quadrature (0: the paper's noise-only likelihood)."""
         s = self.settings
-        return effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
+        sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
+        if s.model_error_p == 0 and s.model_error_r == 0:
+            return sp, sr
+        a = self.anchor.pose
+        moved_p = float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3]))
+        moved_r = float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3])))
+        return (float(np.hypot(sp, s.model_error_p * moved_p)),
+                float(np.hypot(sr, s.model_error_r * moved_r)))
 
     def log_likelihood(self, prev: State, new: State, obs: Observation) -> Array | None:
         """Eq. 9 then eq. 11: (M,) log-likelihoods of ``obs`` predicted from the anchor

@@ -82,10 +82,13 @@ class Refined:
     dcT_dc0: Array | None = None  # (2F, 2F) dc_T / dc_0 at the optimum
     psi0: Array | None = None   # (4, 4) the POM in the grasp frame the fit started from
     dpsi: Array | None = None   # (6,) the fitted offset: psi = psi0 [exp(dpsi[3:]), dpsi[:3]]
-    theta: Array | None = None  # (P,) fitted hand parameters (with_model), else (0,)
+    theta: Array | None = None  # (P,) fitted hand parameters (with_model, then the log
+    #                             transmission when fitted), else (0,)
+    n_gain: int = 0             # 1 when theta's last entry is the log transmission
     dcT_dtheta: Array | None = None  # (2F, P) dc_T / dtheta at the optimum
     reason: str = ""            # why the refinement failed (ok False), else ""
     dcam: Array | None = None   # (Q,) fitted camera-to-hand error (Q = 6), else (0,)
+    hand: HandModel | None = None  # the hand the fit started from (theta applies to it)
 
     @property
     def std(self) -> Array:
@@ -97,6 +100,19 @@ class Refined:
         if self.psi0 is None or self.dpsi is None:
             return None
         return psi_of(self.psi0, self.dpsi[None])[0]
+
+    def transmission(self) -> tuple[float, float] | None:
+        """The fitted transmission and the std of its log (marginal, from (J^T J)^-1),
+        or None when the fit did not estimate it."""
+        if not self.n_gain or self.theta is None or self.hand is None or self.info is None:
+            return None
+        k = self.hand.d_c + 6 + len(self.theta) - 1
+        try:
+            var = float(np.linalg.inv(self.info)[k, k])
+        except np.linalg.LinAlgError:
+            var = float("inf")
+        value = float(np.mean(self.hand.transmission) * np.exp(self.theta[-1]))
+        return value, float(np.sqrt(max(var, 0.0)))
 
     @property
     def cost_per_residual(self) -> float:
@@ -269,12 +285,24 @@ def hand_with(hand: HandModel, theta: Array) -> HandModel:
     return out
 
 
+def hand_of(hand: HandModel, theta: Array, n_gain: int = 0) -> HandModel:
+    """The hand with a fit's parameters theta applied: :func:`hand_with` for the
+    parameters of :func:`model_parameters`, and with ``n_gain`` (1) the last entry the
+    log of a factor on the hand's transmission (the tendon's take-up per move)."""
+    theta = np.asarray(theta, dtype=float)
+    k = len(theta) - n_gain
+    h = hand_with(hand, theta[:k]) if k else hand
+    if n_gain:
+        h = h.replace(transmission=h.transmission * float(np.exp(theta[k])))
+    return h
+
+
 def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sigma_r: float,
            prior_u: Array | None = None, slack: float = 0.05, max_iter: int = 15,
            eps: float = 1e-6, with_model: bool = False, contact_prior: float = 0.001,
            pulley_prior: float = 0.03, c0_guess: Array | None = None,
            camera_prior: tuple[float, float] | None = None,
-           per_finger: bool = False) -> Refined:
+           per_finger: bool = False, transmission_prior: float | None = None) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -291,6 +319,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         camera_prior: (position m, rotation rad) std of the camera-to-hand calibration:
             also estimate its error E (6 parameters, z_t = E G(c_t) psi, under this
             prior), marginalised in the covariance; None: the calibration is exact.
+        transmission_prior: std of the log of the hand's transmission (the tendon's
+            take-up per move, ``hand.transmission`` the prior's centre): also estimate
+            it, marginalised in the covariance; None: the hand's is exact.
     """
     d = hand.d_c
     c0, failed_at = _replay(hand, c_T_guess, hist.du)
@@ -310,6 +341,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     D = np.eye(6) * eps
     prior_std = model_parameters(hand, contact_prior, pulley_prior, per_finger)[1] \
         if with_model else np.zeros(0)
+    n_gain = int(transmission_prior is not None)
+    if n_gain:
+        prior_std = np.append(prior_std, transmission_prior)
     P = len(prior_std)
     cam_std = np.zeros(0) if camera_prior is None else \
         np.repeat(np.asarray(camera_prior, dtype=float), 3)
@@ -321,7 +355,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P)) at x, or None
         where Gamma fails (at x or a finite-difference neighbour)."""
         theta, dcam = x[n : n + P], x[n + P :]
-        h = hand_with(hand, theta) if P else hand
+        h = hand_of(hand, theta, n_gain) if P else hand
         rows = np.concatenate([x[:d][None], x[:d] + E, x[:d] - E])       # (2d+1, d)
         frames, cT, failed = _trajectory(h, hist, rows)
         psi = psi_of(psi0, x[d:n][None])[0]
@@ -340,7 +374,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             e[j] = eps
             rj, cj, fj = [], [], failed
             for sgn in (1.0, -1.0):
-                rr, cc, ff = _residuals(hand_with(hand, theta + sgn * e), hist, x[None, :n],
+                rr, cc, ff = _residuals(hand_of(hand, theta + sgn * e, n_gain), hist,
+                                        x[None, :n],
                                         psi0, sigma_p, sigma_r, prior_u, slack, cam)
                 rj.append(rr[0])
                 cj.append(cc[0])
@@ -391,7 +426,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     return Refined(cT, cov_T, x[:d], cost, ok,
                    n_residuals=len(r), info=info, dcT_dc0=A, psi0=psi0,
                    dpsi=x[d:n].copy(), theta=x[n : n + P].copy(), dcT_dtheta=Th,
-                   reason=reason, dcam=x[n + P :].copy())
+                   reason=reason, dcam=x[n + P :].copy(), n_gain=n_gain,
+                   hand=hand)
 
 
 def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
@@ -421,9 +457,10 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
         moves: (K, F) candidate finger-motor moves, rad.
     """
     d = hand.d_c
+    hand = hand if fit.hand is None else fit.hand
     theta = np.zeros(0) if fit.theta is None else fit.theta
     P = len(theta)
-    h = hand_with(hand, theta) if P else hand
+    h = hand_of(hand, theta, fit.n_gain) if P else hand
     moves = np.asarray(moves, dtype=float)
     K = len(moves)
     E = np.eye(d) * eps
@@ -465,7 +502,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
         e[j] = eps
         ends = []
         for sgn in (1.0, -1.0):
-            hj = hand_with(hand, theta + sgn * e)
+            hj = hand_of(hand, theta + sgn * e, fit.n_gain)
             cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
             cj, fj = gamma(hj, np.tile(cTj, (K, 1)), moves)
             failed |= fj

@@ -20,7 +20,12 @@ from numpy.typing import NDArray
 from handcli.errors import InputError, LogFormatError
 from handcli.estimation import resampling
 from handcli.estimation.crlb import CrlbAccumulator
-from handcli.estimation.filter import FilterSettings, ParticleFilter, StepReport
+from handcli.estimation.filter import (
+    FilterSettings,
+    ParticleFilter,
+    StepReport,
+    transmission_prior_std,
+)
 from handcli.estimation.likelihood import Observation, average_frames
 from handcli.estimation.refine import FIT_GATE, History, Refined, refine
 from handcli.files import atomic_output, check_regular_file
@@ -288,6 +293,9 @@ class EstimateResult:
     # "hand_fitted", each {"std": (2F,) rad, "cost_per_residual": float}, and
     # "particles": {"std": (2F,) rad} (what the reported std is built from)
     fits: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the tendon's take-up per move when estimated: (value, std of its log), from the
+    # fit that gave the point or else the particles; None: the description's (1)
+    transmission: tuple[float, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         names = self.hand.joint_names
@@ -328,6 +336,9 @@ class EstimateResult:
                 k: {q: (dict(zip(names, np.asarray(v).tolist(), strict=True))
                         if q == "std" else v) for q, v in f.items()}
                 for k, f in self.fits.items()}
+        if self.transmission is not None:
+            out["transmission"] = {"value": self.transmission[0],
+                                   "log_std": self.transmission[1]}
         if self.notes:
             out["notes"] = self.notes
         return out
@@ -539,9 +550,7 @@ class Estimation:
         particles' std too wide for it to have run), cached per step."""
         k = len(self.records)
         if self._diagnostic is None or self._diagnostic[0] != k:
-            r = refine(self.hand, self.hist, self.pf.mean(), self.settings.sigma_p,
-                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                       c0_guess=self._c0_warm)
+            r = self._refine(self.pf.mean())
             self._diagnostic = (k, r)
             if r.ok:
                 self._c0_warm = r.c0
@@ -555,9 +564,7 @@ class Estimation:
         Returns whether it was used."""
         if not self.cfg.model_when_rejected:
             return False
-        rm = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
-                    self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                    c0_guess=self._c0_warm, **self._model_fit_args())
+        rm = self._refine(self.mean, model=True)
         if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
             self.model_fit = rm
         if not (self._fits(rm) and np.all(np.isfinite(rm.c)) and
@@ -570,6 +577,25 @@ class Estimation:
                            f"cost {fixed.cost_per_residual:.3g} per residual)")
         self.model_refinement = "ok"
         return True
+
+    def fit_hand(self) -> HandModel:
+        """The hand the whole-history fits start from: the description, with the
+        particles' mean transmission when the filter estimates it."""
+        if not self.pf.estimates_transmission:
+            return self.hand
+        return self.hand.replace(transmission=float(np.exp(self.pf.transmission()[0])))
+
+    def _refine(self, guess: Array, model: bool = False) -> Refined:
+        """The whole-history refinement from ``guess`` (2F,), rad, with the hand as
+        described (its transmission estimated too when the filter estimates it, under
+        the filter's prior std of it: the particles' posterior would count the data
+        twice) or, ``model``, with its uncertain parameters (:meth:`_model_fit_args`)."""
+        s = self.settings
+        extra: dict[str, Any] = self._model_fit_args() if model else {}
+        if self.pf.estimates_transmission:
+            extra["transmission_prior"] = transmission_prior_std(s)
+        return refine(self.fit_hand(), self.hist, guess, s.sigma_p, s.sigma_r, self.prior_u,
+                      s.tendon_slack, c0_guess=self._c0_warm, **extra)
 
     def _model_fit_args(self) -> dict[str, Any]:
         """refine's arguments for the fit with the hand's uncertain parameters: their
@@ -616,10 +642,7 @@ class Estimation:
             self.refinement = (f"not_run: the particles' largest std {pstd:.3g} rad is not "
                                f"below estimation.refine_below {self.refine_below:g} rad")
         else:
-            r = refine(self.hand, self.hist, self.mean, self.settings.sigma_p,
-                       self.settings.sigma_r, self.prior_u, self.settings.tendon_slack,
-                       c0_guess=self._c0_warm,
-                       **(self._model_fit_args() if self.refine_model else {}))
+            r = self._refine(self.mean, model=self.refine_model)
             self.last_refinement = self.fixed_fit = r
             if r.ok:
                 self._c0_warm = r.c0
@@ -653,10 +676,7 @@ class Estimation:
                     # the point from the refinement that also fits the hand's pulley
                     # ratios and contact points (less bias from a mis-described hand);
                     # the std that judges convergence stays the fixed-hand one
-                    rm = refine(self.hand, self.hist, guess, self.settings.sigma_p,
-                                self.settings.sigma_r, self.prior_u,
-                                self.settings.tendon_slack, c0_guess=self._c0_warm,
-                                **self._model_fit_args())
+                    rm = self._refine(guess, model=True)
                     if rm.ok and np.all(np.isfinite(rm.std)):
                         self.model_fit = rm
                     if not rm.ok or not (np.all(np.isfinite(rm.c)) and
@@ -705,6 +725,18 @@ class Estimation:
         self.records.append(rec)
         return rec
 
+    def transmission(self) -> tuple[float, float] | None:
+        """The estimated transmission and the std of its log: the point fit's when it
+        estimated it, else the particles' (None when not estimated)."""
+        if not self.pf.estimates_transmission:
+            return None
+        fit = self.point_fit if self.point_fit is not None else None
+        t = fit.transmission() if fit is not None else None
+        if t is not None and np.isfinite(t[1]):
+            return t
+        mu, sd = self.pf.transmission()
+        return float(np.exp(mu)), sd
+
     def _final_fixed_fit(self) -> Refined:
         """The last step's fit with the hand as described: the estimate's own, or the
         one run for the check when the particles were too wide for it."""
@@ -736,8 +768,10 @@ class Estimation:
                 error = float(np.max(np.abs(mean - self.truth)))
             notes.append("not converged, and no whole-history fit explains the "
                          "observations: the prior's mean and spread are reported")
+        g = self.transmission()
         return EstimateResult(
-            hand=self.hand, converged=self.converged, iterations=len(self.records),
+            hand=self.hand if g is None else self.hand.replace(transmission=g[0]),
+            transmission=g, converged=self.converged, iterations=len(self.records),
             status=self.status, status_reason=self.mismatch_reason() if self.settled else "",
             fit_cost=self._fit_cost(),
             mean=mean, std=self._reported_std(fixed),
@@ -793,6 +827,8 @@ def save_estimate(path: str | Path, result: EstimateResult, n_keep: int = 1000) 
         "converge_std": result.settings.converge_std, "max_std": float(np.max(result.std)),
         "finger_motors": list(result.hand.finger_motor),
         "u_end_rad": None if result.u_end is None else [float(v) for v in result.u_end],
+        "transmission": None if result.transmission is None else
+        [float(v) for v in result.transmission],
     }
     path = Path(path)
     with atomic_output(path) as tmp, tmp.open("wb") as fh:  # whole or not at all
@@ -809,6 +845,12 @@ class SavedEstimate:
     std: Array
     particles: Array
     meta: dict[str, Any]
+
+    def hand_for(self, hand: HandModel) -> HandModel:
+        """``hand`` with the tendon take-up the estimate found (unchanged when it did
+        not estimate one, or the file predates it)."""
+        t = self.meta.get("transmission")
+        return hand if t is None else hand.replace(transmission=float(t[0]))
 
     @property
     def u_end(self) -> Array | None:

@@ -99,8 +99,11 @@ def _tracking_settings(settings: FilterSettings, n: int,
     against 0.6 ms with tempering, for the same error; eq. 10's motion noise
     ``rejuvenation_std`` (rad) when given, else the estimate's."""
     noise = rejuvenation_std if rejuvenation_std > 0 else settings.motion_noise
+    # the tendon's take-up, when the estimate estimated it, is the hand's (Tracker's
+    # ``hand``): the tracker does not carry it as a state
     return FilterSettings(**{**settings.__dict__, "n_particles": n, "max_stages": 1,
-                             "motion_noise": noise})
+                             "motion_noise": noise, "transmission_min": 1.0,
+                             "transmission_max": 1.0})
 
 
 class Tracker:

@@ -74,6 +74,11 @@ class HandModel:
             size as well as their ratio.
         spring_scale: k_p, k_d times this are the joint springs in N m/rad (used only
             with a finite ``tendon_stiffness``).
+        transmission: the tendon's take-up per motor move, as a fraction of r_m du
+            (eq. 18 with dl = transmission r_m du; 1, the default, is the paper's
+            inextensible tendon). A tendon that stretches under the springs' tension
+            takes up a near-constant fraction of each move; the estimator can carry
+            it as an unknown (docs/compliance.md). One value for the hand, or (F,).
         source: the file it was loaded from.
         raw: the parsed YAML mapping (for logs and ``hands show``).
     """
@@ -101,6 +106,7 @@ class HandModel:
     palm_tag: PalmTag | None = None
     tendon_stiffness: float = float("inf")
     spring_scale: float = 1.0
+    transmission: float | Array = 1.0
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 

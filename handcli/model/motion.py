@@ -290,7 +290,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     Args:
         hand: the hand model (its r_m, r_p, r_d, k_p, k_d and geometry are used).
         c_prev: (M, 2F) configurations before the move, rad.
-        du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
+        du: (F,) or (M, F) finger-motor increments, rad of motor shaft; the tendon
+            takes up ``hand.transmission`` of r_m du.
         options: solver settings.
         compiled: use the numba kernels (False: the numpy reference implementation of
             the same iteration).
@@ -311,6 +312,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
+    if np.any(np.asarray(hand.transmission) != 1.0):
+        du = du * hand.transmission                 # the tendon taken up (eq. 18)
     if np.isfinite(hand.tendon_stiffness):
         # the elastic tendon (C1-C3 of handcli.model.compliance), from the stretch that
         # holds c_prev at rest; k = inf above is exactly the rigid eq. 18

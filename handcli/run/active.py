@@ -80,6 +80,8 @@ def _predicted_poms(pf: ParticleFilter, moves: Array, n_sub: int
     n = len(sub)
     rows = np.repeat(sub[None], K, axis=0).reshape(K * n, -1)
     du = np.repeat(moves, n, axis=0)
+    if pf.estimates_transmission:      # each particle's tendon take-up (eq. 18)
+        du = du * np.tile(np.exp(pf.log_transmission[idx]), K)[:, None]
     new, failed = gamma(pf.hand, rows, du)
     G0 = np.tile(grasp_frames_of(pf.hand, sub), (K, 1, 1))
     G1 = grasp_frames_of(pf.hand, new)

@@ -87,7 +87,7 @@ def track_online(backend: Backend, cfg: Config, rng: np.random.Generator,
     anchor = observation_of(now.frames, cam, settings, tw.frames)
     if anchor is None:
         raise InputError("the POM tag was not seen after estimation")
-    tracker = Tracker(hand, est.particles, anchor, settings, rng, cfg.tracking.particles,
+    tracker = Tracker(est.hand, est.particles, anchor, settings, rng, cfg.tracking.particles,
                       weights=est.weights, point=est.mean, rejuvenation_std=REJUVENATION_STD,
                       model_std=model_share(est.std, est.std_filter))
     run = TrackRun(est, tracker)

@@ -62,6 +62,7 @@ from handcli.errors import InputError, NotConvergedError, SafetyError
 from handcli.estimation.session import EstimateResult, IterationRecord, StepData
 from handcli.estimation.tracking import Tracker
 from handcli.model.grasp_frame import grasp_frames_of
+from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
 from handcli.model.pom import grasp_motion
 from handcli.model.se3 import geodesic_angle, make_pose
@@ -213,9 +214,11 @@ class WriteSession:
                  window: tuple[Array, Array], obs_settings: Any, writer: Any = None,
                  settings: ControlSettings | None = None,
                  true_pom: Callable[[], Array | None] | None = None, frames: str = "all",
-                 step_index: int = 0, t_ns: int = 0) -> None:
+                 step_index: int = 0, t_ns: int = 0, hand: HandModel | None = None) -> None:
         self.backend = backend
-        self.hand = backend.hand
+        # the model of the hand the control plans with: the estimate's (with its
+        # tendon take-up when it estimated one), else the backend's description
+        self.hand = backend.hand if hand is None else hand
         self.tracker = tracker
         self.obs = anchor
         self.u_meas = np.asarray(u_measured, dtype=float).copy()
@@ -489,7 +492,8 @@ def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.ran
                   settings: ControlSettings | None = None,
                   true_pom: Callable[[], Array | None] | None = None, frames: str = "all",
                   n_track: int = 100, step_index: int = 0, initial_frames: int | None = None,
-                  weights: Array | None = None, point: Array | None = None) -> WriteSession:
+                  weights: Array | None = None, point: Array | None = None,
+                  hand: HandModel | None = None) -> WriteSession:
     """Look at the hand (a few frames, logged), build the 100-particle tracker from an
     estimate's particles and the safe window around the motors' commanded start.
 
@@ -499,11 +503,14 @@ def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.ran
             their weighted mean): the tracker is drawn from that posterior.
         window_half: half-width of the window around ``backend.u_command``, rad.
         u_range: (F, 2) calibrated safe range; the window is cut to it.
+        hand: the estimate's hand (:attr:`EstimateResult.hand`: with the tendon's
+            take-up when it estimated one) for the tracker and the control; None: the
+            backend's.
     Raises:
         InputError: the POM tag is not seen, or the start is outside the safe range.
     """
 
-    hand = backend.hand
+    hand = backend.hand if hand is None else hand
     cam = np.asarray(backend.camera_in_hand, dtype=float)
     tl = backend.initial_frames(initial_frames)
     if writer is not None:
@@ -529,7 +536,7 @@ def start_session(backend: Any, particles: Array, obs_settings: Any, rng: np.ran
                       point=point)
     t_ns = int(tl.frames[-1].t_ns) if tl.frames else int(tl.t_end_ns)
     return WriteSession(backend, tracker, anchor, u_meas, (lo, hi), obs_settings, writer,
-                        settings, true_pom, frames, step_index, t_ns)
+                        settings, true_pom, frames, step_index, t_ns, hand=hand)
 
 
 # --------------------------------------------------------------------------- the pipeline
@@ -632,7 +639,7 @@ def choose_grasp(backends: Iterator[Backend], cfg: Config, rng: np.random.Genera
                                 settings=cfg.control, true_pom=true_pom(backend),
                                 step_index=est.steps_used, weights=est.weights,
                                 point=est.mean,
-                                n_track=cfg.tracking.particles)
+                                n_track=cfg.tracking.particles, hand=est.hand)
         trusted = est.converged or not w.require_converged
         if not trusted and regrasps >= w.max_regrasps:
             reason = f" ({est.status_reason})" if est.status_reason else ""
