@@ -117,9 +117,13 @@ def test_a_physics_world_recording_is_said_not_to_fit_the_model(tmp_path):
     res = runner.invoke(app, ["calibrate", "hand", "--from-log", str(tmp_path / "rec.mcap"),
                               "--hand", "model_o", "-o", str(tmp_path / "fitted.yaml"),
                               *noise, "--json"])
-    assert res.exit_code == 0, res.output
+    # the fit is written for inspection, and the exit code says it is no calibration
+    assert res.exit_code == 6, res.output
+    assert (tmp_path / "fitted.yaml").is_file()
+    assert "does not describe these recordings" in res.stderr
     cal = json.loads(res.stdout)
     assert cal["fit_cost_per_residual"] > 10          # far beyond the noise model
+    assert "does not describe" in cal["verdict"]
     assert any("per whitened residual" in n for n in cal["notes"])
     assert {f"camera_{a}" for a in ("x", "y", "z", "rx", "ry", "rz")} <= \
         set(cal["unidentified"])

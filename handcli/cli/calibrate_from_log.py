@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import sys
 import typing
 from collections.abc import Callable
 from pathlib import Path
@@ -34,7 +35,7 @@ from handcli.cli.common import (
 )
 from handcli.cli.log_hand import hand_for_log
 from handcli.devices.intrinsics import save_camera_in_hand
-from handcli.errors import InputError
+from handcli.errors import EXIT_MODEL_MISMATCH, InputError
 from handcli.files import atomic_write_text
 from handcli.logs.reader import read_log
 from handcli.model.se3 import rotvec_from_matrix
@@ -106,6 +107,7 @@ def hand_from_log(logs: list[Path], hand_name: str | None, output: Path, *, fit:
         out["output"] = str(output)
         out["logs"] = [str(p) for p in logs]
         print_json(out)
+        _exit_on_verdict(hf.verdict())
         return
     print(f"hand {hand.name} fitted from {len(logs)} log(s), cost "
           f"{hf.fit.cost_per_residual:.3g} per residual; written to {output}")
@@ -126,6 +128,16 @@ def hand_from_log(logs: list[Path], hand_name: str | None, output: Path, *, fit:
     print("  not identified by the data: " + (", ".join(hf.unidentified) or "none"))
     for n in hf.notes:
         print(f"  note: {n}")
+    _exit_on_verdict(hf.verdict())
+
+
+def _exit_on_verdict(verdict: str) -> None:
+    """A fit that is not a calibration: one line on stderr and exit 6 (model mismatch);
+    what was written stays, for inspection."""
+    if verdict:
+        print(f"handcli: calibrate hand: {verdict} (exit {EXIT_MODEL_MISMATCH})",
+              file=sys.stderr)
+        raise typer.Exit(EXIT_MODEL_MISMATCH)
 
 
 def extend_hand_command(app: typer.Typer, name: str = "hand") -> None:

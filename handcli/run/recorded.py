@@ -33,6 +33,7 @@ from handcli.estimation.motion_fit import (
     initial_guess,
     is_planar,
 )
+from handcli.estimation.refine import FIT_GATE
 from handcli.estimation.session import finger_motor_index
 from handcli.files import atomic_output, plot_format
 from handcli.logs.csv_import import METADATA_RECORDING
@@ -376,11 +377,27 @@ class HandFit:
     unidentified: list[str]
     notes: list[str]
 
+    def verdict(self) -> str:
+        """Why the fit is not a calibration ("" when it is): its cost per whitened
+        residual is above :data:`~handcli.estimation.refine.FIT_GATE` (the model does not
+        describe the recordings), or the recordings identify none of the hand's
+        parameters (the priors hold every one)."""
+        if not self.fit.cost_per_residual <= FIT_GATE:
+            return (f"the fit costs {self.fit.cost_per_residual:.3g} per whitened residual, "
+                    f"above {FIT_GATE:g}: the paper's model does not describe these "
+                    "recordings, so the written values are not a calibration")
+        hand_params = [p for p in self.parameters if not p["name"].startswith("camera_")]
+        if hand_params and not any(p["identified"] for p in hand_params):
+            return ("the recordings identify none of the hand's parameters: the written "
+                    "description is the priors'")
+        return ""
+
     def to_json(self) -> dict[str, Any]:
         return {"hand": self.described.name, "parameters": self.parameters,
                 "cameras": self.cameras, "unidentified": self.unidentified,
                 "fit_cost_per_residual": self.fit.cost_per_residual,
-                "iterations": self.fit.iterations, "notes": self.notes}
+                "iterations": self.fit.iterations, "notes": self.notes,
+                "verdict": self.verdict()}
 
 
 def _value_of(hand: HandModel, name: str, theta: float) -> tuple[float, float, str]:
