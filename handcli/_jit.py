@@ -96,8 +96,13 @@ def run_rows(kernel: Callable[..., Any], M: int, *args: Any) -> None:
             f.result()
 
 
+_SCALARS = frozenset({float, int, bool})
+
+
 def writable(a: Any) -> Any:
     """a itself, or a writable copy of a read-only array (one compiled signature)."""
+    if a.__class__ in _SCALARS:      # the kernels' many scalar settings: nothing to check
+        return a
     flags = getattr(a, "flags", None)
     if flags is not None and not flags.writeable:
         return a.copy()

@@ -294,7 +294,7 @@ def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
             _cs_from_angles(c, m, f)
 
 
-def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
+def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for three fingers: :func:`_gamma3_rows` over every row, split over the
     cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
@@ -302,6 +302,10 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
     Args:
         c_prev: (M, 6) joint angles, rad; du: (M, 3) motor increments, rad; params:
             the rest of :func:`_gamma3_rows`' inputs, from ``base`` to ``x_init``.
+        checked: the caller guarantees that c_prev and du are writable and so is
+            every array among params (made once per hand, as
+            :func:`handcli.model.motion._kernel_args` does): they are passed as they
+            are. Otherwise a read-only one is copied (:func:`handcli._jit.writable`).
     Returns:
         c_new (M, 6), failed (M,), curvature (M,), cs (M, 12) (see
         :func:`_gamma3_rows`).
@@ -309,11 +313,13 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
     _jit.start()
     M = c_prev.shape[0]
     out = np.empty((M, 6))
-    failed = np.ones(M, dtype=np.bool_)
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
     curv = np.zeros(M)
     cs = np.empty((M, 12))
-    run_rows(_gamma3_rows, M, writable(c_prev), writable(du),
-             *[writable(p) for p in params], out, failed, curv, cs)
+    if not checked:
+        c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
+    run_rows(_gamma3_rows, M, c_prev, du, *params, out, failed, curv, cs)
     return out, failed, curv, cs
 
 
@@ -530,7 +536,7 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         failed[m] = _accept(c_prev, m, out, good, limits, limit_slack, max_joint_step)
 
 
-def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object
+def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for two fingers: :func:`_gamma2_rows` over every row, split over the
     cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
@@ -538,15 +544,21 @@ def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object
     Args:
         c_prev: (M, 4) joint angles, rad; du: (M, 2) motor increments, rad; params:
             the rest of :func:`_gamma2_rows`' inputs, from ``base`` to ``convexify``.
+        checked: the caller guarantees that c_prev and du are writable and so is
+            every array among params (made once per hand, as
+            :func:`handcli.model.motion._kernel_args` does): they are passed as they
+            are. Otherwise a read-only one is copied (:func:`handcli._jit.writable`).
     Returns:
         c_new (M, 4), failed (M,), curvature (M,), not_min (M,).
     """
     _jit.start()
     M = c_prev.shape[0]
     out = np.empty((M, 4))
-    failed = np.ones(M, dtype=np.bool_)
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
     curv = np.zeros(M)
     not_min = np.zeros(M, dtype=np.bool_)
-    run_rows(_gamma2_rows, M, writable(c_prev), writable(du),
-             *[writable(p) for p in params], out, failed, curv, not_min)
+    if not checked:
+        c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
+    run_rows(_gamma2_rows, M, c_prev, du, *params, out, failed, curv, not_min)
     return out, failed, curv, not_min

@@ -56,10 +56,13 @@ so their distances to p1 follow from the centre distance (median formula).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 
 import numpy as np
 from numpy.typing import NDArray
 
+from handcli._jit import writable
 from handcli.errors import InputError
 from handcli.model import compliance
 from handcli.model.gamma_options import DEFAULT_OPTIONS, GammaOptions
@@ -106,19 +109,143 @@ def per_finger(hand: HandModel) -> bool:
     return any(np.ndim(v) for v in (hand.r_m, hand.r_p, hand.r_d, hand.k_p, hand.k_d))
 
 
+_CACHE = "_gamma_kernel_inputs"
+"""The attribute of a HandModel holding its :class:`_KernelInputs` (set with
+``object.__setattr__``: the dataclass is frozen). ``dataclasses.replace`` (and so
+``HandModel.replace``) builds a new object through ``__init__``, which has none."""
+
+
+def _hand_fields(hand: HandModel) -> tuple:
+    """The fields of the hand that the compiled kernels' inputs are made from."""
+    return (hand.base, hand.up, hand.inward, hand.contact_st, hand.link_proximal,
+            hand.limits, hand.finger_names, hand.r_m, hand.r_p, hand.r_d, hand.k_p,
+            hand.k_d)
+
+
+def _same_fields(hand: HandModel, f: tuple) -> bool:
+    """Whether the hand still holds the very objects f (from :func:`_hand_fields`)."""
+    return (hand.base is f[0] and hand.up is f[1] and hand.inward is f[2] and
+            hand.contact_st is f[3] and hand.link_proximal is f[4] and hand.limits is f[5]
+            and hand.finger_names is f[6] and hand.r_m is f[7] and hand.r_p is f[8] and
+            hand.r_d is f[9] and hand.k_p is f[10] and hand.k_d is f[11])
+
+
+class _KernelInputs:
+    """A hand's inputs to the compiled kernels, made once per hand (Gamma runs many
+    times a step on small batches in the refinement and the move choice, where making
+    them each call cost more than the compiled loop itself).
+
+    fields: what they were made from (:func:`_hand_fields`), compared by identity on
+    every use: a field replaced on the object (``object.__setattr__`` of the frozen
+    dataclass) makes them again. per_finger: (F,) float64 parameters by name (see
+    :func:`_per_finger_arrays`). args: the kernels' parameter tuples by (number of
+    fingers, id of the options), each with the options it was made for.
+
+    Arrays the hand already holds in the kernels' form are the hand's own objects, not
+    copies, so an in-place change of one is seen: the geometry and the limits when
+    writable (a read-only one is copied, as :func:`handcli._jit.writable` always
+    did), a per-finger parameter when an (F,) C-contiguous writable float64 array.
+    """
+
+    __slots__ = ("args", "fields", "per_finger")
+
+    def __init__(self, fields: tuple) -> None:
+        self.fields = fields
+        self.per_finger: dict[str, Array] = {}
+        self.args: dict[tuple[int, int], tuple[GammaOptions, tuple]] = {}
+
+
+def _kernel_inputs(hand: HandModel) -> _KernelInputs:
+    """The hand's :class:`_KernelInputs`, made on first use."""
+    cached = hand.__dict__.get(_CACHE)
+    if cached is not None and _same_fields(hand, cached.fields):
+        return cached
+    cached = _KernelInputs(_hand_fields(hand))
+    object.__setattr__(hand, _CACHE, cached)
+    return cached
+
+
+def _kernel_args(hand: HandModel, options: GammaOptions) -> tuple:
+    """The compiled Gamma kernel's inputs after c_prev and du, made once per hand and
+    options: three fingers, ``base`` to ``max_newton_step`` of
+    :func:`handcli.model._kernels._gamma3_rows` (x_init follows); two fingers, ``base``
+    to ``check_minimum`` of :func:`handcli.model._kernels._gamma2_rows` (convexify
+    follows). Every array among them is writable."""
+    inputs = _kernel_inputs(hand)
+    key = (hand.n_fingers, id(options))
+    hit = inputs.args.get(key)
+    if hit is not None and hit[0] is options:
+        return hit[1]
+    geometry = (writable(hand.base), writable(hand.up), writable(hand.inward),
+                writable(hand.contact_st), hand.link_proximal)
+    limits = writable(hand.limits)
+    if hand.n_fingers == 2:
+        args = (*geometry, *_per_finger_arrays(hand, "r_m", "r_p", "r_d", "k_p", "k_d"),
+                options.max_iter, options.tol_h, options.tol_x, options.min_pivot, limits,
+                options.limit_slack, options.max_joint_step, options.max_newton_step,
+                options.min_reduced_hessian, options.tol_stationary, options.check_minimum)
+    else:
+        args = (*geometry, *_per_finger_arrays(hand, "r_m", "r_p", "r_d"),
+                options.max_iter, options.tol_h, options.tol_x, options.min_pivot, limits,
+                options.limit_slack, options.max_joint_step, options.max_newton_step)
+    if len(inputs.args) >= 8:         # options made per call (e.g. relaxed ones): bounded
+        inputs.args.clear()
+    inputs.args[key] = (options, args)
+    return args
+
+
 def _per_finger_arrays(hand: HandModel, *names: str) -> list[Array]:
     """The hand's parameters ``names`` (r_m, r_p, r_d: m; k_p, k_d: N m/rad) as (F,)
-    contiguous float64 arrays, a scalar repeated for every finger: the one signature
-    the compiled kernels take for scalar and per-finger hands alike."""
-    F = hand.n_fingers
+    contiguous float64 writable arrays, a scalar repeated for every finger: the one
+    signature the compiled kernels take for scalar and per-finger hands alike. Made once
+    per hand (see :class:`_KernelInputs`)."""
+    made = _kernel_inputs(hand).per_finger
     out = []
     for name in names:
-        v = np.asarray(getattr(hand, name), dtype=np.float64)
-        if v.shape not in ((), (F,)):
-            raise InputError(f"hand.{name}: expected one value or one per finger ({F},), "
-                             f"found shape {v.shape}")
-        out.append(np.ascontiguousarray(np.broadcast_to(v, (F,))))
+        v = made.get(name)
+        if v is None:
+            v = made[name] = _per_finger_array(hand, name)
+        out.append(v)
     return out
+
+
+def _per_finger_array(hand: HandModel, name: str) -> Array:
+    """:func:`_per_finger_arrays` of one parameter, made."""
+    F = hand.n_fingers
+    raw = getattr(hand, name)
+    v = np.asarray(raw, dtype=np.float64)
+    if v.shape not in ((), (F,)):
+        raise InputError(f"hand.{name}: expected one value or one per finger ({F},), "
+                         f"found shape {v.shape}")
+    if v is raw and v.flags.c_contiguous and v.flags.writeable:
+        return v
+    out = np.empty(F)
+    out[:] = v
+    return out
+
+
+def _move_rows(du: Array, M: int, F: int) -> Array:
+    """du as (M, F) float64 rows: (F,) (one move for every row) repeated into a new
+    C-contiguous array, (M, F) as it is, any other shape by ``np.broadcast_to`` (which
+    says what does not fit)."""
+    du = np.asarray(du, dtype=float)
+    shape = du.shape
+    if shape == (M, F):
+        return du
+    if shape == (F,):
+        rows = np.empty((M, F))
+        rows[:] = du
+        return rows
+    return np.broadcast_to(du, (M, F))
+
+
+def _kernel_rows(a: Array) -> Array:
+    """a (float64) itself when C-contiguous and writable, else a C-contiguous copy: the
+    one array layout the compiled kernels are compiled for."""
+    flags = a.flags
+    if flags.c_contiguous and flags.writeable:
+        return a
+    return np.array(a, order="C")
 
 
 def _column(v: float | Array) -> float | Array:
@@ -310,8 +437,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             :func:`~handcli.model.grasp_frame.grasp_frames_of`; None on other paths.
     """
     c_prev = np.asarray(c_prev, dtype=float)
-    du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
-    if np.isfinite(hand.tendon_stiffness):
+    du = _move_rows(du, c_prev.shape[0], hand.n_fingers)
+    if math.isfinite(hand.tendon_stiffness):
         # the elastic tendon (C1-C3 of handcli.model.compliance), from the stretch that
         # holds c_prev at rest; k = inf above is exactly the rigid eq. 18
         c_new, failed = compliance.compliant_gamma(
@@ -327,12 +454,15 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     if options.substeps <= 1:
         return done()
     # rows with non-finite input come back failed with curvature inf: not retried
-    not_min = np.zeros(len(c_prev), dtype=bool) if not_min is None else not_min
-    hard = (((failed & ~not_min) | (curv > options.continuation_curvature)) &
-            np.isfinite(curv))
-    # stationary points that are not minima: re-solved below, unless the continuation
-    # here (as before the second-order test existed) ends at a minimum
-    resolve = not_min & ~hard
+    if not_min is None:               # three fingers: no second-order test
+        hard = (failed | (curv > options.continuation_curvature)) & np.isfinite(curv)
+        resolve = None
+    else:
+        hard = (((failed & ~not_min) | (curv > options.continuation_curvature)) &
+                np.isfinite(curv))
+        # stationary points that are not minima: re-solved below, unless the
+        # continuation here (as before the second-order test existed) ends at a minimum
+        resolve = not_min & ~hard
     if hard.any():
         idx = np.flatnonzero(hard)
         c = c_prev[idx]
@@ -340,28 +470,43 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         bad = np.zeros(len(idx), dtype=bool)
         # only the last part takes the second-order test: a row that ends at a minimum
         # keeps the result it had before the test existed
-        unchecked = dataclasses.replace(options, check_minimum=False)
+        unchecked = _unchecked(options)
         for k in range(options.substeps):
             last = k == options.substeps - 1
             c, f, _, _, nm = _gamma_once(hand, c, part, options if last else unchecked,
                                          compiled)
             bad |= f
-        saddle = np.zeros(len(idx), dtype=bool) if nm is None else nm
         bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
         c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
         failed[idx] = bad
         if cs is not None:               # the re-solved rows: evaluated
             cs[idx] = trig_of(c_new[idx])
-        # still failed, and the first solve or the continuation's end was a stationary
-        # point but not a minimum: as below
-        resolve[idx[bad & (saddle | not_min[idx])]] = True
-    if resolve.any():
+        if resolve is not None:
+            # still failed, and the first solve or the continuation's end was a
+            # stationary point but not a minimum: as below
+            saddle = np.zeros(len(idx), dtype=bool) if nm is None else nm
+            resolve[idx[bad & (saddle | not_min[idx])]] = True
+    if resolve is not None and resolve.any():
         idx = np.flatnonzero(resolve)
         c_new[idx], failed[idx] = _continue_to_minimum(hand, c_prev[idx], du[idx], options,
                                                        compiled)
         if cs is not None:
             cs[idx] = trig_of(c_new[idx])
     return done()
+
+
+def _unchecked(options: GammaOptions) -> GammaOptions:
+    """options without the second-order test (the continuation's parts but the last),
+    made once per distinct options."""
+    try:
+        return _unchecked_cached(options)
+    except TypeError:                 # unhashable (a list among the settings)
+        return dataclasses.replace(options, check_minimum=False)
+
+
+@functools.lru_cache(maxsize=16)
+def _unchecked_cached(options: GammaOptions) -> GammaOptions:
+    return dataclasses.replace(options, check_minimum=False)
 
 
 def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
@@ -427,25 +572,19 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
     F = hand.n_fingers
-    du = np.broadcast_to(np.asarray(du, dtype=float), (M, F))
-    rho = hand.r_p / hand.r_d
+    du = np.asarray(du, dtype=float)
+    if du.shape != (M, F):
+        du = np.broadcast_to(du, (M, F))
     if F == 3 and compiled and _kernels is not None:
-        return *_kernels.gamma3(
-            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
-                hand, "r_m", "r_p", "r_d"),
-            options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
-            options.limit_slack, options.max_joint_step, options.max_newton_step,
-            _NO_INIT if x_init is None else np.ascontiguousarray(x_init, dtype=float)), None
+        x0 = _NO_INIT if x_init is None else _kernel_rows(np.asarray(x_init, dtype=float))
+        return *_kernels.gamma3(_kernel_rows(c_prev), _kernel_rows(du),
+                                *_kernel_args(hand, options), x0, checked=True), None
     if F == 2 and compiled and _kernels is not None:
         out, failed, curv, not_min = _kernels.gamma2(
-            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
-                hand, "r_m", "r_p", "r_d", "k_p", "k_d"), options.max_iter, options.tol_h,
-            options.tol_x, options.min_pivot, hand.limits, options.limit_slack,
-            options.max_joint_step, options.max_newton_step, options.min_reduced_hessian,
-            options.tol_stationary, options.check_minimum, convexify)
+            _kernel_rows(c_prev), _kernel_rows(du), *_kernel_args(hand, options), convexify,
+            checked=True)
         return out, failed, curv, None, not_min
+    rho = hand.r_p / hand.r_d
     bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
     c_safe = np.where(bad[:, None], 0.3, c_prev)      # flagged below; keeps NaN out
     du_safe = np.where(bad[:, None], 0.0, du)
