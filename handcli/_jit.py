@@ -77,16 +77,16 @@ def _executor(n: int) -> ThreadPoolExecutor:
         return _pool
 
 
-def run_rows(kernel: Callable[..., Any], M: int, *args: Any) -> None:
-    """``kernel(lo, hi, *args)`` over the rows ``[0, M)``: on the calling thread for
-    M < :data:`PARALLEL_MIN`, otherwise split into one contiguous range per thread (the
-    first range on the calling thread). The kernel writes its outputs into arrays among
-    ``args``; each row's output depends only on that row's inputs."""
+def run_rows(kernel: Callable[..., Any], M: int, *args: Any, start: int = 0) -> None:
+    """``kernel(lo, hi, *args)`` over the rows ``[start, start + M)``: on the calling
+    thread for M < :data:`PARALLEL_MIN`, otherwise split into one contiguous range per
+    thread (the first range on the calling thread). The kernel writes its outputs into
+    arrays among ``args``; each row's output depends only on that row's inputs."""
     n = n_threads() if M >= PARALLEL_MIN else 1
     if n <= 1:
-        kernel(0, M, *args)
+        kernel(start, start + M, *args)
         return
-    bounds = [M * i // n for i in range(n + 1)]
+    bounds = [start + M * i // n for i in range(n + 1)]
     pool = _executor(n)
     futures = [pool.submit(kernel, bounds[i], bounds[i + 1], *args) for i in range(1, n)]
     try:

@@ -38,7 +38,7 @@ from handcli.estimation.pose_residual import pose_of_offset, pose_residuals, psi
 from handcli.model.compliance import MAX_TIP_FORCE, stretch_band
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
-from handcli.model.motion import DEFAULT_OPTIONS, gamma
+from handcli.model.motion import DEFAULT_OPTIONS, gamma, gamma_hands
 from handcli.model.se3 import inv, rotvec_from_matrix
 
 Array = NDArray[np.float64]
@@ -173,6 +173,33 @@ def _trajectory(hand: HandModel, hist: History, c0: Array
         failed |= f
         if obs is not None:
             frames.append(grasp_frames_of(hand, c))
+    return frames, c, failed
+
+
+def _trajectories(hands: list[HandModel], counts: list[int], hist: History, c0: Array
+                  ) -> tuple[list[Array], Array, Array]:
+    """:func:`_trajectory` of several hands at once: the first counts[0] rows of c0
+    (B, 2F) under hands[0], the next counts[1] under hands[1], and so on; the same
+    frames, c_T and failure mask, bit for bit, as :func:`_trajectory` of each hand on
+    its rows, stacked. Gamma runs for every hand in one batch (:func:`gamma_hands`),
+    the grasp frames (eq. 5) per hand."""
+    if len(hands) == 1:
+        return _trajectory(hands[0], hist, c0)
+    c = np.array(c0, dtype=float)
+    failed = np.zeros(len(c), dtype=bool)
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    groups = [(h, int(a), int(b)) for h, a, b in zip(hands, bounds[:-1], bounds[1:],
+                                                     strict=True) if b > a]
+
+    def frames_of(c: Array) -> Array:
+        return np.concatenate([grasp_frames_of(h, c[a:b]) for h, a, b in groups])
+
+    frames = [frames_of(c)]
+    for du, obs in zip(hist.du, hist.obs, strict=True):
+        c, f = gamma_hands(hands, counts, c, du)
+        failed |= f
+        if obs is not None:
+            frames.append(frames_of(c))
     return frames, c, failed
 
 
@@ -319,35 +346,41 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
 
     def evaluate(x: Array) -> Evaluation[tuple[Array, Array, Array]] | None:
         """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P)) at x, or None
-        where Gamma fails (at x or a finite-difference neighbour)."""
+        where Gamma fails (at x or a finite-difference neighbour).
+
+        One batch of trajectories: c_0 = x's and its 2d neighbours on the hand of
+        theta, then x's c_0 on the hands of theta +- eps along each of the P
+        parameters (rows 2d+1+2j and 2d+2+2j), every row seeing the same psi and
+        camera."""
         theta, dcam = x[n : n + P], x[n + P :]
         h = hand_with(hand, theta) if P else hand
         rows = np.concatenate([x[:d][None], x[:d] + E, x[:d] - E])       # (2d+1, d)
-        frames, cT, failed = _trajectory(h, hist, rows)
+        hands = [h]
+        for j in range(P):
+            e = np.zeros(P)
+            e[j] = eps
+            hands += [hand_with(hand, theta + e), hand_with(hand, theta - e)]
+        counts = [len(rows)] + [1] * (2 * P)
+        c0s = np.concatenate([rows, np.repeat(x[None, :d], 2 * P, axis=0)])
+        frames, cT, failed = _trajectories(hands, counts, hist, c0s)
         psi = psi_of(psi0, x[d:n][None])[0]
         cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
         r = _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
         if prior_u is not None:
-            r = np.concatenate([r, _tendon_rows(h, rows, prior_u, slack)], axis=1)
+            tendon = [_tendon_rows(h, rows, prior_u, slack)] + [
+                _tendon_rows(hj, x[None, :d], prior_u, slack) for hj in hands[1:]]
+            r = np.concatenate([r, np.concatenate(tendon)], axis=1)
+        m = len(rows)                         # the rows of the hand's parameters follow
         base = [f[:1] for f in frames]        # the trajectory of x itself
-        cols = [((r[1 : d + 1] - r[d + 1 :]) / (2 * eps)).T]            # (R, d) on c_0
+        cols = [((r[1 : d + 1] - r[d + 1 : m]) / (2 * eps)).T]          # (R, d) on c_0
         rp = _pose_rows(base, observed, psi_of(psi0, x[d:n] + both), cam, sigma_p, sigma_r)
         extra = r.shape[1] - rp.shape[1]      # the tendon rows, which psi does not move
         cols.append(np.pad(((rp[:6] - rp[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         Th = np.zeros((d, P))                                            # dc_T / dtheta
         for j in range(P):
-            e = np.zeros(P)
-            e[j] = eps
-            rj, cj, fj = [], [], failed
-            for sgn in (1.0, -1.0):
-                rr, cc, ff = _residuals(hand_with(hand, theta + sgn * e), hist, x[None, :n],
-                                        psi0, sigma_p, sigma_r, prior_u, slack, cam)
-                rj.append(rr[0])
-                cj.append(cc[0])
-                fj = fj | ff[0]
-            failed = fj
-            cols.append(((rj[0] - rj[1]) / (2 * eps))[:, None])
-            Th[:, j] = (cj[0] - cj[1]) / (2 * eps)
+            plus, minus = m + 2 * j, m + 2 * j + 1
+            cols.append(((r[plus] - r[minus]) / (2 * eps))[:, None])
+            Th[:, j] = (cT[plus] - cT[minus]) / (2 * eps)
         if Q:
             rc = _pose_rows(base, observed, psi, pose_of_offset(dcam + both), sigma_p,
                             sigma_r)
@@ -361,7 +394,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             r0 = np.concatenate([r0, x[n:] / std])
             J = np.concatenate([J, np.concatenate([np.zeros((P + Q, n)), np.diag(1 / std)],
                                                   axis=1)])
-        A = ((cT[1 : d + 1] - cT[d + 1 :]) / (2 * eps)).T               # dc_T / dc_0
+        A = ((cT[1 : d + 1] - cT[d + 1 : m]) / (2 * eps)).T             # dc_T / dc_0
         return Evaluation(r0, J, (cT[0], A, Th))
 
     x0 = np.concatenate([c0, np.zeros(6 + P + Q)])

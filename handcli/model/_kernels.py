@@ -323,6 +323,33 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = 
     return out, failed, curv, cs
 
 
+
+def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, int, tuple]],
+                  x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gamma3` of row ranges with parameters of their own (several hands in one
+    batch): ``ranges`` is [(lo, hi, params)], params :func:`_gamma3_rows`' inputs from
+    ``base`` to ``max_newton_step``; together they must cover the rows [0, M), each
+    once. Every array writable (as ``checked``).
+
+    Args:
+        c_prev: (M, 6) joint angles, rad; du: (M, 3) motor increments, rad; x_init:
+            (M, 3) warm starts or (0, 3).
+    Returns:
+        c_new (M, 6), failed (M,), curvature (M,), cs (M, 12), each row as
+        :func:`gamma3` of its range's parameters gives it.
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 6))
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
+    curv = np.zeros(M)
+    cs = np.empty((M, 12))
+    for lo, hi, params in ranges:
+        run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv, cs,
+                 start=lo)
+    return out, failed, curv, cs
+
 @njit(cache=True)
 def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,
              up: np.ndarray, inward: np.ndarray, st: np.ndarray, L: float, rho: float
@@ -561,4 +588,30 @@ def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = 
     if not checked:
         c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
     run_rows(_gamma2_rows, M, c_prev, du, *params, out, failed, curv, not_min)
+    return out, failed, curv, not_min
+
+
+def gamma2_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, int, tuple]],
+                  convexify: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gamma2` of row ranges with parameters of their own (several hands in one
+    batch): ``ranges`` is [(lo, hi, params)], params :func:`_gamma2_rows`' inputs from
+    ``base`` to ``check_minimum``; together they must cover the rows [0, M), each
+    once. Every array writable (as ``checked``).
+
+    Args:
+        c_prev: (M, 4) joint angles, rad; du: (M, 2) motor increments, rad.
+    Returns:
+        c_new (M, 4), failed (M,), curvature (M,), not_min (M,), each row as
+        :func:`gamma2` of its range's parameters gives it.
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 4))
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
+    curv = np.zeros(M)
+    not_min = np.zeros(M, dtype=np.bool_)
+    for lo, hi, params in ranges:
+        run_rows(_gamma2_rows, hi - lo, c_prev, du, *params, convexify, out, failed, curv,
+                 not_min, start=lo)
     return out, failed, curv, not_min

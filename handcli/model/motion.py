@@ -58,6 +58,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -445,8 +446,27 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             hand, c_prev, du, hand.tendon_stiffness, spring_scale=hand.spring_scale,
             options=options, compiled=compiled)
         return (c_new, failed, None) if with_cs else (c_new, failed)
-    c_new, failed, curv, cs, not_min = _gamma_once(hand, c_prev, du, options, compiled,
-                                                   x_init)
+    # (gamma_hands does per hand what is done with du here: a change here goes there too)
+
+    def solve(rows: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+              x0: Array | None = None, convexify: bool = False) -> tuple:
+        return _gamma_once(hand, c, d, opts, compiled, x0, convexify)
+
+    return _continued(solve, c_prev, du, options, x_init, with_cs)
+
+
+_Solve = Callable[..., tuple]
+"""``solve(rows, c_prev, du, options, x_init=None, convexify=False)``: one solve of
+Gamma (:func:`_gamma_once`'s returns) of the rows ``rows`` (sorted indices into the
+batch :func:`_continued` was given; None: all of them), whose inputs are c_prev and
+du."""
+
+
+def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
+               x_init: Array | None, with_cs: bool) -> tuple:
+    """:func:`gamma` after its inputs are checked: one solve of every row, then the
+    rows that need it solved again by continuation (see :func:`gamma`)."""
+    c_new, failed, curv, cs, not_min = solve(None, c_prev, du, options, x_init)
 
     def done() -> tuple:
         return (c_new, failed, cs) if with_cs else (c_new, failed)
@@ -473,8 +493,7 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         unchecked = _unchecked(options)
         for k in range(options.substeps):
             last = k == options.substeps - 1
-            c, f, _, _, nm = _gamma_once(hand, c, part, options if last else unchecked,
-                                         compiled)
+            c, f, _, _, nm = solve(idx, c, part, options if last else unchecked)
             bad |= f
         bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
         c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
@@ -488,8 +507,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             resolve[idx[bad & (saddle | not_min[idx])]] = True
     if resolve is not None and resolve.any():
         idx = np.flatnonzero(resolve)
-        c_new[idx], failed[idx] = _continue_to_minimum(hand, c_prev[idx], du[idx], options,
-                                                       compiled)
+        c_new[idx], failed[idx] = _continue_to_minimum(solve, idx, c_prev[idx], du[idx],
+                                                       options)
         if cs is not None:
             cs[idx] = trig_of(c_new[idx])
     return done()
@@ -509,8 +528,8 @@ def _unchecked_cached(options: GammaOptions) -> GammaOptions:
     return dataclasses.replace(options, check_minimum=False)
 
 
-def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
-                         compiled: bool) -> tuple[Array, NDArray[np.bool_]]:
+def _continue_to_minimum(solve: _Solve, rows: NDArray[np.int64], c_prev: Array, du: Array,
+                         options: GammaOptions) -> tuple[Array, NDArray[np.bool_]]:
     """Re-solve rows whose Gamma was a stationary point but not a minimum.
 
     For each n of ``options.minimum_substeps`` in turn, the rows still unsolved take
@@ -520,6 +539,7 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
     stays within max_joint_step of c_prev.
 
     Args:
+        rows: (K,) which rows of the batch these are (sorted), for ``solve``.
         c_prev: (K, 2F) configurations, rad.  du: (K, F) motor increments, rad.
     Returns:
         c_new (K, 2F) (c_prev where failed), failed (K,).
@@ -532,7 +552,7 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
         part = du[todo] / n
         bad = np.zeros(len(todo), dtype=bool)
         for _ in range(n):
-            c, f, _, _, _ = _gamma_once(hand, c, part, options, compiled, convexify=True)
+            c, f, _, _, _ = solve(rows[todo], c, part, options, convexify=True)
             bad |= f
         bad |= np.max(np.abs(c - c_prev[todo]), axis=1) > options.max_joint_step
         c_out[todo[~bad]] = c[~bad]
@@ -541,6 +561,64 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
         if len(todo) == 0:
             break
     return c_out, failed
+
+
+def gamma_hands(hands: Sequence[HandModel], counts: Sequence[int], c_prev: Array,
+                du: Array, options: GammaOptions = DEFAULT_OPTIONS
+                ) -> tuple[Array, NDArray[np.bool_]]:
+    """Gamma (eq. 7) of several hands in one batch: the first counts[0] rows of c_prev
+    move under hands[0], the next counts[1] under hands[1], and so on.
+
+    The result is bit for bit that of :func:`gamma` (compiled) of each hand on its own
+    rows, concatenated; with compiled kernels and rigid tendons it costs one batch's
+    Python work instead of one per hand (each hand's rows are one row range of the
+    compiled loop, and the continuation re-solves the rows of every hand together),
+    which is most of Gamma's cost for the small batches of the refinement's
+    finite differences over the hand's parameters. Other hands (elastic tendon, or
+    without numba) are solved by :func:`gamma` one hand at a time.
+
+    Args:
+        hands: H hand models with the same number of fingers F.
+        counts: (H,) rows of each hand, in order; they sum to M.
+        c_prev: (M, 2F) configurations before the move, rad.
+        du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
+    Returns:
+        c_new (M, 2F), rad, and failed (M,): as :func:`gamma`'s.
+    """
+    c_prev = np.asarray(c_prev, dtype=float)
+    M = c_prev.shape[0]
+    counts = [int(n) for n in counts]
+    if len(counts) != len(hands) or sum(counts) != M or min(counts, default=0) < 0:
+        raise InputError(f"counts: expected one non-negative row count per hand "
+                         f"({len(hands)}) summing to the rows of c_prev ({M}), found "
+                         f"{counts}")
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    F = hands[0].n_fingers if hands else 0
+    if M == 0 or _kernels is None or F not in (2, 3) or any(
+            h.n_fingers != F or math.isfinite(h.tendon_stiffness) for h in hands):
+        d = np.asarray(du, dtype=float)
+        per_row = d.ndim == 2 and d.shape[0] == M
+        parts = [gamma(h, c_prev[a:b], d[a:b] if per_row else d, options)
+                 for h, a, b in zip(hands, starts[:-1], starts[1:], strict=True) if b > a]
+        if not parts:
+            return c_prev.copy(), np.zeros(0, dtype=bool)
+        return (np.concatenate([p[0] for p in parts]),
+                np.concatenate([p[1] for p in parts]))
+    du = _move_rows(du, M, F)
+
+    def solve(rows: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+              x0: Array | None = None, convexify: bool = False) -> tuple:
+        bounds = starts if rows is None else np.searchsorted(rows, starts)
+        ranges = [(int(lo), int(hi), _kernel_args(h, opts))
+                  for h, lo, hi in zip(hands, bounds[:-1], bounds[1:], strict=True)
+                  if hi > lo]
+        c, d = _kernel_rows(c), _kernel_rows(d)
+        if F == 3:
+            return (*_kernels.gamma3_ranges(c, d, ranges, _NO_INIT), None)
+        out, failed, curv, not_min = _kernels.gamma2_ranges(c, d, ranges, convexify)
+        return out, failed, curv, None, not_min
+
+    return _continued(solve, c_prev, du, options, None, False)
 
 
 def trig_of(c: Array) -> Array:
