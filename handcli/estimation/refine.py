@@ -38,7 +38,7 @@ from handcli.estimation.pose_residual import pose_of_offset, pose_residuals, psi
 from handcli.model.compliance import MAX_TIP_FORCE, stretch_band
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
-from handcli.model.motion import DEFAULT_OPTIONS, gamma, gamma_hands
+from handcli.model.motion import DEFAULT_OPTIONS, HandRows, gamma, gamma_hands
 from handcli.model.se3 import inv, rotvec_from_matrix
 
 Array = NDArray[np.float64]
@@ -187,16 +187,17 @@ def _trajectories(hands: list[HandModel], counts: list[int], hist: History, c0: 
         return _trajectory(hands[0], hist, c0)
     c = np.array(c0, dtype=float)
     failed = np.zeros(len(c), dtype=bool)
-    bounds = np.concatenate([[0], np.cumsum(counts)])
-    groups = [(h, int(a), int(b)) for h, a, b in zip(hands, bounds[:-1], bounds[1:],
-                                                     strict=True) if b > a]
+    rows = HandRows(hands, counts)
+    bounds = rows.starts.tolist()
+    groups = [(h, a, b) for h, a, b in zip(hands, bounds[:-1], bounds[1:], strict=True)
+              if b > a]
 
     def frames_of(c: Array) -> Array:
         return np.concatenate([grasp_frames_of(h, c[a:b]) for h, a, b in groups])
 
     frames = [frames_of(c)]
     for du, obs in zip(hist.du, hist.obs, strict=True):
-        c, f = gamma_hands(hands, counts, c, du)
+        c, f = gamma_hands(rows, c, du)
         failed |= f
         if obs is not None:
             frames.append(frames_of(c))

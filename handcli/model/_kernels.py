@@ -346,8 +346,11 @@ def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
     curv = np.zeros(M)
     cs = np.empty((M, 12))
     for lo, hi, params in ranges:
-        run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv, cs,
-                 start=lo)
+        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
+            _gamma3_rows(lo, hi, c_prev, du, *params, x_init, out, failed, curv, cs)
+        else:
+            run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv,
+                     cs, start=lo)
     return out, failed, curv, cs
 
 @njit(cache=True)
@@ -612,6 +615,9 @@ def gamma2_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
     curv = np.zeros(M)
     not_min = np.zeros(M, dtype=np.bool_)
     for lo, hi, params in ranges:
-        run_rows(_gamma2_rows, hi - lo, c_prev, du, *params, convexify, out, failed, curv,
-                 not_min, start=lo)
+        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
+            _gamma2_rows(lo, hi, c_prev, du, *params, convexify, out, failed, curv, not_min)
+        else:
+            run_rows(_gamma2_rows, hi - lo, c_prev, du, *params, convexify, out, failed,
+                     curv, not_min, start=lo)
     return out, failed, curv, not_min

@@ -563,11 +563,57 @@ def _continue_to_minimum(solve: _Solve, rows: NDArray[np.int64], c_prev: Array, 
     return c_out, failed
 
 
-def gamma_hands(hands: Sequence[HandModel], counts: Sequence[int], c_prev: Array,
-                du: Array, options: GammaOptions = DEFAULT_OPTIONS
-                ) -> tuple[Array, NDArray[np.bool_]]:
-    """Gamma (eq. 7) of several hands in one batch: the first counts[0] rows of c_prev
-    move under hands[0], the next counts[1] under hands[1], and so on.
+class HandRows:
+    """Which rows of a batch move under which hand, for :func:`gamma_hands`: the first
+    counts[0] rows under hands[0], the next counts[1] under hands[1], and so on.
+
+    Made once for the calls of one computation (every move of a trajectory): the hands'
+    compiled-kernel inputs are gathered once per options and reused, so the hands must
+    stay as they are while it is used (a HandModel is frozen; :meth:`HandModel.replace`
+    makes a new one, which needs a new HandRows).
+
+    Args:
+        hands: H hand models with the same number of fingers F.
+        counts: (H,) rows of each hand, each >= 0, in order.
+    """
+
+    def __init__(self, hands: Sequence[HandModel], counts: Sequence[int]) -> None:
+        self.hands = tuple(hands)
+        self.counts = tuple(int(n) for n in counts)
+        if not self.hands or len(self.counts) != len(self.hands) or \
+                min(self.counts) < 0:
+            raise InputError(f"counts: expected one row count >= 0 per hand "
+                             f"({len(self.hands)} hands), found {list(self.counts)}")
+        self.F = self.hands[0].n_fingers
+        if any(h.n_fingers != self.F for h in self.hands):
+            raise InputError(f"hands: expected the same number of fingers, found "
+                             f"{[h.n_fingers for h in self.hands]}")
+        self.starts = np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
+        # one batch through the compiled kernels, or gamma() one hand at a time
+        self.batched = _kernels is not None and self.F in (2, 3) and not any(
+            math.isfinite(h.tendon_stiffness) for h in self.hands)
+        self._args: dict[int, tuple[GammaOptions, list[tuple]]] = {}
+
+    @property
+    def n_rows(self) -> int:
+        """M, the rows of the batch."""
+        return int(self.starts[-1])
+
+    def kernel_args(self, options: GammaOptions) -> list[tuple]:
+        """Every hand's :func:`_kernel_args` for ``options``, made once per options."""
+        made = self._args.get(id(options))
+        if made is None or made[0] is not options:
+            if len(self._args) >= 8:
+                self._args.clear()
+            made = self._args[id(options)] = (options, [_kernel_args(h, options)
+                                                        for h in self.hands])
+        return made[1]
+
+
+def gamma_hands(rows: HandRows, c_prev: Array, du: Array,
+                options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, NDArray[np.bool_]]:
+    """Gamma (eq. 7) of several hands in one batch (which rows under which hand:
+    ``rows``).
 
     The result is bit for bit that of :func:`gamma` (compiled) of each hand on its own
     rows, concatenated; with compiled kernels and rigid tendons it costs one batch's
@@ -578,8 +624,7 @@ def gamma_hands(hands: Sequence[HandModel], counts: Sequence[int], c_prev: Array
     without numba) are solved by :func:`gamma` one hand at a time.
 
     Args:
-        hands: H hand models with the same number of fingers F.
-        counts: (H,) rows of each hand, in order; they sum to M.
+        rows: the hands and their row counts, summing to M.
         c_prev: (M, 2F) configurations before the move, rad.
         du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
     Returns:
@@ -587,15 +632,11 @@ def gamma_hands(hands: Sequence[HandModel], counts: Sequence[int], c_prev: Array
     """
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
-    counts = [int(n) for n in counts]
-    if len(counts) != len(hands) or sum(counts) != M or min(counts, default=0) < 0:
-        raise InputError(f"counts: expected one non-negative row count per hand "
-                         f"({len(hands)}) summing to the rows of c_prev ({M}), found "
-                         f"{counts}")
-    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    F = hands[0].n_fingers if hands else 0
-    if M == 0 or _kernels is None or F not in (2, 3) or any(
-            h.n_fingers != F or math.isfinite(h.tendon_stiffness) for h in hands):
+    if M != rows.n_rows:
+        raise InputError(f"c_prev: expected the {rows.n_rows} rows of the hands' counts, "
+                         f"found {M}")
+    starts, hands = rows.starts, rows.hands
+    if M == 0 or not rows.batched:
         d = np.asarray(du, dtype=float)
         per_row = d.ndim == 2 and d.shape[0] == M
         parts = [gamma(h, c_prev[a:b], d[a:b] if per_row else d, options)
@@ -604,16 +645,17 @@ def gamma_hands(hands: Sequence[HandModel], counts: Sequence[int], c_prev: Array
             return c_prev.copy(), np.zeros(0, dtype=bool)
         return (np.concatenate([p[0] for p in parts]),
                 np.concatenate([p[1] for p in parts]))
-    du = _move_rows(du, M, F)
+    # gamma() does this with du per hand: a change there goes here too, per hand
+    du = _move_rows(du, M, rows.F)
+    three = rows.F == 3
 
-    def solve(rows: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+    def solve(idx: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
               x0: Array | None = None, convexify: bool = False) -> tuple:
-        bounds = starts if rows is None else np.searchsorted(rows, starts)
-        ranges = [(int(lo), int(hi), _kernel_args(h, opts))
-                  for h, lo, hi in zip(hands, bounds[:-1], bounds[1:], strict=True)
-                  if hi > lo]
+        bounds = (starts if idx is None else np.searchsorted(idx, starts)).tolist()
+        ranges = [(lo, hi, a) for a, lo, hi in zip(rows.kernel_args(opts), bounds[:-1],
+                                                   bounds[1:], strict=True) if hi > lo]
         c, d = _kernel_rows(c), _kernel_rows(d)
-        if F == 3:
+        if three:
             return (*_kernels.gamma3_ranges(c, d, ranges, _NO_INIT), None)
         out, failed, curv, not_min = _kernels.gamma2_ranges(c, d, ranges, convexify)
         return out, failed, curv, None, not_min
