@@ -21,7 +21,8 @@ camera-to-hand calibration may be fitted as well: its error E (a rigid motion in
 hand frame, under the calibration's prior) enters as z_t = E G(c_t) psi and is
 marginalised the same way.
 Jacobians are central finite differences through Gamma, batched (all perturbations
-in one Gamma call per step).
+in one Gamma call per step, those of the hand's parameters too: one hand per
+perturbation, :func:`handcli.model.motion.gamma_hands`).
 """
 
 from __future__ import annotations

@@ -323,7 +323,6 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = 
     return out, failed, curv, cs
 
 
-
 def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, int, tuple]],
                   x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`gamma3` of row ranges with parameters of their own (several hands in one
@@ -352,6 +351,7 @@ def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
             run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv,
                      cs, start=lo)
     return out, failed, curv, cs
+
 
 @njit(cache=True)
 def _finger2(cx: float, sx: float, cf: float, sf: float, f: int, base: np.ndarray,

@@ -139,8 +139,8 @@ class _KernelInputs:
     fields: what they were made from (:func:`_hand_fields`), compared by identity on
     every use: a field replaced on the object (``object.__setattr__`` of the frozen
     dataclass) makes them again. per_finger: (F,) float64 parameters by name (see
-    :func:`_per_finger_arrays`). args: the kernels' parameter tuples by (number of
-    fingers, id of the options), each with the options it was made for.
+    :func:`_per_finger_arrays`). args: the kernel's parameter tuples by the id of the
+    options, each with the options it was made for (:func:`_kernel_args`).
 
     Arrays the hand already holds in the kernels' form are the hand's own objects, not
     copies, so an in-place change of one is seen: the geometry and the limits when
@@ -153,7 +153,7 @@ class _KernelInputs:
     def __init__(self, fields: tuple) -> None:
         self.fields = fields
         self.per_finger: dict[str, Array] = {}
-        self.args: dict[tuple[int, int], tuple[GammaOptions, tuple]] = {}
+        self.args: dict[int, tuple[GammaOptions, tuple]] = {}
 
 
 def _kernel_inputs(hand: HandModel) -> _KernelInputs:
@@ -173,7 +173,7 @@ def _kernel_args(hand: HandModel, options: GammaOptions) -> tuple:
     to ``check_minimum`` of :func:`handcli.model._kernels._gamma2_rows` (convexify
     follows). Every array among them is writable."""
     inputs = _kernel_inputs(hand)
-    key = (hand.n_fingers, id(options))
+    key = id(options)
     hit = inputs.args.get(key)
     if hit is not None and hit[0] is options:
         return hit[1]
@@ -439,6 +439,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     """
     c_prev = np.asarray(c_prev, dtype=float)
     du = _move_rows(du, c_prev.shape[0], hand.n_fingers)
+    # (gamma_hands does to each of its hands' rows what is done to du here: a change
+    # here goes there too; tests/test_gamma_hands.py compares the two)
     if math.isfinite(hand.tendon_stiffness):
         # the elastic tendon (C1-C3 of handcli.model.compliance), from the stretch that
         # holds c_prev at rest; k = inf above is exactly the rigid eq. 18
@@ -446,7 +448,6 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             hand, c_prev, du, hand.tendon_stiffness, spring_scale=hand.spring_scale,
             options=options, compiled=compiled)
         return (c_new, failed, None) if with_cs else (c_new, failed)
-    # (gamma_hands does per hand what is done with du here: a change here goes there too)
 
     def solve(rows: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
               x0: Array | None = None, convexify: bool = False) -> tuple:
@@ -645,7 +646,7 @@ def gamma_hands(rows: HandRows, c_prev: Array, du: Array,
             return c_prev.copy(), np.zeros(0, dtype=bool)
         return (np.concatenate([p[0] for p in parts]),
                 np.concatenate([p[1] for p in parts]))
-    # gamma() does this with du per hand: a change there goes here too, per hand
+    # what gamma() does to du, for every hand's rows (a change there goes here too)
     du = _move_rows(du, M, rows.F)
     three = rows.F == 3
 
