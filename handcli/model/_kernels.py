@@ -294,7 +294,7 @@ def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
             _cs_from_angles(c, m, f)
 
 
-def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
+def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for three fingers: :func:`_gamma3_rows` over every row, split over the
     cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
@@ -302,6 +302,10 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
     Args:
         c_prev: (M, 6) joint angles, rad; du: (M, 3) motor increments, rad; params:
             the rest of :func:`_gamma3_rows`' inputs, from ``base`` to ``x_init``.
+        checked: the caller guarantees that c_prev and du are writable and so is
+            every array among params (made once per hand, as
+            :func:`handcli.model.motion._kernel_args` does): they are passed as they
+            are. Otherwise a read-only one is copied (:func:`handcli._jit.writable`).
     Returns:
         c_new (M, 6), failed (M,), curvature (M,), cs (M, 12) (see
         :func:`_gamma3_rows`).
@@ -309,11 +313,43 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object
     _jit.start()
     M = c_prev.shape[0]
     out = np.empty((M, 6))
-    failed = np.ones(M, dtype=np.bool_)
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
     curv = np.zeros(M)
     cs = np.empty((M, 12))
-    run_rows(_gamma3_rows, M, writable(c_prev), writable(du),
-             *[writable(p) for p in params], out, failed, curv, cs)
+    if not checked:
+        c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
+    run_rows(_gamma3_rows, M, c_prev, du, *params, out, failed, curv, cs)
+    return out, failed, curv, cs
+
+
+def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, int, tuple]],
+                  x_init: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gamma3` of row ranges with parameters of their own (several hands in one
+    batch): ``ranges`` is [(lo, hi, params)], params :func:`_gamma3_rows`' inputs from
+    ``base`` to ``max_newton_step``; together they must cover the rows [0, M), each
+    once. Every array writable (as ``checked``).
+
+    Args:
+        c_prev: (M, 6) joint angles, rad; du: (M, 3) motor increments, rad; x_init:
+            (M, 3) warm starts or (0, 3).
+    Returns:
+        c_new (M, 6), failed (M,), curvature (M,), cs (M, 12), each row as
+        :func:`gamma3` of its range's parameters gives it.
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 6))
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
+    curv = np.zeros(M)
+    cs = np.empty((M, 12))
+    for lo, hi, params in ranges:
+        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
+            _gamma3_rows(lo, hi, c_prev, du, *params, x_init, out, failed, curv, cs)
+        else:
+            run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv,
+                     cs, start=lo)
     return out, failed, curv, cs
 
 
@@ -530,7 +566,7 @@ def _gamma2_rows(lo: int, hi: int, c_prev: np.ndarray, du: np.ndarray, base: np.
         failed[m] = _accept(c_prev, m, out, good, limits, limit_slack, max_joint_step)
 
 
-def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object
+def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for two fingers: :func:`_gamma2_rows` over every row, split over the
     cores from :data:`handcli._jit.PARALLEL_MIN` rows on.
@@ -538,15 +574,50 @@ def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object
     Args:
         c_prev: (M, 4) joint angles, rad; du: (M, 2) motor increments, rad; params:
             the rest of :func:`_gamma2_rows`' inputs, from ``base`` to ``convexify``.
+        checked: the caller guarantees that c_prev and du are writable and so is
+            every array among params (made once per hand, as
+            :func:`handcli.model.motion._kernel_args` does): they are passed as they
+            are. Otherwise a read-only one is copied (:func:`handcli._jit.writable`).
     Returns:
         c_new (M, 4), failed (M,), curvature (M,), not_min (M,).
     """
     _jit.start()
     M = c_prev.shape[0]
     out = np.empty((M, 4))
-    failed = np.ones(M, dtype=np.bool_)
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
     curv = np.zeros(M)
     not_min = np.zeros(M, dtype=np.bool_)
-    run_rows(_gamma2_rows, M, writable(c_prev), writable(du),
-             *[writable(p) for p in params], out, failed, curv, not_min)
+    if not checked:
+        c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
+    run_rows(_gamma2_rows, M, c_prev, du, *params, out, failed, curv, not_min)
+    return out, failed, curv, not_min
+
+
+def gamma2_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, int, tuple]],
+                  convexify: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gamma2` of row ranges with parameters of their own (several hands in one
+    batch): ``ranges`` is [(lo, hi, params)], params :func:`_gamma2_rows`' inputs from
+    ``base`` to ``check_minimum``; together they must cover the rows [0, M), each
+    once. Every array writable (as ``checked``).
+
+    Args:
+        c_prev: (M, 4) joint angles, rad; du: (M, 2) motor increments, rad.
+    Returns:
+        c_new (M, 4), failed (M,), curvature (M,), not_min (M,), each row as
+        :func:`gamma2` of its range's parameters gives it.
+    """
+    _jit.start()
+    M = c_prev.shape[0]
+    out = np.empty((M, 4))
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
+    curv = np.zeros(M)
+    not_min = np.zeros(M, dtype=np.bool_)
+    for lo, hi, params in ranges:
+        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
+            _gamma2_rows(lo, hi, c_prev, du, *params, convexify, out, failed, curv, not_min)
+        else:
+            run_rows(_gamma2_rows, hi - lo, c_prev, du, *params, convexify, out, failed,
+                     curv, not_min, start=lo)
     return out, failed, curv, not_min

@@ -56,10 +56,14 @@ so their distances to p1 follow from the centre distance (median formula).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
+from handcli._jit import writable
 from handcli.errors import InputError
 from handcli.model import compliance
 from handcli.model.gamma_options import DEFAULT_OPTIONS, GammaOptions
@@ -106,19 +110,143 @@ def per_finger(hand: HandModel) -> bool:
     return any(np.ndim(v) for v in (hand.r_m, hand.r_p, hand.r_d, hand.k_p, hand.k_d))
 
 
+_CACHE = "_gamma_kernel_inputs"
+"""The attribute of a HandModel holding its :class:`_KernelInputs` (set with
+``object.__setattr__``: the dataclass is frozen). ``dataclasses.replace`` (and so
+``HandModel.replace``) builds a new object through ``__init__``, which has none."""
+
+
+def _hand_fields(hand: HandModel) -> tuple:
+    """The fields of the hand that the compiled kernels' inputs are made from."""
+    return (hand.base, hand.up, hand.inward, hand.contact_st, hand.link_proximal,
+            hand.limits, hand.finger_names, hand.r_m, hand.r_p, hand.r_d, hand.k_p,
+            hand.k_d)
+
+
+def _same_fields(hand: HandModel, f: tuple) -> bool:
+    """Whether the hand still holds the very objects f (from :func:`_hand_fields`)."""
+    return (hand.base is f[0] and hand.up is f[1] and hand.inward is f[2] and
+            hand.contact_st is f[3] and hand.link_proximal is f[4] and hand.limits is f[5]
+            and hand.finger_names is f[6] and hand.r_m is f[7] and hand.r_p is f[8] and
+            hand.r_d is f[9] and hand.k_p is f[10] and hand.k_d is f[11])
+
+
+class _KernelInputs:
+    """A hand's inputs to the compiled kernels, made once per hand (Gamma runs many
+    times a step on small batches in the refinement and the move choice, where making
+    them each call cost more than the compiled loop itself).
+
+    fields: what they were made from (:func:`_hand_fields`), compared by identity on
+    every use: a field replaced on the object (``object.__setattr__`` of the frozen
+    dataclass) makes them again. per_finger: (F,) float64 parameters by name (see
+    :func:`_per_finger_arrays`). args: the kernel's parameter tuples by the id of the
+    options, each with the options it was made for (:func:`_kernel_args`).
+
+    Arrays the hand already holds in the kernels' form are the hand's own objects, not
+    copies, so an in-place change of one is seen: the geometry and the limits when
+    writable (a read-only one is copied, as :func:`handcli._jit.writable` always
+    did), a per-finger parameter when an (F,) C-contiguous writable float64 array.
+    """
+
+    __slots__ = ("args", "fields", "per_finger")
+
+    def __init__(self, fields: tuple) -> None:
+        self.fields = fields
+        self.per_finger: dict[str, Array] = {}
+        self.args: dict[int, tuple[GammaOptions, tuple]] = {}
+
+
+def _kernel_inputs(hand: HandModel) -> _KernelInputs:
+    """The hand's :class:`_KernelInputs`, made on first use."""
+    cached = hand.__dict__.get(_CACHE)
+    if cached is not None and _same_fields(hand, cached.fields):
+        return cached
+    cached = _KernelInputs(_hand_fields(hand))
+    object.__setattr__(hand, _CACHE, cached)
+    return cached
+
+
+def _kernel_args(hand: HandModel, options: GammaOptions) -> tuple:
+    """The compiled Gamma kernel's inputs after c_prev and du, made once per hand and
+    options: three fingers, ``base`` to ``max_newton_step`` of
+    :func:`handcli.model._kernels._gamma3_rows` (x_init follows); two fingers, ``base``
+    to ``check_minimum`` of :func:`handcli.model._kernels._gamma2_rows` (convexify
+    follows). Every array among them is writable."""
+    inputs = _kernel_inputs(hand)
+    key = id(options)
+    hit = inputs.args.get(key)
+    if hit is not None and hit[0] is options:
+        return hit[1]
+    geometry = (writable(hand.base), writable(hand.up), writable(hand.inward),
+                writable(hand.contact_st), hand.link_proximal)
+    limits = writable(hand.limits)
+    if hand.n_fingers == 2:
+        args = (*geometry, *_per_finger_arrays(hand, "r_m", "r_p", "r_d", "k_p", "k_d"),
+                options.max_iter, options.tol_h, options.tol_x, options.min_pivot, limits,
+                options.limit_slack, options.max_joint_step, options.max_newton_step,
+                options.min_reduced_hessian, options.tol_stationary, options.check_minimum)
+    else:
+        args = (*geometry, *_per_finger_arrays(hand, "r_m", "r_p", "r_d"),
+                options.max_iter, options.tol_h, options.tol_x, options.min_pivot, limits,
+                options.limit_slack, options.max_joint_step, options.max_newton_step)
+    if len(inputs.args) >= 8:         # options made per call (e.g. relaxed ones): bounded
+        inputs.args.clear()
+    inputs.args[key] = (options, args)
+    return args
+
+
 def _per_finger_arrays(hand: HandModel, *names: str) -> list[Array]:
     """The hand's parameters ``names`` (r_m, r_p, r_d: m; k_p, k_d: N m/rad) as (F,)
-    contiguous float64 arrays, a scalar repeated for every finger: the one signature
-    the compiled kernels take for scalar and per-finger hands alike."""
-    F = hand.n_fingers
+    contiguous float64 writable arrays, a scalar repeated for every finger: the one
+    signature the compiled kernels take for scalar and per-finger hands alike. Made once
+    per hand (see :class:`_KernelInputs`)."""
+    made = _kernel_inputs(hand).per_finger
     out = []
     for name in names:
-        v = np.asarray(getattr(hand, name), dtype=np.float64)
-        if v.shape not in ((), (F,)):
-            raise InputError(f"hand.{name}: expected one value or one per finger ({F},), "
-                             f"found shape {v.shape}")
-        out.append(np.ascontiguousarray(np.broadcast_to(v, (F,))))
+        v = made.get(name)
+        if v is None:
+            v = made[name] = _per_finger_array(hand, name)
+        out.append(v)
     return out
+
+
+def _per_finger_array(hand: HandModel, name: str) -> Array:
+    """:func:`_per_finger_arrays` of one parameter, made."""
+    F = hand.n_fingers
+    raw = getattr(hand, name)
+    v = np.asarray(raw, dtype=np.float64)
+    if v.shape not in ((), (F,)):
+        raise InputError(f"hand.{name}: expected one value or one per finger ({F},), "
+                         f"found shape {v.shape}")
+    if v is raw and v.flags.c_contiguous and v.flags.writeable:
+        return v
+    out = np.empty(F)
+    out[:] = v
+    return out
+
+
+def _move_rows(du: Array, M: int, F: int) -> Array:
+    """du as (M, F) float64 rows: (F,) (one move for every row) repeated into a new
+    C-contiguous array, (M, F) as it is, any other shape by ``np.broadcast_to`` (which
+    says what does not fit)."""
+    du = np.asarray(du, dtype=float)
+    shape = du.shape
+    if shape == (M, F):
+        return du
+    if shape == (F,):
+        rows = np.empty((M, F))
+        rows[:] = du
+        return rows
+    return np.broadcast_to(du, (M, F))
+
+
+def _kernel_rows(a: Array) -> Array:
+    """a (float64) itself when C-contiguous and writable, else a C-contiguous copy: the
+    one array layout the compiled kernels are compiled for."""
+    flags = a.flags
+    if flags.c_contiguous and flags.writeable:
+        return a
+    return np.array(a, order="C")
 
 
 def _column(v: float | Array) -> float | Array:
@@ -311,18 +439,38 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
             :func:`~handcli.model.grasp_frame.grasp_frames_of`; None on other paths.
     """
     c_prev = np.asarray(c_prev, dtype=float)
-    du = np.broadcast_to(np.asarray(du, dtype=float), (c_prev.shape[0], hand.n_fingers))
+    du = _move_rows(du, c_prev.shape[0], hand.n_fingers)
     if np.any(np.asarray(hand.transmission) != 1.0):
         du = du * hand.transmission                 # the tendon taken up (eq. 18)
-    if np.isfinite(hand.tendon_stiffness):
+    # (gamma_hands does to each of its hands' rows what is done to du here: a change
+    # here goes there too; tests/test_gamma_hands.py compares the two)
+    if math.isfinite(hand.tendon_stiffness):
         # the elastic tendon (C1-C3 of handcli.model.compliance), from the stretch that
         # holds c_prev at rest; k = inf above is exactly the rigid eq. 18
         c_new, failed = compliance.compliant_gamma(
             hand, c_prev, du, hand.tendon_stiffness, spring_scale=hand.spring_scale,
             options=options, compiled=compiled)
         return (c_new, failed, None) if with_cs else (c_new, failed)
-    c_new, failed, curv, cs, not_min = _gamma_once(hand, c_prev, du, options, compiled,
-                                                   x_init)
+
+    def solve(rows: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+              x0: Array | None = None, convexify: bool = False) -> tuple:
+        return _gamma_once(hand, c, d, opts, compiled, x0, convexify)
+
+    return _continued(solve, c_prev, du, options, x_init, with_cs)
+
+
+_Solve = Callable[..., tuple]
+"""``solve(rows, c_prev, du, options, x_init=None, convexify=False)``: one solve of
+Gamma (:func:`_gamma_once`'s returns) of the rows ``rows`` (sorted indices into the
+batch :func:`_continued` was given; None: all of them), whose inputs are c_prev and
+du."""
+
+
+def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
+               x_init: Array | None, with_cs: bool) -> tuple:
+    """:func:`gamma` after its inputs are checked: one solve of every row, then the
+    rows that need it solved again by continuation (see :func:`gamma`)."""
+    c_new, failed, curv, cs, not_min = solve(None, c_prev, du, options, x_init)
 
     def done() -> tuple:
         return (c_new, failed, cs) if with_cs else (c_new, failed)
@@ -330,12 +478,15 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
     if options.substeps <= 1:
         return done()
     # rows with non-finite input come back failed with curvature inf: not retried
-    not_min = np.zeros(len(c_prev), dtype=bool) if not_min is None else not_min
-    hard = (((failed & ~not_min) | (curv > options.continuation_curvature)) &
-            np.isfinite(curv))
-    # stationary points that are not minima: re-solved below, unless the continuation
-    # here (as before the second-order test existed) ends at a minimum
-    resolve = not_min & ~hard
+    if not_min is None:               # three fingers: no second-order test
+        hard = (failed | (curv > options.continuation_curvature)) & np.isfinite(curv)
+        resolve = None
+    else:
+        hard = (((failed & ~not_min) | (curv > options.continuation_curvature)) &
+                np.isfinite(curv))
+        # stationary points that are not minima: re-solved below, unless the
+        # continuation here (as before the second-order test existed) ends at a minimum
+        resolve = not_min & ~hard
     if hard.any():
         idx = np.flatnonzero(hard)
         c = c_prev[idx]
@@ -343,32 +494,46 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         bad = np.zeros(len(idx), dtype=bool)
         # only the last part takes the second-order test: a row that ends at a minimum
         # keeps the result it had before the test existed
-        unchecked = dataclasses.replace(options, check_minimum=False)
+        unchecked = _unchecked(options)
         for k in range(options.substeps):
             last = k == options.substeps - 1
-            c, f, _, _, nm = _gamma_once(hand, c, part, options if last else unchecked,
-                                         compiled)
+            c, f, _, _, nm = solve(idx, c, part, options if last else unchecked)
             bad |= f
-        saddle = np.zeros(len(idx), dtype=bool) if nm is None else nm
         bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
         c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
         failed[idx] = bad
         if cs is not None:               # the re-solved rows: evaluated
             cs[idx] = trig_of(c_new[idx])
-        # still failed, and the first solve or the continuation's end was a stationary
-        # point but not a minimum: as below
-        resolve[idx[bad & (saddle | not_min[idx])]] = True
-    if resolve.any():
+        if resolve is not None:
+            # still failed, and the first solve or the continuation's end was a
+            # stationary point but not a minimum: as below
+            saddle = np.zeros(len(idx), dtype=bool) if nm is None else nm
+            resolve[idx[bad & (saddle | not_min[idx])]] = True
+    if resolve is not None and resolve.any():
         idx = np.flatnonzero(resolve)
-        c_new[idx], failed[idx] = _continue_to_minimum(hand, c_prev[idx], du[idx], options,
-                                                       compiled)
+        c_new[idx], failed[idx] = _continue_to_minimum(solve, idx, c_prev[idx], du[idx],
+                                                       options)
         if cs is not None:
             cs[idx] = trig_of(c_new[idx])
     return done()
 
 
-def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions,
-                         compiled: bool) -> tuple[Array, NDArray[np.bool_]]:
+def _unchecked(options: GammaOptions) -> GammaOptions:
+    """options without the second-order test (the continuation's parts but the last),
+    made once per distinct options."""
+    try:
+        return _unchecked_cached(options)
+    except TypeError:                 # unhashable (a list among the settings)
+        return dataclasses.replace(options, check_minimum=False)
+
+
+@functools.lru_cache(maxsize=16)
+def _unchecked_cached(options: GammaOptions) -> GammaOptions:
+    return dataclasses.replace(options, check_minimum=False)
+
+
+def _continue_to_minimum(solve: _Solve, rows: NDArray[np.int64], c_prev: Array, du: Array,
+                         options: GammaOptions) -> tuple[Array, NDArray[np.bool_]]:
     """Re-solve rows whose Gamma was a stationary point but not a minimum.
 
     For each n of ``options.minimum_substeps`` in turn, the rows still unsolved take
@@ -378,6 +543,7 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
     stays within max_joint_step of c_prev.
 
     Args:
+        rows: (K,) which rows of the batch these are (sorted), for ``solve``.
         c_prev: (K, 2F) configurations, rad.  du: (K, F) motor increments, rad.
     Returns:
         c_new (K, 2F) (c_prev where failed), failed (K,).
@@ -390,7 +556,7 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
         part = du[todo] / n
         bad = np.zeros(len(todo), dtype=bool)
         for _ in range(n):
-            c, f, _, _, _ = _gamma_once(hand, c, part, options, compiled, convexify=True)
+            c, f, _, _, _ = solve(rows[todo], c, part, options, convexify=True)
             bad |= f
         bad |= np.max(np.abs(c - c_prev[todo]), axis=1) > options.max_joint_step
         c_out[todo[~bad]] = c[~bad]
@@ -399,6 +565,113 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
         if len(todo) == 0:
             break
     return c_out, failed
+
+
+class HandRows:
+    """Which rows of a batch move under which hand, for :func:`gamma_hands`: the first
+    counts[0] rows under hands[0], the next counts[1] under hands[1], and so on.
+
+    Made once for the calls of one computation (every move of a trajectory): the hands'
+    compiled-kernel inputs are gathered once per options and reused, so the hands must
+    stay as they are while it is used (a HandModel is frozen; :meth:`HandModel.replace`
+    makes a new one, which needs a new HandRows).
+
+    Args:
+        hands: H hand models with the same number of fingers F.
+        counts: (H,) rows of each hand, each >= 0, in order.
+    """
+
+    def __init__(self, hands: Sequence[HandModel], counts: Sequence[int]) -> None:
+        self.hands = tuple(hands)
+        self.counts = tuple(int(n) for n in counts)
+        if not self.hands or len(self.counts) != len(self.hands) or \
+                min(self.counts) < 0:
+            raise InputError(f"counts: expected one row count >= 0 per hand "
+                             f"({len(self.hands)} hands), found {list(self.counts)}")
+        self.F = self.hands[0].n_fingers
+        if any(h.n_fingers != self.F for h in self.hands):
+            raise InputError(f"hands: expected the same number of fingers, found "
+                             f"{[h.n_fingers for h in self.hands]}")
+        self.starts = np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
+        # one batch through the compiled kernels, or gamma() one hand at a time
+        self.batched = _kernels is not None and self.F in (2, 3) and not any(
+            math.isfinite(h.tendon_stiffness) for h in self.hands)
+        self._args: dict[int, tuple[GammaOptions, list[tuple]]] = {}
+
+    @property
+    def n_rows(self) -> int:
+        """M, the rows of the batch."""
+        return int(self.starts[-1])
+
+    def kernel_args(self, options: GammaOptions) -> list[tuple]:
+        """Every hand's :func:`_kernel_args` for ``options``, made once per options."""
+        made = self._args.get(id(options))
+        if made is None or made[0] is not options:
+            if len(self._args) >= 8:
+                self._args.clear()
+            made = self._args[id(options)] = (options, [_kernel_args(h, options)
+                                                        for h in self.hands])
+        return made[1]
+
+
+def gamma_hands(rows: HandRows, c_prev: Array, du: Array,
+                options: GammaOptions = DEFAULT_OPTIONS) -> tuple[Array, NDArray[np.bool_]]:
+    """Gamma (eq. 7) of several hands in one batch (which rows under which hand:
+    ``rows``).
+
+    The result is bit for bit that of :func:`gamma` (compiled) of each hand on its own
+    rows, concatenated; with compiled kernels and rigid tendons it costs one batch's
+    Python work instead of one per hand (each hand's rows are one row range of the
+    compiled loop, and the continuation re-solves the rows of every hand together),
+    which is most of Gamma's cost for the small batches of the refinement's
+    finite differences over the hand's parameters. Other hands (elastic tendon, or
+    without numba) are solved by :func:`gamma` one hand at a time.
+
+    Args:
+        rows: the hands and their row counts, summing to M.
+        c_prev: (M, 2F) configurations before the move, rad.
+        du: (F,) or (M, F) finger-motor increments, rad of motor shaft.
+    Returns:
+        c_new (M, 2F), rad, and failed (M,): as :func:`gamma`'s.
+    """
+    c_prev = np.asarray(c_prev, dtype=float)
+    M = c_prev.shape[0]
+    if M != rows.n_rows:
+        raise InputError(f"c_prev: expected the {rows.n_rows} rows of the hands' counts, "
+                         f"found {M}")
+    starts, hands = rows.starts, rows.hands
+    if M == 0 or not rows.batched:
+        d = np.asarray(du, dtype=float)
+        per_row = d.ndim == 2 and d.shape[0] == M
+        parts = [gamma(h, c_prev[a:b], d[a:b] if per_row else d, options)
+                 for h, a, b in zip(hands, starts[:-1], starts[1:], strict=True) if b > a]
+        if not parts:
+            return c_prev.copy(), np.zeros(0, dtype=bool)
+        return (np.concatenate([p[0] for p in parts]),
+                np.concatenate([p[1] for p in parts]))
+    # what gamma() does to du, for every hand's rows (a change there goes here too)
+    du = _move_rows(du, M, rows.F)
+    gains = [(a, b, h.transmission) for h, a, b in zip(hands, starts[:-1], starts[1:],
+                                                        strict=True)
+             if np.any(np.asarray(h.transmission) != 1.0)]
+    if gains:
+        du = np.array(du, dtype=float)              # a copy: the caller's stays as it was
+        for a, b, g in gains:
+            du[a:b] = du[a:b] * g                   # the tendon taken up (eq. 18)
+    three = rows.F == 3
+
+    def solve(idx: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+              x0: Array | None = None, convexify: bool = False) -> tuple:
+        bounds = (starts if idx is None else np.searchsorted(idx, starts)).tolist()
+        ranges = [(lo, hi, a) for a, lo, hi in zip(rows.kernel_args(opts), bounds[:-1],
+                                                   bounds[1:], strict=True) if hi > lo]
+        c, d = _kernel_rows(c), _kernel_rows(d)
+        if three:
+            return (*_kernels.gamma3_ranges(c, d, ranges, _NO_INIT), None)
+        out, failed, curv, not_min = _kernels.gamma2_ranges(c, d, ranges, convexify)
+        return out, failed, curv, None, not_min
+
+    return _continued(solve, c_prev, du, options, None, False)
 
 
 def trig_of(c: Array) -> Array:
@@ -430,25 +703,19 @@ def _gamma_once(hand: HandModel, c_prev: Array, du: Array, options: GammaOptions
     c_prev = np.asarray(c_prev, dtype=float)
     M = c_prev.shape[0]
     F = hand.n_fingers
-    du = np.broadcast_to(np.asarray(du, dtype=float), (M, F))
-    rho = hand.r_p / hand.r_d
+    du = np.asarray(du, dtype=float)
+    if du.shape != (M, F):
+        du = np.broadcast_to(du, (M, F))
     if F == 3 and compiled and _kernels is not None:
-        return *_kernels.gamma3(
-            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
-                hand, "r_m", "r_p", "r_d"),
-            options.max_iter, options.tol_h, options.tol_x, options.min_pivot, hand.limits,
-            options.limit_slack, options.max_joint_step, options.max_newton_step,
-            _NO_INIT if x_init is None else np.ascontiguousarray(x_init, dtype=float)), None
+        x0 = _NO_INIT if x_init is None else _kernel_rows(np.asarray(x_init, dtype=float))
+        return *_kernels.gamma3(_kernel_rows(c_prev), _kernel_rows(du),
+                                *_kernel_args(hand, options), x0, checked=True), None
     if F == 2 and compiled and _kernels is not None:
         out, failed, curv, not_min = _kernels.gamma2(
-            np.ascontiguousarray(c_prev), np.ascontiguousarray(du), hand.base, hand.up,
-            hand.inward, hand.contact_st, hand.link_proximal, *_per_finger_arrays(
-                hand, "r_m", "r_p", "r_d", "k_p", "k_d"), options.max_iter, options.tol_h,
-            options.tol_x, options.min_pivot, hand.limits, options.limit_slack,
-            options.max_joint_step, options.max_newton_step, options.min_reduced_hessian,
-            options.tol_stationary, options.check_minimum, convexify)
+            _kernel_rows(c_prev), _kernel_rows(du), *_kernel_args(hand, options), convexify,
+            checked=True)
         return out, failed, curv, None, not_min
+    rho = hand.r_p / hand.r_d
     bad = ~np.all(np.isfinite(c_prev), axis=1) | ~np.all(np.isfinite(du), axis=1)
     c_safe = np.where(bad[:, None], 0.3, c_prev)      # flagged below; keeps NaN out
     du_safe = np.where(bad[:, None], 0.0, du)
