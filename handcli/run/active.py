@@ -38,6 +38,9 @@ discount of large moves, the lookahead on the fit that also estimates the hand).
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -69,50 +72,104 @@ def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude
     return np.array(out)
 
 
-def _predicted_poms(pf: ParticleFilter, moves: Array, n_sub: int
-                    ) -> tuple[Array, Array, NDArray[np.bool_]]:
-    """A weighted subsample of the particles (n, 2F), its POM poses predicted after each
-    candidate move (eq. 9) (K, n, 4, 4), and which steps fail (K, n)."""
-    w = pf.weights
-    idx = resampling.systematic(w, pf.rng, min(n_sub, len(w)))
-    sub = pf.particles[idx]
-    K = len(moves)
-    n = len(sub)
-    rows = np.repeat(sub[None], K, axis=0).reshape(K * n, -1)
-    du = np.repeat(moves, n, axis=0)
-    new, failed = gamma(pf.hand, rows, du)
-    G0 = np.tile(grasp_frames_of(pf.hand, sub), (K, 1, 1))
-    G1 = grasp_frames_of(pf.hand, new)
-    anchor = pf.anchor.pose if pf.anchor is not None else np.eye(4)
-    pred = G1 @ np.linalg.inv(G0) @ anchor
-    return sub, pred.reshape(K, n, 4, 4), failed.reshape(K, n)
+def _subsample(pf: ParticleFilter, n_sub: int) -> Array:
+    """A weighted subsample of the particles (n, 2F), n = min(n_sub, M): one systematic
+    draw from the filter's generator."""
+    idx = resampling.systematic(pf.weights, pf.rng, min(n_sub, len(pf.weights)))
+    return pf.particles[idx]
 
 
-def failure_fraction(pf: ParticleFilter, moves: Array, n_sub: int = 256) -> Array:
-    """The fraction of a weighted particle subsample whose step fails, per move (K,)."""
-    return _predicted_poms(pf, moves, n_sub)[2].mean(axis=1)
+def _fails_needed(n: int, max_fail: float) -> int:
+    """The fewest failures a of n steps with a / n > max_fail (n + 1 when none)."""
+    a = min(max(int(np.floor(max_fail * n)), 0), n)
+    while a > 0 and (a - 1) / n > max_fail:
+        a -= 1
+    while a <= n and not a / n > max_fail:
+        a += 1
+    return a
 
 
-def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: int = 256
-                          ) -> tuple[Array, Array]:
-    """Predicted largest joint variance after each candidate move (K,), and the fraction
-    of particles whose step fails (K,)."""
-    s = pf.settings
-    sub, pred, failed = _predicted_poms(pf, moves, n_sub)
-    K, n = failed.shape
-    sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, frames, frames)
-    out = np.full(K, np.inf)
-    fail_frac = failed.mean(axis=1)
-    for k in range(K):
-        ok = ~failed[k]
-        if ok.sum() < max(8, n // 4):
+SCREEN = 16
+"""Particles per candidate in the first Gamma pass when a few failures decide that a
+move is unsafe (a larger move: any failure)."""
+
+
+def _propagate(pf: ParticleFilter, sub: Array, moves: Array, need: int | None = None
+               ) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_]]:
+    """Gamma (eq. 7) of the subsample under every candidate move, as far as needed.
+
+    With ``need``, a candidate is unsafe once ``need`` of its steps are known to fail,
+    and its other particles are not propagated: the first ``max(need, SCREEN)``
+    particles of every candidate go first, then the rest for the candidates still
+    undecided. Gamma solves each row on its own, so every row computed is, to the bit,
+    that of one call over all K n rows.
+
+    Args:
+        sub: (n, 2F) particles, rad.  moves: (K, F) motor moves, rad.
+        need: failures that make a move unsafe, or None: every row.
+    Returns:
+        new: (K, n, 2F) configurations after each move (NaN where not computed), rad;
+        failed: (K, n) the steps that fail (False where not computed);
+        unsafe: (K,) at least ``need`` steps fail (all False without ``need``).
+    """
+    K, n, d = len(moves), len(sub), sub.shape[1]
+    new = np.full((K, n, d), np.nan)
+    failed = np.zeros((K, n), dtype=bool)
+    unsafe = np.zeros(K, dtype=bool)
+    cuts = [0, n] if need is None else [0, min(n, max(need, SCREEN)), n]
+    for lo, hi in itertools.pairwise(cuts):
+        live = np.flatnonzero(~unsafe)
+        if hi <= lo or len(live) == 0:
             continue
-        P = pred[k, ok]
+        m = hi - lo
+        c, f = gamma(pf.hand, np.tile(sub[lo:hi], (len(live), 1)),
+                     np.repeat(moves[live], m, axis=0))
+        new[live, lo:hi] = c.reshape(len(live), m, d)
+        failed[live, lo:hi] = f.reshape(len(live), m)
+        if need is not None:
+            unsafe = failed.sum(axis=1) >= need
+    return new, failed, unsafe
+
+
+def _predicted_poms(pf: ParticleFilter, sub: Array, new: Array, use: NDArray[np.bool_]
+                    ) -> Array:
+    """The POM poses (eq. 9) G(c_new) G(c)^-1 anchor predicted for the rows ``use``
+    (K, n) of ``new`` (K, n, 2F) from the subsample ``sub`` (n, 2F): (K, n, 4, 4), NaN
+    elsewhere."""
+    K, n = use.shape
+    out = np.full((K, n, 4, 4), np.nan)
+    if not use.any():
+        return out
+    anchor = pf.anchor.pose if pf.anchor is not None else np.eye(4)
+    G0_inv = np.linalg.inv(grasp_frames_of(pf.hand, sub))               # (n, 4, 4)
+    k_idx, i_idx = np.nonzero(use)
+    G1 = grasp_frames_of(pf.hand, new[k_idx, i_idx])
+    out[k_idx, i_idx] = G1 @ G0_inv[i_idx] @ anchor
+    return out
+
+
+def _scores(pf: ParticleFilter, sub: Array, moves: Array, frames: int,
+            need: int | None = None) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_]]:
+    """The predicted largest joint variance after each move (K,) (inf: unsafe or too
+    few steps that hold), with :func:`_propagate`'s failed (K, n) and unsafe (K,)."""
+    s = pf.settings
+    new, failed, unsafe = _propagate(pf, sub, moves, need)
+    K, n = failed.shape
+    ok = ~failed
+    scored = ~unsafe & (ok.sum(axis=1) >= max(8, n // 4))
+    out = np.full(K, np.inf)
+    if not scored.any():
+        return out, failed, unsafe
+    sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, frames, frames)
+    use = ok & scored[:, None]
+    pred = _predicted_poms(pf, sub, new, use)
+    for k in np.flatnonzero(scored):
+        P = pred[k, ok[k]]
         ref = P[0]
         y = np.concatenate([(P[:, :3, 3] - ref[:3, 3]) / sp,
                             rotvec_from_matrix(np.swapaxes(ref[:3, :3], -1, -2)[None] @
                                                P[:, :3, :3]) / sr], axis=1)
-        c = sub[ok]
+        c = sub[ok[k]]
         yc = y - y.mean(axis=0)
         cc = c - c.mean(axis=0)
         m = len(c) - 1
@@ -121,7 +178,29 @@ def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: 
         Ccc = cc.T @ cc / m
         post = Ccc - Ccy @ np.linalg.solve(Cyy, Ccy.T)
         out[k] = float(np.max(np.diag(post)))
-    return out, fail_frac
+    return out, failed, unsafe
+
+
+def failure_fraction(pf: ParticleFilter, moves: Array, n_sub: int = 256) -> Array:
+    """The fraction of a weighted particle subsample whose step fails, per move (K,)."""
+    return _propagate(pf, _subsample(pf, n_sub), moves)[1].mean(axis=1)
+
+
+def expected_max_variance(pf: ParticleFilter, moves: Array, frames: int, n_sub: int = 256
+                          ) -> tuple[Array, Array]:
+    """Predicted largest joint variance after each candidate move (K,), and the fraction
+    of particles whose step fails (K,)."""
+    score, failed, _ = _scores(pf, _subsample(pf, n_sub), moves, frames)
+    return score, failed.mean(axis=1)
+
+
+def _safe_scores(pf: ParticleFilter, moves: Array, frames: int, n_sub: int,
+                 max_fail: float) -> Array:
+    """:func:`expected_max_variance` with inf where more than ``max_fail`` of the
+    subsample fails (K,); the steps of a move are propagated only until that is
+    decided."""
+    sub = _subsample(pf, n_sub)
+    return _scores(pf, sub, moves, frames, _fails_needed(len(sub), max_fail))[0]
 
 
 def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0: Array,
@@ -151,8 +230,7 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
         raise InputError(f"--twiddle: expected 'random' or 'active', found {strategy!r}")
     n_sub = policy.scoring_particles
     moves = candidate_moves(rng, u0, u_now, amplitude, window, u_range, policy.candidates)
-    score, fail = expected_max_variance(pf, moves, frames, n_sub)
-    score = np.where(fail > 0.5, np.inf, score)
+    score = _safe_scores(pf, moves, frames, n_sub, 0.5)
     if seen is not None:
         seen.append((moves, score))
     if not np.any(np.isfinite(score)):
@@ -171,8 +249,7 @@ def choose_move(strategy: str, pf: ParticleFilter, rng: np.random.Generator, u0:
         if late_amplitude > amplitude:
             big = candidate_moves(rng, u0, u_now, late_amplitude,
                                   max(window, 2.0 * late_amplitude), u_range, policy.candidates)
-            s_big, f_big = expected_max_variance(pf, big, frames, n_sub)
-            s_big = np.where(f_big > 0.0, np.inf, s_big)   # every particle: the grasp holds
+            s_big = _safe_scores(pf, big, frames, n_sub, 0.0)  # every particle: it holds
             if seen is not None:
                 seen.append((big, s_big))
             if np.any(np.isfinite(s_big)):
@@ -203,17 +280,71 @@ def lookahead_move(pf: ParticleFilter, rng: np.random.Generator, u0: Array, u_no
                                      max(window, 2.0 * late_amplitude), u_range,
                                      len(moves)), 0.0))
     s = pf.settings
+
+    def variance_after(cand: Array) -> Array:
+        return max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames)
+
     best, best_score = None, np.inf
     for cand, max_fail in sets:
-        score = max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames)
-        score = np.where(failure_fraction(pf, cand, n_sub) > max_fail, np.inf, score)
-        if seen is not None:
+        sub = _subsample(pf, n_sub)          # the particles that judge this set's safety
+        need = _fails_needed(len(sub), max_fail)
+        if seen is not None:                 # every candidate's score, for the view
+            score = np.where(_propagate(pf, sub, cand, need)[2], np.inf,
+                             variance_after(cand))
             seen.append((cand, score))
-        k = int(np.argmin(score))
-        if score[k] < best_score:
-            best, best_score = cand[k], float(score[k])
+            k: int | None = int(np.argmin(score))
+            k_score = float(score[k])
+        else:
+            k, k_score = _best_safe(pf, sub, cand, need, variance_after, best_score)
+        if k is not None and k_score < best_score:
+            best, best_score = cand[k], k_score
     if best is None:
         return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
     return best
 
 
+
+
+def _best_safe(pf: ParticleFilter, sub: Array, moves: Array, need: int,
+               score_of: Callable[[Array], Array], bound: float) -> tuple[int | None, float]:
+    """The move that ``score_of`` scores lowest among those for which fewer than
+    ``need`` of the subsample's steps fail, as ``argmin`` of the scores with inf where
+    unsafe (the first of equal scores; a NaN score of a safe move wins and is no
+    improvement), when that score is below ``bound``; else (None, inf).
+
+    Computed lazily, with the same result: when a few particles can rule a move out
+    (``need`` <= SCREEN), every move's first SCREEN steps go first and only the moves
+    they leave are scored; then the moves below ``bound``, best first, are checked
+    on the rest of the subsample until one holds.
+
+    Args:
+        sub: (n, 2F) particles, rad.  moves: (K, F) rad.
+        score_of: (k, F) moves -> (k,) scores (the same per move whichever others
+            are scored with it).
+    """
+    K, n = len(moves), len(sub)
+    screen = min(SCREEN, n)
+    known = np.zeros(K, dtype=np.int64)
+    start = 0
+    alive = np.ones(K, dtype=bool)
+    if need <= screen:
+        known = _propagate(pf, sub[:screen], moves)[1].sum(axis=1)
+        alive = known < need
+        start = screen
+    score = np.full(K, np.inf)
+    if alive.any():
+        score[alive] = score_of(moves[alive])
+
+    def holds(k: int) -> bool:
+        if need > n:
+            return True
+        return not _propagate(pf, sub[start:], moves[k][None], int(need - known[k]))[2][0]
+
+    if any(holds(int(k)) for k in np.flatnonzero(np.isnan(score))):
+        return None, np.inf
+    for k in np.argsort(score, kind="stable"):
+        if not score[k] < bound:
+            break
+        if holds(int(k)):
+            return int(k), float(score[k])
+    return None, np.inf
