@@ -343,8 +343,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
         unchecked = dataclasses.replace(options, check_minimum=False)
         for k in range(options.substeps):
             last = k == options.substeps - 1
-            c, f, _, _, nm = _gamma_once(hand, c, part, options if last else unchecked,
-                                         compiled)
+            c, f, nm = _continuation_part(hand, c, part, options if last else unchecked,
+                                          compiled, bad)
             bad |= f
         saddle = np.zeros(len(idx), dtype=bool) if nm is None else nm
         bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
@@ -396,6 +396,27 @@ def _continue_to_minimum(hand: HandModel, c_prev: Array, du: Array, options: Gam
         if len(todo) == 0:
             break
     return c_out, failed
+
+
+def _continuation_part(hand: HandModel, c: Array, part: Array, options: GammaOptions,
+                       compiled: bool, bad: NDArray[np.bool_]
+                       ) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_] | None]:
+    """One part of :func:`gamma`'s continuation: :func:`_gamma_once`'s c (K, 2F),
+    failed (K,) and not_min for the rows c with their parts of the move (K, F).
+
+    With the compiled three-finger kernel the rows already ``bad`` (K,) are not solved
+    again (c unchanged, failed False there): such a row ends at c_prev whatever its
+    later parts give, there is no second-order test to read from them, and the kernel
+    solves each row on its own, so the other rows are the same to the bit."""
+    if not (hand.n_fingers == 3 and compiled and _kernels is not None and bad.any()):
+        c, f, _, _, nm = _gamma_once(hand, c, part, options, compiled)
+        return c, f, nm
+    go = np.flatnonzero(~bad)
+    c = c.copy()
+    f = np.zeros(len(c), dtype=bool)
+    if len(go):
+        c[go], f[go], _, _, _ = _gamma_once(hand, c[go], part[go], options, compiled)
+    return c, f, None
 
 
 def trig_of(c: Array) -> Array:
