@@ -460,18 +460,21 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     Hpsi = np.swapaxes((rpsi[:, :6] - rpsi[:, 6:]) / (2 * eps), 1, 2)    # (K, 6, 6)
     Ht = np.zeros((K, 6, P))          # total d r_new / d theta (through c_T and the hand)
     Ct = np.zeros((K, d, P))          # total d c_new / d theta
-    for j in range(P):
+    live = np.flatnonzero(~failed)    # a move that already fails scores inf: not needed
+    for j in range(P if len(live) else 0):
         e = np.zeros(P)
         e[j] = eps
         ends = []
         for sgn in (1.0, -1.0):
             hj = hand_with(hand, theta + sgn * e)
             cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
-            cj, fj = gamma(hj, np.tile(cTj, (K, 1)), moves)
-            failed |= fj
-            ends.append((cj, resid((cam @ grasp_frames_of(hj, cj) @ fit.psi)[:, None])[:, 0]))
-        Ct[:, :, j] = (ends[0][0] - ends[1][0]) / (2 * eps)
-        Ht[:, :, j] = (ends[0][1] - ends[1][1]) / (2 * eps)
+            cj, fj = gamma(hj, np.tile(cTj, (len(live), 1)), moves[live])
+            failed[live] |= fj
+            ends.append((cj, pose_residuals((cam @ grasp_frames_of(hj, cj) @ fit.psi)[:, None],
+                                            z[live, None], wp[live, None],
+                                            wr[live, None])[:, 0]))
+        Ct[live, :, j] = (ends[0][0] - ends[1][0]) / (2 * eps)
+        Ht[live, :, j] = (ends[0][1] - ends[1][1]) / (2 * eps)
     Hcam = np.zeros((K, 6, Q))        # d r_new / d dcam, the camera-to-hand error
     if Q:
         Tcam = pose_of_offset(dcam + np.concatenate([D, -D]))            # (12, 4, 4)
