@@ -39,7 +39,6 @@ discount of large moves, the lookahead on the fit that also estimates the hand).
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -285,66 +284,77 @@ def lookahead_move(pf: ParticleFilter, rng: np.random.Generator, u0: Array, u_no
         return max_variance_after(pf.hand, fit, cand, s.sigma_p, s.sigma_r, frames)
 
     best, best_score = None, np.inf
-    for cand, max_fail in sets:
-        sub = _subsample(pf, n_sub)          # the particles that judge this set's safety
-        need = _fails_needed(len(sub), max_fail)
-        if seen is not None:                 # every candidate's score, for the view
-            score = np.where(_propagate(pf, sub, cand, need)[2], np.inf,
-                             variance_after(cand))
+    if seen is not None:                     # every candidate's score, for the view
+        for cand, max_fail in sets:
+            sub = _subsample(pf, n_sub)      # the particles that judge this set's safety
+            score = np.where(_propagate(pf, sub, cand, _fails_needed(len(sub), max_fail))[2],
+                             np.inf, variance_after(cand))
             seen.append((cand, score))
-            k: int | None = int(np.argmin(score))
-            k_score = float(score[k])
-        else:
-            k, k_score = _best_safe(pf, sub, cand, need, variance_after, best_score)
-        if k is not None and k_score < best_score:
-            best, best_score = cand[k], k_score
+            k = int(np.argmin(score))
+            if score[k] < best_score:
+                best, best_score = cand[k], float(score[k])
+    else:
+        # the same choice, lazily: the particles' screens first (one subsample per set,
+        # drawn in the sets' order), one refinement pass over the moves they leave, then
+        # the particles' verdict on the best-scored moves until one holds
+        screens = [_Screen(pf, _subsample(pf, n_sub), cand, max_fail)
+                   for cand, max_fail in sets]
+        todo = [sc.moves[sc.alive] for sc in screens]
+        scores = np.split(variance_after(np.concatenate(todo)) if sum(map(len, todo))
+                          else np.zeros(0), np.cumsum([len(t) for t in todo])[:-1])
+        for sc, score in zip(screens, scores, strict=True):
+            k, k_score = sc.best_safe(score, best_score)
+            if k is not None and k_score < best_score:
+                best, best_score = sc.moves[k], k_score
     if best is None:
         return random_twiddle(rng, u0, u_now, amplitude, window, u_range)
     return best
 
 
+class _Screen:
+    """One candidate set's safety under a weighted particle subsample, decided lazily.
 
-
-def _best_safe(pf: ParticleFilter, sub: Array, moves: Array, need: int,
-               score_of: Callable[[Array], Array], bound: float) -> tuple[int | None, float]:
-    """The move that ``score_of`` scores lowest among those for which fewer than
-    ``need`` of the subsample's steps fail, as ``argmin`` of the scores with inf where
-    unsafe (the first of equal scores; a NaN score of a safe move wins and is no
-    improvement), when that score is below ``bound``; else (None, inf).
-
-    Computed lazily, with the same result: when a few particles can rule a move out
-    (``need`` <= SCREEN), every move's first SCREEN steps go first and only the moves
-    they leave are scored; then the moves below ``bound``, best first, are checked
-    on the rest of the subsample until one holds.
+    A move is unsafe when more than ``max_fail`` of the n subsample particles predict
+    its step to fail (``need`` failures, :func:`_fails_needed`). When a few failures
+    decide it (``need`` <= SCREEN), every move's first SCREEN steps are propagated at
+    construction and the moves they rule out are not ``alive``.
 
     Args:
         sub: (n, 2F) particles, rad.  moves: (K, F) rad.
-        score_of: (k, F) moves -> (k,) scores (the same per move whichever others
-            are scored with it).
     """
-    K, n = len(moves), len(sub)
-    screen = min(SCREEN, n)
-    known = np.zeros(K, dtype=np.int64)
-    start = 0
-    alive = np.ones(K, dtype=bool)
-    if need <= screen:
-        known = _propagate(pf, sub[:screen], moves)[1].sum(axis=1)
-        alive = known < need
-        start = screen
-    score = np.full(K, np.inf)
-    if alive.any():
-        score[alive] = score_of(moves[alive])
 
-    def holds(k: int) -> bool:
-        if need > n:
+    def __init__(self, pf: ParticleFilter, sub: Array, moves: Array, max_fail: float):
+        self.pf, self.sub, self.moves = pf, sub, moves
+        K, n = len(moves), len(sub)
+        self.need = _fails_needed(n, max_fail)
+        self.known = np.zeros(K, dtype=np.int64)     # failures among the first `start`
+        self.start = 0
+        if self.need <= min(SCREEN, n):
+            self.start = min(SCREEN, n)
+            self.known = _propagate(pf, sub[:self.start], moves)[1].sum(axis=1)
+        self.alive = self.known < self.need
+
+    def holds(self, k: int) -> bool:
+        """Whether move k is safe (the rest of the subsample propagated as needed)."""
+        if self.need > len(self.sub):
             return True
-        return not _propagate(pf, sub[start:], moves[k][None], int(need - known[k]))[2][0]
+        rest = int(self.need - self.known[k])
+        return not _propagate(self.pf, self.sub[self.start:], self.moves[k][None],
+                              rest)[2][0]
 
-    if any(holds(int(k)) for k in np.flatnonzero(np.isnan(score))):
+    def best_safe(self, score_alive: Array, bound: float) -> tuple[int | None, float]:
+        """``argmin`` of the scores (score_alive for the alive moves) with inf where
+        unsafe, and its score, when that is below ``bound``; else (None, inf). As
+        argmin: the first of equal scores, and a safe move's NaN score wins (and is
+        no improvement). Only the moves scored below ``bound`` are checked, best
+        first, until one holds."""
+        score = np.full(len(self.moves), np.inf)
+        score[self.alive] = score_alive
+        if any(self.holds(int(k)) for k in np.flatnonzero(np.isnan(score))):
+            return None, np.inf
+        for k in np.argsort(score, kind="stable"):
+            if not score[k] < bound:
+                break
+            if self.holds(int(k)):
+                return int(k), float(score[k])
         return None, np.inf
-    for k in np.argsort(score, kind="stable"):
-        if not score[k] < bound:
-            break
-        if holds(int(k)):
-            return int(k), float(score[k])
-    return None, np.inf
