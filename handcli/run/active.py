@@ -162,21 +162,26 @@ def _scores(pf: ParticleFilter, sub: Array, moves: Array, frames: int,
     sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, frames, frames)
     use = ok & scored[:, None]
     pred = _predicted_poms(pf, sub, new, use)
-    for k in np.flatnonzero(scored):
-        P = pred[k, ok[k]]
-        ref = P[0]
-        y = np.concatenate([(P[:, :3, 3] - ref[:3, 3]) / sp,
-                            rotvec_from_matrix(np.swapaxes(ref[:3, :3], -1, -2)[None] @
-                                               P[:, :3, :3]) / sr], axis=1)
-        c = sub[ok[k]]
-        yc = y - y.mean(axis=0)
-        cc = c - c.mean(axis=0)
-        m = len(c) - 1
-        Cyy = yc.T @ yc / m + np.eye(6)
-        Ccy = cc.T @ yc / m
-        Ccc = cc.T @ cc / m
-        post = Ccc - Ccy @ np.linalg.solve(Cyy, Ccy.T)
-        out[k] = float(np.max(np.diag(post)))
+    # the candidates with the same number m of steps that hold, stacked: the same
+    # per-candidate products (each slice is one BLAS call, as for one candidate alone)
+    counts = ok.sum(axis=1)
+    for m1 in np.unique(counts[scored]):
+        ks = np.flatnonzero(scored & (counts == m1))
+        G = len(ks)
+        P = pred[ks][ok[ks]].reshape(G, m1, 4, 4)                     # (G, m, 4, 4)
+        ref = P[:, 0]
+        y = np.concatenate([(P[:, :, :3, 3] - ref[:, None, :3, 3]) / sp,
+                            rotvec_from_matrix(np.swapaxes(ref[:, :3, :3], -1, -2)[:, None] @
+                                               P[:, :, :3, :3]) / sr], axis=2)
+        c = np.broadcast_to(sub, (G, *sub.shape))[ok[ks]].reshape(G, m1, -1)
+        yc = y - y.mean(axis=1)[:, None]
+        cc = c - c.mean(axis=1)[:, None]
+        m = int(m1) - 1
+        Cyy = np.swapaxes(yc, 1, 2) @ yc / m + np.eye(6)
+        Ccy = np.swapaxes(cc, 1, 2) @ yc / m
+        Ccc = np.swapaxes(cc, 1, 2) @ cc / m
+        post = Ccc - Ccy @ np.linalg.solve(Cyy, np.swapaxes(Ccy, 1, 2))
+        out[ks] = np.max(np.diagonal(post, axis1=1, axis2=2), axis=1)
     return out, failed, unsafe
 
 
