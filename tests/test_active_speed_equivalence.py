@@ -303,3 +303,24 @@ def test_the_continuation_skipping_failed_rows_is_the_plain_continuation(model_o
     ref_failed[idx] = bad
     assert hard.sum() > 100 and np.sum(first < o.substeps - 1) > 50   # skipped later
     assert np.array_equal(c_new, ref) and np.array_equal(failed, ref_failed)
+
+
+def test_candidate_moves_are_the_moves_drawn_one_at_a_time():
+    """candidate_moves draws its n moves at once: the same numbers as n random twiddles
+    in a row, each pushed to full amplitude and kept in bounds (some clipped by the
+    safe range here), and the generator left in the same state."""
+    u0 = np.array([1.0, 1.2, 0.9])
+    u_now = u0 + np.array([0.25, -0.1, 0.0])
+    u_range = np.stack([u0 - 0.5, u0 + 0.3], axis=1)
+    lo, hi = np.maximum(u0 - 0.6, u_range[:, 0]), np.minimum(u0 + 0.6, u_range[:, 1])
+    rng, ref_rng = np.random.default_rng(3), np.random.default_rng(3)
+    moves = candidate_moves(rng, u0, u_now, 0.3, 0.6, u_range, 16)
+    ref = []
+    for _ in range(16):
+        du = random_twiddle(ref_rng, u0, u_now, 0.3, 0.6, u_range)
+        if np.max(np.abs(du)) > 1e-9:
+            du = du * (0.3 / np.max(np.abs(du)))
+        ref.append(np.clip(u_now + du, lo, hi) - u_now)
+    assert np.array_equal(moves, np.array(ref))
+    assert rng.bit_generator.state == ref_rng.bit_generator.state
+    assert np.any(np.isclose(u_now + moves, hi)) and moves.shape == (16, 3)

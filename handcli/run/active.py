@@ -60,15 +60,11 @@ def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude
     """n candidate moves (n, F): random directions pushed to full amplitude, each kept
     inside the twiddle window and the safe range (never beyond)."""
     lo, hi = twiddle_bounds(u0, window, u_range)
-    out = []
-    for _ in range(n):
-        du = random_twiddle(rng, u0, u_now, amplitude, window, u_range)
-        big = np.max(np.abs(du))
-        if big > 1e-9:
-            du = du * (amplitude / big)
-        du = np.clip(u_now + du, lo, hi) - u_now
-        out.append(du)
-    return np.array(out)
+    du = random_twiddle(rng, u0, u_now, amplitude, window, u_range, n=n)   # (n, F)
+    big = np.max(np.abs(du), axis=1)
+    grow = big > 1e-9
+    du = np.where(grow[:, None], du * (amplitude / np.where(grow, big, 1.0))[:, None], du)
+    return np.clip(u_now + du, lo, hi) - u_now
 
 
 def _subsample(pf: ParticleFilter, n_sub: int) -> Array:

@@ -101,7 +101,7 @@ def twiddle_bounds(u0: ArrayLike, window: float | ArrayLike,
 
 def random_twiddle(rng: np.random.Generator, u0: ArrayLike, u_now: ArrayLike,
                    amplitude: float, window: float | ArrayLike | None = None,
-                   u_range: ArrayLike | None = None) -> Array:
+                   u_range: ArrayLike | None = None, n: int | None = None) -> Array:
     """A random finger-motor move (F,) rad, uniform in [-a, a] per motor, kept in bounds.
 
     Each motor's increment is uniform on the part of [-amplitude, amplitude] that keeps
@@ -116,6 +116,7 @@ def random_twiddle(rng: np.random.Generator, u0: ArrayLike, u_now: ArrayLike,
         amplitude: largest |du| per motor, rad, > 0.
         window: half-width of the window around u0, rad.
         u_range: optional (F, 2) calibrated safe range of u, rad.
+        n: draw n moves at once, (n, F): the same numbers as n calls in a row.
     Returns:
         du: (F,) increments, rad; ``|du| <= amplitude`` and ``u_now + du`` in bounds.
     """
@@ -125,7 +126,7 @@ def random_twiddle(rng: np.random.Generator, u0: ArrayLike, u_now: ArrayLike,
     lo, hi = twiddle_bounds(u0, 2.0 * amplitude if window is None else window, u_range)
     d_lo = np.maximum(-amplitude, lo - u_now)
     d_hi = np.minimum(amplitude, hi - u_now)
-    x = rng.uniform(0.0, 1.0, u_now.shape)
+    x = rng.uniform(0.0, 1.0, u_now.shape if n is None else (n, *u_now.shape))
     du = d_lo + x * (d_hi - d_lo)
     # outside the bounds (d_lo > d_hi): step back toward them, at most amplitude
     below, above = u_now < lo, u_now > hi
