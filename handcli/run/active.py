@@ -38,8 +38,6 @@ discount of large moves, the lookahead on the fit that also estimates the hand).
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -88,20 +86,27 @@ SCREEN = 16
 """Particles per candidate in the first Gamma pass when a few failures decide that a
 move is unsafe (a larger move: any failure)."""
 
+STAGE_ROWS = 1024
+"""Gamma rows per later pass of :func:`_propagate` (at least 32 per candidate): each
+pass costs Gamma's per-call overhead, each row its solve."""
 
-def _propagate(pf: ParticleFilter, sub: Array, moves: Array, need: int | None = None
-               ) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_]]:
+
+def _propagate(pf: ParticleFilter, sub: Array, moves: Array, need: int | None = None,
+               verdict: bool = False) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_]]:
     """Gamma (eq. 7) of the subsample under every candidate move, as far as needed.
 
     With ``need``, a candidate is unsafe once ``need`` of its steps are known to fail,
-    and its other particles are not propagated: the first ``max(need, SCREEN)``
-    particles of every candidate go first, then the rest for the candidates still
-    undecided. Gamma solves each row on its own, so every row computed is, to the bit,
-    that of one call over all K n rows.
+    and its other particles are not propagated; with ``verdict`` also once it is known
+    safe (fewer failures than ``need`` even if every step left failed). The particles
+    go in passes over the candidates still undecided: first as many as can decide
+    (at least SCREEN), then :data:`STAGE_ROWS` rows a pass. Gamma solves each row on
+    its own, so every row computed is, to the bit, that of one call over all K n rows.
 
     Args:
         sub: (n, 2F) particles, rad.  moves: (K, F) motor moves, rad.
         need: failures that make a move unsafe, or None: every row.
+        verdict: stop at a candidate's verdict (the rows of a safe one are then not all
+            computed).
     Returns:
         new: (K, n, 2F) configurations after each move (NaN where not computed), rad;
         failed: (K, n) the steps that fail (False where not computed);
@@ -111,18 +116,26 @@ def _propagate(pf: ParticleFilter, sub: Array, moves: Array, need: int | None = 
     new = np.full((K, n, d), np.nan)
     failed = np.zeros((K, n), dtype=bool)
     unsafe = np.zeros(K, dtype=bool)
-    cuts = [0, n] if need is None else [0, min(n, max(need, SCREEN)), n]
-    for lo, hi in itertools.pairwise(cuts):
-        live = np.flatnonzero(~unsafe)
-        if hi <= lo or len(live) == 0:
-            continue
-        m = hi - lo
-        c, f = gamma(pf.hand, np.tile(sub[lo:hi], (len(live), 1)),
+    decided = np.zeros(K, dtype=bool)
+    done = 0
+    while done < n and not decided.all():
+        live = np.flatnonzero(~decided)
+        if need is None:
+            hi = n
+        elif done == 0:          # the fewest rows that can decide a candidate
+            hi = min(n, max(SCREEN, min(need, n - need + 1) if verdict else need))
+        else:
+            hi = min(n, done + max(32, STAGE_ROWS // len(live)))
+        m = hi - done
+        c, f = gamma(pf.hand, np.tile(sub[done:hi], (len(live), 1)),
                      np.repeat(moves[live], m, axis=0))
-        new[live, lo:hi] = c.reshape(len(live), m, d)
-        failed[live, lo:hi] = f.reshape(len(live), m)
+        new[live, done:hi] = c.reshape(len(live), m, d)
+        failed[live, done:hi] = f.reshape(len(live), m)
+        done = hi
         if need is not None:
-            unsafe = failed.sum(axis=1) >= need
+            count = failed.sum(axis=1)
+            unsafe = count >= need
+            decided = unsafe | (verdict & (count + (n - done) < need))
     return new, failed, unsafe
 
 
@@ -341,7 +354,7 @@ class _Screen:
             return True
         rest = int(self.need - self.known[k])
         return not _propagate(self.pf, self.sub[self.start:], self.moves[k][None],
-                              rest)[2][0]
+                              rest, verdict=True)[2][0]
 
     def best_safe(self, score_alive: Array, bound: float) -> tuple[int | None, float]:
         """``argmin`` of the scores (score_alive for the alive moves) with inf where
