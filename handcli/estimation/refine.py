@@ -439,12 +439,13 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     Q = len(dcam)
     cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
     G_raw = grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
+    psi = fit.psi                                    # (4, 4), made once
     G = cam @ G_raw                                  # as the camera sees them (eq. 5-6)
-    z = G[:K] @ fit.psi                                                   # (K, 4, 4)
+    z = G[:K] @ psi                                                       # (K, 4, 4)
     Gp = G[K:].reshape(K, 2 * d, 4, 4)
     D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
     Tpsi = psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
-    z_T = cam @ grasp_frames_of(h, fit.c[None])[0] @ fit.psi
+    z_T = cam @ grasp_frames_of(h, fit.c[None])[0] @ psi
     moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
     moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
     f = max(frames, 1.0)
@@ -454,31 +455,33 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     def resid(pred: Array) -> Array:          # pred (K, m, 4, 4) -> (K, m, 6)
         return pose_residuals(pred, z[:, None], wp[:, None], wr[:, None])
 
-    rc = resid(Gp @ fit.psi)                                            # (K, 2d, 6)
+    rc = resid(Gp @ psi)                                                # (K, 2d, 6)
     Hc = np.swapaxes((rc[:, :d] - rc[:, d:]) / (2 * eps), 1, 2)          # (K, 6, d)
     rpsi = resid(G[:K, None] @ Tpsi[None])                              # (K, 12, 6)
     Hpsi = np.swapaxes((rpsi[:, :6] - rpsi[:, 6:]) / (2 * eps), 1, 2)    # (K, 6, 6)
     Ht = np.zeros((K, 6, P))          # total d r_new / d theta (through c_T and the hand)
     Ct = np.zeros((K, d, P))          # total d c_new / d theta
     live = np.flatnonzero(~failed)    # a move that already fails scores inf: not needed
-    for j in range(P if len(live) else 0):
-        e = np.zeros(P)
-        e[j] = eps
-        ends = []
-        for sgn in (1.0, -1.0):
-            hj = hand_with(hand, theta + sgn * e)
-            cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
-            cj, fj = gamma(hj, np.tile(cTj, (len(live), 1)), moves[live])
-            failed[live] |= fj
-            ends.append((cj, pose_residuals((cam @ grasp_frames_of(hj, cj) @ fit.psi)[:, None],
-                                            z[live, None], wp[live, None],
-                                            wr[live, None])[:, 0]))
-        Ct[live, :, j] = (ends[0][0] - ends[1][0]) / (2 * eps)
-        Ht[live, :, j] = (ends[0][1] - ends[1][1]) / (2 * eps)
+    if P and len(live):
+        ends, poses = [], []          # per (theta_j + e, theta_j - e): c_new, POM pose
+        for j in range(P):
+            e = np.zeros(P)
+            e[j] = eps
+            for sgn in (1.0, -1.0):
+                hj = hand_with(hand, theta + sgn * e)
+                cTj = fit.c + sgn * eps * fit.dcT_dtheta[:, j]
+                cj, fj = gamma(hj, np.tile(cTj, (len(live), 1)), moves[live])
+                failed[live] |= fj
+                ends.append(cj)
+                poses.append(cam @ grasp_frames_of(hj, cj) @ psi)
+        r_theta = pose_residuals(np.array(poses), z[live], wp[live], wr[live])  # (2P, L, 6)
+        for j in range(P):
+            Ct[live, :, j] = (ends[2 * j] - ends[2 * j + 1]) / (2 * eps)
+            Ht[live, :, j] = (r_theta[2 * j] - r_theta[2 * j + 1]) / (2 * eps)
     Hcam = np.zeros((K, 6, Q))        # d r_new / d dcam, the camera-to-hand error
     if Q:
         Tcam = pose_of_offset(dcam + np.concatenate([D, -D]))            # (12, 4, 4)
-        raw = G_raw[:K] @ fit.psi                                         # (K, 4, 4)
+        raw = G_raw[:K] @ psi                                             # (K, 4, 4)
         rcam = resid(Tcam[None] @ raw[:, None])                           # (K, 12, 6)
         Hcam = np.swapaxes((rcam[:, :6] - rcam[:, 6:]) / (2 * eps), 1, 2)
     n = d + 6 + P + Q
