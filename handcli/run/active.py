@@ -34,6 +34,14 @@ on seeds 20-39 (run after the choice) LC 6 -> 5 and C 5 -> 4, with the mean erro
 within 0.003 rad; docs/estimator.md has the table and the variants that were not
 adopted (the lookahead on every move once the particles agree, a model-error
 discount of large moves, the lookahead on the fit that also estimates the hand).
+
+Only what decides the move is computed (the moves and the generator draws are those
+of scoring every candidate on every particle; docs/speed.md has the measurements).
+Gamma solves each particle on its own, so a candidate's particles are propagated in
+passes only until its safety is decided; the lookahead screens the larger moves on a
+few particles, scores what is left of both sets in one refinement pass, and checks
+the particles of the best-scored moves only, until one holds. With a live view's list
+(``seen``) every candidate is scored.
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ from handcli.model.se3 import rotvec_from_matrix
 from handcli.run.policy import TwiddleSettings, random_twiddle, twiddle_bounds
 
 Array = NDArray[np.float64]
+
 
 def candidate_moves(rng: np.random.Generator, u0: Array, u_now: Array, amplitude: float,
                     window: float, u_range: Array | None, n: int) -> Array:
