@@ -456,7 +456,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
               x0: Array | None = None, convexify: bool = False) -> tuple:
         return _gamma_once(hand, c, d, opts, compiled, x0, convexify)
 
-    return _continued(solve, c_prev, du, options, x_init, with_cs)
+    return _continued(solve, c_prev, du, options, x_init, with_cs,
+                      compiled_rows=compiled and _kernels is not None)
 
 
 _Solve = Callable[..., tuple]
@@ -467,9 +468,13 @@ du."""
 
 
 def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
-               x_init: Array | None, with_cs: bool) -> tuple:
+               x_init: Array | None, with_cs: bool, compiled_rows: bool = False) -> tuple:
     """:func:`gamma` after its inputs are checked: one solve of every row, then the
-    rows that need it solved again by continuation (see :func:`gamma`)."""
+    rows that need it solved again by continuation (see :func:`gamma`).
+
+    ``compiled_rows``: ``solve`` is the compiled kernel, which solves each row on its
+    own; then a three-finger row that fails a part of the continuation is not solved
+    through the parts left (it ends at c_prev either way)."""
     c_new, failed, curv, cs, not_min = solve(None, c_prev, du, options, x_init)
 
     def done() -> tuple:
@@ -495,9 +500,22 @@ def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
         # only the last part takes the second-order test: a row that ends at a minimum
         # keeps the result it had before the test existed
         unchecked = _unchecked(options)
+        skip_failed = compiled_rows and resolve is None     # three fingers
         for k in range(options.substeps):
             last = k == options.substeps - 1
-            c, f, _, _, nm = solve(idx, c, part, options if last else unchecked)
+            opts = options if last else unchecked
+            if skip_failed and bad.any():
+                # a row already failed ends at c_prev whatever its later parts give,
+                # and the kernel solves each row on its own: the rest are the same to
+                # the bit without it
+                go = np.flatnonzero(~bad)
+                c = c.copy()
+                if len(go):
+                    c[go], f_go, _, _, _ = solve(idx[go], c[go], part[go], opts)
+                    bad[go] |= f_go
+                nm = None
+                continue
+            c, f, _, _, nm = solve(idx, c, part, opts)
             bad |= f
         bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
         c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
@@ -671,7 +689,7 @@ def gamma_hands(rows: HandRows, c_prev: Array, du: Array,
         out, failed, curv, not_min = _kernels.gamma2_ranges(c, d, ranges, convexify)
         return out, failed, curv, None, not_min
 
-    return _continued(solve, c_prev, du, options, None, False)
+    return _continued(solve, c_prev, du, options, None, False, compiled_rows=True)
 
 
 def trig_of(c: Array) -> Array:
