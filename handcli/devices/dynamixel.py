@@ -87,6 +87,9 @@ STATE_ADDR = ADDR_PRESENT_CURRENT  # sync read 126..135: current (2), velocity (
 STATE_LEN = 10
 SAFE_STATES = ("hold", "release")
 RAMP_STEP_S = 0.02
+READ_WAIT_S = 0.0005
+"""Longest a serial read waits for the bytes it asked for, s (the SDK's packet timeouts
+are 10 ms and more; see :meth:`DynamixelHand.open`)."""
 """A ramp's goal advances at most speed x this per write: a slow loop slows the ramp
 down instead of making the goal jump."""
 STILL_SPEED_RAD_S = 0.05
@@ -405,6 +408,11 @@ class DynamixelHand:
             port.openPort()
         except Exception as exc:  # serial.SerialException or OSError
             raise _port_error(self.port_name, exc) from None
+        # the SDK reads with timeout 0 and loops until its packet timeout: a busy wait
+        # that holds a core for every read (a broadcast ping at 9600 baud: seconds).
+        # A read that waits up to READ_WAIT_S for the bytes it asked for answers as
+        # soon as they come, and lets the core go meanwhile
+        port.ser.timeout = READ_WAIT_S
         try:
             fcntl.flock(port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
