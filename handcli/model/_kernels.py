@@ -22,6 +22,7 @@ times, with bit-identical results.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -344,13 +345,21 @@ def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
     failed.fill(True)
     curv = np.zeros(M)
     cs = np.empty((M, 12))
-    for lo, hi, params in ranges:
-        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
-            _gamma3_rows(lo, hi, c_prev, du, *params, x_init, out, failed, curv, cs)
-        else:
-            run_rows(_gamma3_rows, hi - lo, c_prev, du, *params, x_init, out, failed, curv,
-                     cs, start=lo)
+    _over_ranges(_gamma3_rows, ranges, (c_prev, du), (x_init, out, failed, curv, cs))
     return out, failed, curv, cs
+
+
+def _over_ranges(rows_fn: Callable[..., None], ranges: list[tuple[int, int, tuple]], before: tuple,
+                 after: tuple) -> None:
+    """``rows_fn(lo, hi, *before, *params, *after)`` for each range (lo, hi, params):
+    on this thread below :data:`handcli._jit.PARALLEL_MIN` rows (as ``run_rows`` would),
+    else split over the cores."""
+    for lo, hi, params in ranges:
+        args = (*before, *params, *after)
+        if hi - lo < _jit.PARALLEL_MIN:
+            rows_fn(lo, hi, *args)
+        else:
+            run_rows(rows_fn, hi - lo, *args, start=lo)
 
 
 @njit(cache=True)
@@ -614,10 +623,5 @@ def gamma2_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
     failed.fill(True)
     curv = np.zeros(M)
     not_min = np.zeros(M, dtype=np.bool_)
-    for lo, hi, params in ranges:
-        if hi - lo < _jit.PARALLEL_MIN:      # as run_rows would: on this thread
-            _gamma2_rows(lo, hi, c_prev, du, *params, convexify, out, failed, curv, not_min)
-        else:
-            run_rows(_gamma2_rows, hi - lo, c_prev, du, *params, convexify, out, failed,
-                     curv, not_min, start=lo)
+    _over_ranges(_gamma2_rows, ranges, (c_prev, du), (convexify, out, failed, curv, not_min))
     return out, failed, curv, not_min
