@@ -12,6 +12,7 @@ import pytest
 from handcli.description import load_hand
 from handcli.errors import InputError
 from handcli.estimation.filter import FilterSettings, ParticleFilter, transmission_prior_std
+from handcli.estimation.hand_model import KAPPA_PRIOR_MOVE
 from handcli.estimation.likelihood import Observation, effective_sigmas
 from handcli.estimation.refine import History, refine
 from handcli.model.grasp_frame import grasp_frames_of
@@ -165,3 +166,49 @@ def test_the_model_error_term_widens_the_likelihood_by_the_move() -> None:
     e_r = np.linalg.norm(rotvec_from_matrix(
         np.swapaxes(moved[:3, :3], -1, -2)[None] @ pred[:, :3, :3]), axis=1)
     np.testing.assert_allclose(ll, -0.5 * (e_p**2 / sp**2 + e_r**2 / sr**2), rtol=1e-9)
+
+
+def test_the_learned_model_error_is_the_innovation_beyond_spread_and_noise() -> None:
+    """Every particle at one configuration (no spread), no move, and an observation
+    displaced by t from the anchor: the innovation's excess is |t|^2 - 3 sigma^2 in
+    position and nothing in rotation; once the observation is accepted, kappa_p^2 is
+    that excess over the prior's weight plus |t|^2, kappa_r stays at its prior 0."""
+    hand, world = _grasp("model_o")
+    s = FilterSettings(n_particles=20, prior="box", model_error_learn=True)
+    c = np.repeat(world.truth()[None], 20, axis=0)
+    pf = ParticleFilter(hand, s, np.random.default_rng(0), particles=c)
+    a = world.pom_in_hand
+    pf.observe_initial(Observation(a, 4))
+    moved = a.copy()
+    t = np.array([0.002, -0.001, 0.0005])
+    moved[:3, 3] += t
+    obs = Observation(moved, 6)
+    model = pf.model
+    assert model.model_error() == (0.0, 0.0)
+    state = pf.smc.state
+    model.innovation(state, state, np.arange(20), obs)
+    assert model.innovations == (0.0, 0.0, 0.0, 0.0)       # pending until accepted
+    model.accept(state, obs)
+    sp0, _ = effective_sigmas(s.sigma_p, s.sigma_r, 6, 4)
+    excess = t @ t - 3 * sp0**2
+    ep, er, mp, mr = model.innovations
+    assert ep == pytest.approx(excess, rel=1e-9) and er == 0.0
+    assert mp == pytest.approx(t @ t, rel=1e-12) and mr == pytest.approx(0.0, abs=1e-20)
+    kp, kr = model.model_error()
+    assert kp == pytest.approx(np.sqrt(excess / (KAPPA_PRIOR_MOVE[0] + t @ t)), rel=1e-9)
+    assert kr == 0.0
+
+
+def test_the_learned_model_error_grows_where_the_model_is_wrong() -> None:
+    """Online in a world whose tendon takes up 0.6 of each move, with the filter told an
+    inextensible tendon: the learned model error is several times the one learned
+    where the tendon is as described (the idealised world), and it is reported."""
+    out = []
+    for g in (1.0, 0.6):
+        cfg, hand, world = _world_with_transmission(0, g)
+        s = dataclasses.replace(cfg.filter_for(hand), model_error_learn=True)
+        res = estimate_online(world, s, np.random.default_rng(0), NullRecorder(),
+                              twiddle=cfg.twiddle, estimation=cfg.estimation)
+        assert res.to_json()["model_error"]["position_per_m"] == res.model_error[0]
+        out.append(res.model_error)
+    assert out[1][0] > 3 * out[0][0] and out[1][0] > 0.1

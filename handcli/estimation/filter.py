@@ -123,6 +123,8 @@ class FilterSettings:
                                    "likelihood, m per m moved since the anchor")
     model_error_r: float = setting(0.0, lo=0.0, hi=10.0,
                                    doc="the same for its rotation, rad per rad turned")
+    model_error_learn: bool = setting(False, doc="learn the model-error term from the "
+                                      "innovations (model_error_p, _r its prior)")
     transmission_min: float = setting(1.0, lo=0.01, hi=1.0,
                                       doc="the tendon's take-up per motor move, as a "
                                       "fraction of r_m du: lower end of its log-uniform "

@@ -50,6 +50,11 @@ if TYPE_CHECKING:  # the filter module imports this one
 Array = NDArray[np.float64]
 
 
+KAPPA_PRIOR_MOVE = (0.005**2, 0.05**2)
+"""The weight of the model-error prior (``model_error_p``, ``model_error_r``) when it is
+learned: as much as steps of these squared moves, m^2 and rad^2 (5 mm, 0.05 rad)."""
+
+
 class HandObjectModel:
     """The hand holding an object with a tag (the POM), as a state-space model.
 
@@ -66,6 +71,11 @@ class HandObjectModel:
         self.anchor_current = True
         # the transmission is a state (one column) when its prior is not a point
         self.n_gain = int(settings.transmission_min < settings.transmission_max)
+        # the model-error term learned from the innovations (model_error_learn): sums of
+        # the innovations' excess over spread and noise, and of the squared moves, per
+        # position (m^2) and rotation (rad^2); the pending step's, until accepted
+        self.innovations = (0.0, 0.0, 0.0, 0.0)
+        self._pending: tuple[int, tuple[float, float, float, float]] | None = None
 
     def draw_transmission(self, n: int, rng: np.random.Generator) -> Array:
         """(n,) log transmissions from the log-uniform prior [transmission_min,
@@ -178,13 +188,60 @@ class HandObjectModel:
         per rad turned, added in quadrature (0: the paper's noise-only likelihood)."""
         s = self.settings
         sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
-        if s.model_error_p == 0 and s.model_error_r == 0:
+        kp, kr = self.model_error()
+        if kp == 0 and kr == 0:
             return sp, sr
+        moved_p, moved_r = self._moved(obs)
+        return float(np.hypot(sp, kp * moved_p)), float(np.hypot(sr, kr * moved_r))
+
+    def _moved(self, obs: Observation) -> tuple[float, float]:
+        """How far the perceived POM moved since the anchor: m and rad."""
         a = self.anchor.pose
-        moved_p = float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3]))
-        moved_r = float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3])))
-        return (float(np.hypot(sp, s.model_error_p * moved_p)),
-                float(np.hypot(sr, s.model_error_r * moved_r)))
+        return (float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3])),
+                float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3]))))
+
+    @property
+    def learns_from_innovations(self) -> bool:
+        """Whether the sampler should hand each used observation's innovation over
+        (:meth:`innovation`): ``model_error_learn``."""
+        return bool(self.settings.model_error_learn)
+
+    def model_error(self) -> tuple[float, float]:
+        """The model-error term's kappa (m per m moved, rad per rad turned): the
+        settings' ``model_error_p``, ``model_error_r``, or with ``model_error_learn``
+        those as a prior worth :data:`KAPPA_PRIOR_MOVE` of squared move, updated by the
+        steps so far: kappa^2 = (kappa_0^2 M_0 + sum excess^2) / (M_0 + sum move^2)."""
+        s = self.settings
+        if not s.model_error_learn:
+            return s.model_error_p, s.model_error_r
+        ep, er, mp, mr = self.innovations
+        m0p, m0r = KAPPA_PRIOR_MOVE
+        return (float(np.sqrt((s.model_error_p**2 * m0p + ep) / (m0p + mp))),
+                float(np.sqrt((s.model_error_r**2 * m0r + er) / (m0r + mr))))
+
+    def innovation(self, prev: State, new: State, idx: NDArray[np.int64],
+                   obs: Observation) -> None:
+        """The innovation of ``obs`` before weighting, over the weighted subsample idx
+        of the propagated particles: the squared distance of the observation from the
+        predictions' mean beyond what their spread and the tag noise explain,
+        |nu|^2 - tr Cov(pred) - 3 sigma^2, per position and rotation, clipped at 0 (the
+        innovation-based estimate of a noise term: E[nu nu^T] = H P H^T + R). Kept as
+        the pending step's, and added to the sums when ``obs`` is accepted."""
+        if len(idx) < 2:
+            return
+        s = self.settings
+        sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
+        pred = propagate_pom(new["anchor_G"][idx], grasp_frames_of(self.hand, new["c"][idx]),
+                             self.anchor.pose)                                  # eq. 9
+        dp = pred[:, :3, 3] - obs.pose[:3, 3]
+        dr = rotvec_from_matrix(np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3])
+        excess = []
+        for d, sig in ((dp, sp), (dr, sr)):
+            nu = d.mean(axis=0)
+            spread = float(np.trace(np.cov(d.T)))
+            excess.append(max(0.0, float(nu @ nu) - spread - 3.0 * sig**2))
+        moved_p, moved_r = self._moved(obs)
+        self._pending = (id(obs), (excess[0], excess[1], moved_p**2, moved_r**2))
 
     def log_likelihood(self, prev: State, new: State, obs: Observation) -> Array | None:
         """Eq. 9 then eq. 11: (M,) log-likelihoods of ``obs`` predicted from the anchor
@@ -201,9 +258,7 @@ class HandObjectModel:
         the smaller of the translation's and the rotation's (1 for no motion)."""
         s = self.settings
         sp, sr = self._sigmas(obs)
-        a = self.anchor.pose
-        moved_p = float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3]))
-        moved_r = float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3])))
+        moved_p, moved_r = self._moved(obs)
         return min(sp**2 / (sp**2 + (s.gate_kappa * moved_p) ** 2),
                    sr**2 / (sr**2 + (s.gate_kappa_r * moved_r) ** 2))
 
@@ -220,6 +275,10 @@ class HandObjectModel:
     def accept(self, state: State, obs: Observation) -> State:
         """``obs`` was used (or is the first): it is the anchor now, at the particles'
         present grasp frames."""
+        if self._pending is not None and self._pending[0] == id(obs):
+            self.innovations = tuple(a + b for a, b in
+                                     zip(self.innovations, self._pending[1], strict=True))
+        self._pending = None
         self.anchor = obs
         self.anchor_current = True
         return {**state, "anchor_G": state["G"]}

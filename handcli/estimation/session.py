@@ -296,6 +296,9 @@ class EstimateResult:
     # the tendon's take-up per move when estimated: (value, std of its log), from the
     # fit that gave the point or else the particles; None: the description's (1)
     transmission: tuple[float, float] | None = None
+    # the model-error term learned from the innovations (filter.model_error_learn): m per
+    # m moved and rad per rad turned; None when not learned
+    model_error: tuple[float, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         names = self.hand.joint_names
@@ -339,6 +342,9 @@ class EstimateResult:
         if self.transmission is not None:
             out["transmission"] = {"value": self.transmission[0],
                                    "log_std": self.transmission[1]}
+        if self.model_error is not None:
+            out["model_error"] = {"position_per_m": self.model_error[0],
+                                  "rotation_per_rad": self.model_error[1]}
         if self.notes:
             out["notes"] = self.notes
         return out
@@ -771,7 +777,9 @@ class Estimation:
         g = self.transmission()
         return EstimateResult(
             hand=self.hand if g is None else self.hand.replace(transmission=g[0]),
-            transmission=g, converged=self.converged, iterations=len(self.records),
+            transmission=g, converged=self.converged,
+            model_error=pf.model.model_error() if self.settings.model_error_learn else None,
+            iterations=len(self.records),
             status=self.status, status_reason=self.mismatch_reason() if self.settled else "",
             fit_cost=self._fit_cost(),
             mean=mean, std=self._reported_std(fixed),

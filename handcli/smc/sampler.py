@@ -208,6 +208,8 @@ class TemperedSMC:
                     ll = None
                 else:
                     self.rejected_in_row = 0
+                    if getattr(model, "learns_from_innovations", False):
+                        self._hand_over_innovation(prev, new, failed, obs)
 
         if ll is None:
             if obs is not None and not report.rejected:
@@ -301,6 +303,19 @@ class TemperedSMC:
         m = r.mean(axis=0)
         C = np.cov(r.T) + np.eye(r.shape[1])
         return bool(m @ np.linalg.solve(C, m) > s.gate_chi2)
+
+    def _hand_over_innovation(self, prev: State, new: State, failed: NDArray[np.bool_],
+                              obs: Any) -> None:
+        """The model learns from the observation's innovation: a weighted subsample
+        (``gate_subsample``) of the propagated particles that did not fail, before the
+        observation weighs them (``model.innovation``)."""
+        ok = np.flatnonzero(~failed)
+        if len(ok) < self.settings.gate_min_particles:
+            return
+        w = self.weights[ok]
+        w = w / w.sum() if w.sum() > 0 else np.full(len(ok), 1.0 / len(ok))
+        pick = ok[systematic(w, self.rng, min(self.settings.gate_subsample, len(ok)))]
+        self.model.innovation(prev, new, pick, obs)
 
     def _reanchor(self, new: State, log_w: Array, obs: Any, report: StepReport) -> None:
         """Recovery from a lost prediction: the gate has refused two observations in a
