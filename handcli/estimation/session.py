@@ -724,7 +724,10 @@ class Estimation:
         self._failed_said = kind
         if said:                      # an unfit history is said once, when it starts
             self.notes.append(f"iteration {k}: {said}")
-        rec = IterationRecord(k, rep.ess, float(np.max(self.std)), self.error, rep.max_std,
+        # the particles' largest joint std (the sampler's covers the transmission too)
+        particle_std = float(np.max(self.pf.std())) if self.pf.estimates_transmission \
+            else rep.max_std
+        rec = IterationRecord(k, rep.ess, float(np.max(self.std)), self.error, particle_std,
                               rep.stages, rep.failed, rep.observed, rep.rejected, note,
                               self.mean.copy(), self.std_reported.copy(),
                               None if st.truth is None else np.asarray(st.truth).copy())
