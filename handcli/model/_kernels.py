@@ -295,6 +295,16 @@ def _cs_of(c: np.ndarray, m: int, cs: np.ndarray) -> None:
             _cs_from_angles(c, m, f)
 
 
+def _gamma_outputs(M: int, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Gamma kernels' outputs for M rows of d joint angles, with numba's target
+    started: c_new (M, d) to be written, failed (M,) True until a row is solved, and
+    curvature (M,) zeros."""
+    _jit.start()
+    failed = np.empty(M, dtype=np.bool_)
+    failed.fill(True)
+    return np.empty((M, d)), failed, np.zeros(M)
+
+
 def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gamma for three fingers: :func:`_gamma3_rows` over every row, split over the
@@ -311,12 +321,8 @@ def gamma3(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = 
         c_new (M, 6), failed (M,), curvature (M,), cs (M, 12) (see
         :func:`_gamma3_rows`).
     """
-    _jit.start()
     M = c_prev.shape[0]
-    out = np.empty((M, 6))
-    failed = np.empty(M, dtype=np.bool_)
-    failed.fill(True)
-    curv = np.zeros(M)
+    out, failed, curv = _gamma_outputs(M, 6)
     cs = np.empty((M, 12))
     if not checked:
         c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
@@ -338,12 +344,8 @@ def gamma3_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
         c_new (M, 6), failed (M,), curvature (M,), cs (M, 12), each row as
         :func:`gamma3` of its range's parameters gives it.
     """
-    _jit.start()
     M = c_prev.shape[0]
-    out = np.empty((M, 6))
-    failed = np.empty(M, dtype=np.bool_)
-    failed.fill(True)
-    curv = np.zeros(M)
+    out, failed, curv = _gamma_outputs(M, 6)
     cs = np.empty((M, 12))
     _over_ranges(_gamma3_rows, ranges, (c_prev, du), (x_init, out, failed, curv, cs))
     return out, failed, curv, cs
@@ -590,12 +592,8 @@ def gamma2(c_prev: np.ndarray, du: np.ndarray, *params: object, checked: bool = 
     Returns:
         c_new (M, 4), failed (M,), curvature (M,), not_min (M,).
     """
-    _jit.start()
     M = c_prev.shape[0]
-    out = np.empty((M, 4))
-    failed = np.empty(M, dtype=np.bool_)
-    failed.fill(True)
-    curv = np.zeros(M)
+    out, failed, curv = _gamma_outputs(M, 4)
     not_min = np.zeros(M, dtype=np.bool_)
     if not checked:
         c_prev, du, params = writable(c_prev), writable(du), tuple(map(writable, params))
@@ -616,12 +614,8 @@ def gamma2_ranges(c_prev: np.ndarray, du: np.ndarray, ranges: list[tuple[int, in
         c_new (M, 4), failed (M,), curvature (M,), not_min (M,), each row as
         :func:`gamma2` of its range's parameters gives it.
     """
-    _jit.start()
     M = c_prev.shape[0]
-    out = np.empty((M, 4))
-    failed = np.empty(M, dtype=np.bool_)
-    failed.fill(True)
-    curv = np.zeros(M)
+    out, failed, curv = _gamma_outputs(M, 4)
     not_min = np.zeros(M, dtype=np.bool_)
     _over_ranges(_gamma2_rows, ranges, (c_prev, du), (convexify, out, failed, curv, not_min))
     return out, failed, curv, not_min
