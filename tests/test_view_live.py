@@ -190,12 +190,13 @@ def _port_from_stderr(proc: subprocess.Popen, lines: list[str]) -> int:
 
 
 def test_estimate_sim_view_in_a_subprocess_exits_0_with_the_same_result() -> None:
-    """``estimate --sim --view --view-port 0``: a client receives and decodes messages on
-    every advertised channel; the command exits 0 and prints the same estimate as the
-    same command without --view."""
+    """``estimate --sim --view --view-port 0 --view-wait``: the run waits for the client,
+    which then receives and decodes messages on every advertised channel (however late
+    it connects); the command exits 0 and prints the same estimate as the same command
+    without --view."""
     args = ["estimate", "--sim", "--hand", "t42", "--object", "MC", "--seed", "3",
             "--max-steps", "12", "--json", "-q"]
-    proc = _cli(*args, "--view", "--view-port", "0")
+    proc = _cli(*args, "--view", "--view-port", "0", "--view-wait")
     err: list[str] = []
     port = _port_from_stderr(proc, err)
     client = Client(port)
@@ -256,10 +257,14 @@ def test_view_port_needs_view_and_a_port_number() -> None:
 
     for args in (["estimate", "--sim", "--view-port", "9000"],
                  ["estimate", "--sim", "--view", "--view-port", "70000"],
+                 ["estimate", "--sim", "--view-wait"],
                  ["view", str(T42_LOG), "--speed", "-1"]):
         r = CliRunner().invoke(app, args)
         assert r.exit_code == 2, (args, r.output)
-        assert len([ln for ln in r.output.splitlines() if ln.strip()]) == 1
+        lines = [ln for ln in r.output.splitlines() if ln.strip()]
+        assert len(lines) == 1
+        if "--view-wait" in args:
+            assert "--view-wait: only with --view" in lines[0]
 
 
 @pytest.mark.parametrize("command", [

@@ -194,6 +194,7 @@ def estimate(
     config_file: Path = config_option(),
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
+    view_wait: bool = view_options.VIEW_WAIT,
 ) -> None:
     """Estimate the hand's joint angles with the particle filter (Algorithm 2).
 
@@ -230,7 +231,7 @@ def estimate(
     if max_steps is not None and max_steps <= 0:
         raise InputError(f"--max-steps: expected a number > 0, found {max_steps}")
     online = sim or live_setup is not None
-    port = view_options.view_port(view, view_port)
+    shown = view_options.shown(view, view_port, view_wait)
     if view and not online:
         raise InputError("--view: streams an online run (--sim or live hardware); replay "
                          "a log with 'handcli view LOG'")
@@ -246,7 +247,6 @@ def estimate(
         "world.mismatch": Mismatch.none() if no_mismatch else None}, ESTIMATE_FLAGS)
     rng = np.random.default_rng(seed)
     note_first_compile(quiet)
-    shown = (view, port)
     if not online and log_out is not None:
         raise InputError(f"--log {log_out}: only an online run (--sim or live hardware) "
                          "records a log; estimating from LOG records nothing")
@@ -313,13 +313,14 @@ def _offline(log_path: Path, hand_name: str | None, cfg: Config, all_steps: bool
 
 
 def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwrite: bool,
-            quiet: bool, rng: np.random.Generator, shown: tuple[bool, int] = (False, 0)
+            quiet: bool, rng: np.random.Generator,
+            shown: view_options.Shown = view_options.NOT_SHOWN
             ) -> EstimateResult:
     """Algorithm 2 online on the model world, logged (and shown with --view)."""
     hand = load_hand(hand_name)
     settings = cfg.filter_for(hand)
     world = make_world(hand, cfg.world, seed)
-    with live_view(shown[0], hand, shown[1], quiet) as viewer, \
+    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
             recording_path(log_out, "handcli-estimate-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -336,7 +337,7 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
 
 def _online_live(setup: Setup, cfg: Config, seed: int, log_out: Path | None,
                  overwrite: bool, quiet: bool, rng: np.random.Generator,
-                 shown: tuple[bool, int] = (False, 0)) -> EstimateResult:
+                 shown: view_options.Shown = view_options.NOT_SHOWN) -> EstimateResult:
     """Algorithm 2 online on live hardware (or the virtual bus + camera), logged (and
     shown with --view)."""
 
@@ -345,7 +346,7 @@ def _online_live(setup: Setup, cfg: Config, seed: int, log_out: Path | None,
     tw = cfg.twiddle
     print(f"handcli: live estimate on port {setup.port}, camera {setup.camera}"
           + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
-    with live_view(shown[0], hand, shown[1], quiet) as viewer, \
+    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
             recording_path(log_out, "handcli-estimate-") as path, \
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=cfg.world.object,

@@ -124,6 +124,7 @@ def track(
     config_file: Path = config_option(),
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
+    view_wait: bool = view_options.VIEW_WAIT,
 ) -> None:
     """Track the hand configuration with ~100 particles, reporting latency and error.
 
@@ -162,7 +163,7 @@ def track(
     if live_setup is None and sim == (log_path is not None):
         raise InputError("expected either a LOG (with --estimate), --sim, or --port/--camera "
                          "(or a setup file) for live hardware")
-    shown = (view, view_options.view_port(view, view_port))
+    shown = view_options.shown(view, view_port, view_wait)
     if view and live_setup is None and not sim:
         raise InputError("--view: streams an online run (--sim or live hardware); replay "
                          "a log with 'handcli view LOG'")
@@ -240,12 +241,12 @@ def _track_log(log_path: Path, hand_name: str | None, estimate_path: Path, parti
 
 def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path | None,
                overwrite: bool, rng: np.random.Generator, show, refused,
-               shown: tuple[bool, int] = (False, 0), quiet: bool = False) -> dict:
+               shown: view_options.Shown = view_options.NOT_SHOWN, quiet: bool = False) -> dict:
     """Estimate online on the model world, then track ``steps`` twiddles (logged with
     --log, shown with --view)."""
     hand = load_hand(hand_name)
     world = make_world(hand, cfg.world, seed)
-    with live_view(shown[0], hand, shown[1], quiet) as viewer, \
+    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
             recording_path(log_out, "handcli-track-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -262,12 +263,12 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
 
 def _track_live(setup: Setup, cfg: Config, seed: int, steps: int, log_out: Path | None,
                 overwrite: bool, rng: np.random.Generator, show, refused,
-                shown: tuple[bool, int] = (False, 0), quiet: bool = False) -> dict:
+                shown: view_options.Shown = view_options.NOT_SHOWN, quiet: bool = False) -> dict:
     """Estimate online on live hardware (or virtual), then track ``steps`` twiddles;
     everything recorded to one log (and shown with --view); the motors end in the safe
     state."""
     hand = load_hand(setup.hand or "model_o")
-    with live_view(shown[0], hand, shown[1], quiet) as viewer, \
+    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
             recording_path(log_out, "handcli-track-") as path, \
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=cfg.world.object,

@@ -109,6 +109,7 @@ def twiddle(
     config_file: Path = config_option(),
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
+    view_wait: bool = view_options.VIEW_WAIT,
 ) -> None:
     """Twiddle a grasped object with small random motor moves and record an MCAP log.
 
@@ -148,7 +149,7 @@ def twiddle(
         raise InputError("--log: expected the MCAP file to record the run to "
                          "(e.g. --log run.mcap), found none")
     check_output_path(output, "--log" if log_out is not None else "-o", overwrite)
-    shown = (view, view_options.view_port(view, view_port))
+    shown = view_options.shown(view, view_port, view_wait)
     def announce() -> None:  # once the world or the hardware is up: no error after it
         announce_recording(output, deprecation=deprecation)
 
@@ -174,7 +175,7 @@ TWIDDLE_FLAGS = {"twiddle.amplitude": "--amplitude", "twiddle.window": "--window
 
 def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
              no_palm_tag: bool, calibration: Path | None, overwrite: bool,
-             json_out: bool, shown: tuple[bool, int] = (False, 0),
+             json_out: bool, shown: view_options.Shown = view_options.NOT_SHOWN,
              announce: Callable[[], None] = lambda: None) -> None:
     """Twiddle the model world and record the log (and show it with --view)."""
     hand = load_hand(hand_name)
@@ -216,7 +217,8 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
         def progress_cb(k: int, n: int, s: object) -> None:
             bar.update(task, completed=k, note=f"refused {s.refused}")  # type: ignore[attr-defined]
 
-    with live_view(shown[0], hand, shown[1]) as viewer, sigint_as_keyboard_interrupt(), \
+    with live_view(shown.enabled, hand, shown.port, wait=shown.wait) as viewer, \
+            sigint_as_keyboard_interrupt(), \
             LogWriter(output, hand_yaml=hand_yaml, metadata=meta, overwrite=overwrite,
                       calibration_yaml=cal_text, sim_model=world.sim_model()) as log_writer:
         announce()
@@ -251,7 +253,7 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
 
 
 def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
-              overwrite: bool, json_out: bool, shown: tuple[bool, int] = (False, 0),
+              overwrite: bool, json_out: bool, shown: view_options.Shown = view_options.NOT_SHOWN,
               announce: Callable[[], None] = lambda: None) -> None:
     """Twiddle on live hardware (or the virtual bus + camera) and record the log (and
     show it with --view)."""
@@ -269,7 +271,8 @@ def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
             "window_rad": repr(win), **config_metadata(cfg)}
     print(f"handcli: live twiddle on port {setup.port}, camera {setup.camera}"
           + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
-    with live_view(shown[0], hand, shown[1]) as viewer, sigint_as_keyboard_interrupt(), \
+    with live_view(shown.enabled, hand, shown.port, wait=shown.wait) as viewer, \
+            sigint_as_keyboard_interrupt(), \
             open_live(setup, hand, timing=timing, seed=seed, object_name=cfg.world.object,
                       no_mismatch=cfg.world.mismatch == Mismatch.none(), window=win) as run:
         backend = run.backend

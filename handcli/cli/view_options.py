@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import typer
 
 from handcli.errors import InputError
@@ -15,6 +17,29 @@ VIEW = typer.Option(False, "--view", help="Stream the run to a live 3-D view: a 
 VIEW_PORT = typer.Option(None, "--view-port", metavar="PORT", help="With --view: the TCP "
                          f"port (default {DEFAULT_PORT}; 0: any free port, printed on "
                          "stderr).")
+
+
+VIEW_WAIT = typer.Option(False, "--view-wait", help="With --view: start the run once a "
+                         "viewer has connected, so that it sees the run from its first "
+                         "step.")
+
+
+class Shown(NamedTuple):
+    """What ``--view``, ``--view-port`` and ``--view-wait`` ask for."""
+
+    enabled: bool
+    port: int
+    wait: bool = False
+
+
+NOT_SHOWN = Shown(False, 0)
+
+
+def shown(view: bool, port: int | None, wait: bool = False) -> Shown:
+    """The checked view options; --view-port or --view-wait without --view is an error."""
+    if wait and not view:
+        raise InputError("--view-wait: only with --view")
+    return Shown(view, view_port(view, port), wait)
 
 
 def view_port(view: bool, port: int | None) -> int:

@@ -234,6 +234,7 @@ def write(
     config_file: Path = config_option(),
     view: bool = view_options.VIEW,
     view_port: int = view_options.VIEW_PORT,
+    view_wait: bool = view_options.VIEW_WAIT,
 ) -> None:
     """Write TEXT with the POM: Jacobian control through letter waypoints (Algorithm 3).
 
@@ -283,7 +284,7 @@ def write(
     path2d = text_path(text, cfg.writing)
     opts = dict(text=text, cfg=cfg, seed=seed, output=output, overwrite=overwrite,
                 quiet=quiet, path2d=path2d,
-                shown=(view, view_options.view_port(view, view_port)))
+                shown=view_options.shown(view, view_port, view_wait))
     # said once the world or the hardware is up, so that a bad option fails in one line
     opts["announce"] = lambda: announce_recording(output, quiet, deprecation)
     if live:
@@ -396,7 +397,8 @@ def _meta(text: str, cfg: Config, seed: int) -> dict[str, str]:
 
 
 def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path | None,
-             overwrite: bool, quiet: bool, path2d, shown: tuple[bool, int] = (False, 0),
+             overwrite: bool, quiet: bool, path2d,
+             shown: view_options.Shown = view_options.NOT_SHOWN,
              announce: Callable[[], object] = lambda: None) -> tuple[dict, WriteResult]:
     """Estimate and write on the model world (regrasping on worlds of other seeds; shown
     with --view)."""
@@ -416,7 +418,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
             err_console().print(f"handcli: {why}; regrasping ({k}/{cfg.writing.max_regrasps}"
                                 f", world seed {seed + REGRASP_SEED * k})")
 
-    with live_view(shown[0], hand, shown[1], quiet) as viewer, \
+    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
             sigint_as_keyboard_interrupt(), recording_path(output, "handcli-write-") as log_path:
         writer = with_view(LogWriter(
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -445,7 +447,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
 
 def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: str,
               cfg: Config, seed: int, output: Path | None, overwrite: bool, quiet: bool,
-              path2d, shown: tuple[bool, int] = (False, 0),
+              path2d, shown: view_options.Shown = view_options.NOT_SHOWN,
               announce: Callable[[], object] = lambda: None) -> tuple[dict, WriteResult]:
     """Estimate (or load the estimate) and write on live hardware or the virtual bus."""
     hand = load_hand(setup.hand or "model_o")
@@ -454,7 +456,8 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
     print(f"handcli: live write on port {setup.port}, camera {setup.camera}",
           file=sys.stderr, flush=True)
     with sigint_as_keyboard_interrupt(), contextlib.ExitStack() as stack:
-        viewer = stack.enter_context(live_view(shown[0], hand, shown[1], quiet))
+        viewer = stack.enter_context(live_view(shown.enabled, hand, shown.port, quiet,
+                                               wait=shown.wait))
         run = stack.enter_context(open_live(setup, hand, seed=seed,
                                             object_name=cfg.world.object,
                                             window=cfg.writing.window))

@@ -649,18 +649,22 @@ class TeeRecorder:
 
 @contextmanager
 def live_view(enabled: bool, hand: HandModel, port: int = DEFAULT_PORT,
-              quiet: bool = False) -> Iterator[LiveView | None]:
+              quiet: bool = False, wait: bool = False) -> Iterator[LiveView | None]:
     """A started :class:`LiveView` for ``--view`` (None when not enabled), announced on
-    stderr (also with ``quiet``: the line gives the port) and closed on exit."""
+    stderr (also with ``quiet``: the line gives the port) and closed on exit; with
+    ``wait`` (``--view-wait``) it returns once a viewer has subscribed."""
     if not enabled:
         yield None
         return
     view = LiveView(hand, port)
     print(f"handcli: live view on {view.url} (Foxglove: Open connection, Foxglove "
           "WebSocket; layout docs/foxglove-layout.json)"
-          + ("" if quiet else "; the run starts now, connect any time"),
+          + ("" if quiet else ("; the run starts once a viewer connects" if wait else
+                               "; the run starts now, connect any time")),
           file=sys.stderr, flush=True)
     try:
+        if wait:
+            view.wait_for_viewer()
         yield view
     finally:
         view.close()
