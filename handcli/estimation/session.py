@@ -626,8 +626,11 @@ class Estimation:
         self.u_end = np.asarray(st.u, dtype=float).copy()
         if self.bound is not None and st.obs is not None and not rep.rejected:
             # the bound for the moves made, linearised at the estimate (crlb.py); a step
-            # without an observation is left out of it (an approximation)
-            self.bound.update(c_before, st.du, self._anchor.pose, frames=st.obs.frames,
+            # without an observation is left out of it (an approximation); the tendon's
+            # take-up, when estimated, at the particles' mean (the bound takes it as known)
+            du_taken = st.du if not self.pf.estimates_transmission else \
+                np.asarray(st.du, dtype=float) * float(np.exp(self.pf.transmission()[0]))
+            self.bound.update(c_before, du_taken, self._anchor.pose, frames=st.obs.frames,
                               frames_prev=self._anchor.frames)
         if st.obs is not None and not rep.rejected:
             self._anchor = st.obs
