@@ -212,3 +212,29 @@ def test_the_learned_model_error_grows_where_the_model_is_wrong() -> None:
         assert res.to_json()["model_error"]["position_per_m"] == res.model_error[0]
         out.append(res.model_error)
     assert out[1][0] > 3 * out[0][0] and out[1][0] > 0.1
+
+
+def test_the_tendon_prior_with_a_stretch_band_holds_a_stretched_tendon() -> None:
+    """A grasp whose tendons are stretched 3 mm at the start (the motor pays out 3 mm
+    more than the joints take up): eq. 16's band (0.05 rad) leaves the truth 0.4 rad of
+    distal angle outside; widened on the stretched side by 5 mm, the prior's particles
+    reach it. The refinement's tendon rows are 0 inside the band and the plain
+    residual beyond it."""
+    from handcli.estimation.priors import tendon_prior
+    from handcli.estimation.refine import _tendon_rows
+
+    hand, world = _grasp("model_o")
+    c = world.truth()
+    s0 = 0.003
+    u = (hand.r_p * c[0::2] + hand.r_d * c[1::2] + s0) / hand.r_m
+    truth_res = (hand.r_p * c[0::2] + hand.r_d * c[1::2] - hand.r_m * u) / hand.r_d
+    for stretch, reaches in ((0.0, False), (0.005, True)):
+        p = tendon_prior(hand, 4000, np.random.default_rng(0), u, 0.05, stretch_max=stretch)
+        res = (hand.r_p * p[:, 0::2] + hand.r_d * p[:, 1::2] - hand.r_m * u) / hand.r_d
+        near = np.abs(res - truth_res) < 0.05                           # (n, F)
+        assert near.mean(axis=0).min() > 0.02 if reaches else not near.any()
+    rows = _tendon_rows(hand, c[None], u, 0.05, stretch_max=0.005)
+    np.testing.assert_allclose(rows, 0.0, atol=1e-12)
+    beyond = _tendon_rows(hand, c[None], u, 0.05, stretch_max=0.001)
+    np.testing.assert_allclose(beyond, (-s0 + 0.001) / (hand.r_d * 0.05), rtol=1e-9)
+    assert np.all(_tendon_rows(hand, c[None], u, 0.05) < -5)              # eq. 16: 8 bands

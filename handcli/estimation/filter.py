@@ -118,6 +118,10 @@ class FilterSettings:
                                   doc="the same per rad of observed POM rotation")
     tendon_slack: float = setting(0.05, lo=1e-4, hi=10.0,
                                   doc="the tendon prior's band, rad")
+    tendon_stretch_max: float = setting(0.0, lo=0.0, hi=0.05,
+                                        doc="the tendon's stretch at the start, up to "
+                                        "this, m: the tendon prior's band widened on the "
+                                        "stretched side (0: eq. 16)")
     model_error_p: float = setting(0.0, lo=0.0, hi=10.0,
                                    doc="the model's own error on the POM's motion in the "
                                    "likelihood, m per m moved since the anchor")

@@ -98,7 +98,8 @@ class HandObjectModel:
             if motor_u is None:
                 raise InputError("the tendon prior needs absolute motor positions "
                                  "(a calibrated log); use --prior box")
-            return tendon_prior(self.hand, n, rng, motor_u, s.tendon_slack, s.box)
+            return tendon_prior(self.hand, n, rng, motor_u, s.tendon_slack, s.box,
+                                stretch_max=s.tendon_stretch_max)
         return box_prior(self.hand, n, rng, s.box)
 
     def initial_state(self, x: Array, rng: np.random.Generator | None = None) -> State:

@@ -65,7 +65,8 @@ def box_prior(hand: HandModel, n: int, rng: np.random.Generator,
 
 
 def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
-                 slack: float = 0.05, box: PriorBox = PriorBox()) -> Array:
+                 slack: float = 0.05, box: PriorBox = PriorBox(),
+                 stretch_max: float = 0.0) -> Array:
     """n particles (n, 2F) near the eq. 16 lines of the calibrated motor positions.
 
     A hand with an elastic tendon (finite ``hand.tendon_stiffness``) stretches it
@@ -76,6 +77,10 @@ def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
     Args:
         u: (F,) absolute finger-motor positions from the calibrated zero, rad.
         slack: std of the distal angle about the eq. 16 line, rad.
+        stretch_max: the tendon's stretch at the start, up to this (m): the line of
+            eq. 16 is r_p th_p + r_d th_d = r_m u - s with s uniform in [0, stretch_max]
+            per particle and finger (a taut tendon is never longer than the motor pays
+            out); 0: eq. 16 as it is (no random draw is spent on it).
     Raises:
         InputError: when a finger's line does not cross the box (motor positions not
             consistent with the hand description: wrong calibration or hand).
@@ -91,8 +96,9 @@ def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
         plo, phi_ = lo[2 * f], hi[2 * f]
         dlo, dhi = lo[2 * f + 1], hi[2 * f + 1]
         L = hand.r_m * u[f]
-        # th_p range where th_d = (L - r_p th_p) / r_d is inside [dlo - 2 slack, dhi + 2 slack]
-        a = (L - hand.r_d * (dhi + 2 * slack)) / hand.r_p
+        # th_p range where th_d = (L - s - r_p th_p) / r_d is inside
+        # [dlo - 2 slack, dhi + 2 slack] for some stretch s in [0, stretch_max]
+        a = (L - stretch_max - hand.r_d * (dhi + 2 * slack)) / hand.r_p
         b = (L - hand.r_d * (dlo - 2 * slack)) / hand.r_p
         p0, p1 = max(plo, a), min(phi_, b)
         if not p0 < p1:
@@ -103,7 +109,8 @@ def tendon_prior(hand: HandModel, n: int, rng: np.random.Generator, u: Array,
         got = np.empty((0, 2))
         while len(got) < n:
             th_p = rng.uniform(p0, p1, size=2 * n)
-            th_d = (L - hand.r_p * th_p) / hand.r_d + rng.normal(0.0, slack, size=2 * n)
+            s = rng.uniform(0.0, stretch_max, size=2 * n) if stretch_max > 0 else 0.0
+            th_d = (L - s - hand.r_p * th_p) / hand.r_d + rng.normal(0.0, slack, size=2 * n)
             ok = (th_d >= dlo) & (th_d <= dhi)
             got = np.concatenate([got, np.stack([th_p, th_d], axis=1)[ok]])
         out[:, 2 * f : 2 * f + 2] = got[:n]

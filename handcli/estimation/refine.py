@@ -239,11 +239,15 @@ def _pose_rows(frames: list[Array], observed: list[Observation], psi: Array, cam
     return np.concatenate(res, axis=1)
 
 
-def _tendon_rows(hand: HandModel, c0: Array, prior_u: Array, slack: float) -> Array:
+def _tendon_rows(hand: HandModel, c0: Array, prior_u: Array, slack: float,
+                 stretch_max: float = 0.0) -> Array:
     """The tendon prior's residuals (B, F) at c_0 (B, 2F): (r_p th_p + r_d th_d - r_m u_0)
     / (r_d slack) per finger (eq. 16-18); with an elastic tendon only the part outside
-    the stretch band of eq. C5."""
+    the stretch band of eq. C5, and with ``stretch_max`` (m) only the part outside a
+    stretch in [0, stretch_max] (the tendon prior's band)."""
     tendon = hand.r_p * c0[:, 0::2] + hand.r_d * c0[:, 1::2] - hand.r_m * prior_u
+    if stretch_max > 0 and not np.isfinite(hand.tendon_stiffness):
+        tendon = tendon + np.clip(-tendon, 0.0, stretch_max)
     if np.isfinite(hand.tendon_stiffness):
         lo, hi = stretch_band(hand, c0, hand.tendon_stiffness, MAX_TIP_FORCE,
                               hand.spring_scale)
@@ -331,7 +335,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
            eps: float = 1e-6, with_model: bool = False, contact_prior: float = 0.001,
            pulley_prior: float = 0.03, c0_guess: Array | None = None,
            camera_prior: tuple[float, float] | None = None,
-           per_finger: bool = False, transmission_prior: float | None = None) -> Refined:
+           per_finger: bool = False, transmission_prior: float | None = None,
+           stretch_max: float = 0.0) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -348,6 +353,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         camera_prior: (position m, rotation rad) std of the camera-to-hand calibration:
             also estimate its error E (6 parameters, z_t = E G(c_t) psi, under this
             prior), marginalised in the covariance; None: the calibration is exact.
+        stretch_max: the tendon prior's stretch band, m (``filter.tendon_stretch_max``).
         transmission_prior: std of the log of the hand's transmission (the tendon's
             take-up per move, ``hand.transmission`` the prior's centre): also estimate
             it, marginalised in the covariance; None: the hand's is exact.
@@ -403,8 +409,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
         r = _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
         if prior_u is not None:
-            tendon = [_tendon_rows(h, rows, prior_u, slack)] + [
-                _tendon_rows(hj, x[None, :d], prior_u, slack) for hj in hands[1:]]
+            tendon = [_tendon_rows(h, rows, prior_u, slack, stretch_max)] + [
+                _tendon_rows(hj, x[None, :d], prior_u, slack, stretch_max)
+                for hj in hands[1:]]
             r = np.concatenate([r, np.concatenate(tendon)], axis=1)
         m = len(rows)                         # the rows of the hand's parameters follow
         base = [f[:1] for f in frames]        # the trajectory of x itself

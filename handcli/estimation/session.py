@@ -600,6 +600,8 @@ class Estimation:
         extra: dict[str, Any] = self._model_fit_args() if model else {}
         if self.pf.estimates_transmission:
             extra["transmission_prior"] = transmission_prior_std(s)
+        if s.tendon_stretch_max > 0:
+            extra["stretch_max"] = s.tendon_stretch_max
         return refine(self.fit_hand(), self.hist, guess, s.sigma_p, s.sigma_r, self.prior_u,
                       s.tendon_slack, c0_guess=self._c0_warm, **extra)
 
