@@ -976,12 +976,16 @@ _INTERRUPTER = textwrap.dedent("""
 
     def fire(signum, frame):
         # the SIGINT goes out once handcli's start-up handler has been put in place
-        # (until then, the interpreter starting, try again 1 ms of CPU time later; the
-        # command later puts Python's default handler back while it runs) and, with a
-        # file to watch, ``delay`` s of CPU time after that file appeared (checked
-        # every 1 ms)
-        state["handled"] = state["handled"] or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+        # (until then, the interpreter starting, try again 1 ms of CPU time later) and,
+        # with a file to watch, ``delay`` s of CPU time after that file appeared
+        # (checked every 1 ms). The command puts Python's default handler back while it
+        # runs, so a check that first runs then (a signal handler waits for the main
+        # thread's long C calls) knows the start-up handler from the module being
+        # imported whole
+        app = sys.modules.get("handcli.cli.app")
+        state["handled"] = state["handled"] or getattr(app, "main", None) is not None or \
+            signal.getsignal(signal.SIGINT) not in (signal.default_int_handler,
+                                                     signal.SIG_IGN)
         if not state["handled"]:
             signal.setitimer(signal.ITIMER_PROF, 0.001)
         elif not state["seen"]:
