@@ -232,10 +232,7 @@ class HandObjectModel:
             return
         s = self.settings
         sp, sr = effective_sigmas(s.sigma_p, s.sigma_r, obs.frames, self.anchor.frames)
-        pred = propagate_pom(new["anchor_G"][idx], grasp_frames_of(self.hand, new["c"][idx]),
-                             self.anchor.pose)                                  # eq. 9
-        dp = pred[:, :3, 3] - obs.pose[:3, 3]
-        dr = rotvec_from_matrix(np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3])
+        dp, dr = self._prediction_errors(new, idx, obs)
         excess = []
         for d, sig in ((dp, sp), (dr, sr)):
             nu = d.mean(axis=0)
@@ -268,10 +265,17 @@ class HandObjectModel:
         """(n, 6) residuals of ``obs`` against rows idx' eq. 9 predictions, position
         (m) over sigma_p and rotation vector (rad) over sigma_r."""
         sp, sr = self._sigmas(obs)
+        dp, dr = self._prediction_errors(new, idx, obs)
+        return np.concatenate([dp / sp, dr / sr], axis=1)
+
+    def _prediction_errors(self, new: State, idx: NDArray[np.int64], obs: Observation
+                           ) -> tuple[Array, Array]:
+        """Rows idx' eq. 9 predictions against ``obs``: position (n, 3), m, and rotation
+        vector (n, 3), rad."""
         pred = propagate_pom(new["anchor_G"][idx], grasp_frames_of(self.hand, new["c"][idx]),
                              self.anchor.pose)                                  # eq. 9
-        return np.concatenate([(pred[:, :3, 3] - obs.pose[:3, 3]) / sp, rotvec_from_matrix(
-            np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3]) / sr], axis=1)
+        return (pred[:, :3, 3] - obs.pose[:3, 3], rotvec_from_matrix(
+            np.swapaxes(obs.pose[:3, :3], -1, -2)[None] @ pred[:, :3, :3]))
 
     def accept(self, state: State, obs: Observation) -> State:
         """``obs`` was used (or is the first): it is the anchor now, at the particles'

@@ -744,8 +744,7 @@ class Estimation:
         estimated it, else the particles' (None when not estimated)."""
         if not self.pf.estimates_transmission:
             return None
-        fit = self.point_fit if self.point_fit is not None else None
-        t = fit.transmission() if fit is not None else None
+        t = self.point_fit.transmission() if self.point_fit is not None else None
         if t is not None and np.isfinite(t[1]):
             return t
         mu, sd = self.pf.transmission()

@@ -292,30 +292,33 @@ class TemperedSMC:
         distribution: the spread of their predictions plus the (whitened, unit)
         observation noise, over ``gate_subsample`` particles drawn by weight.
         """
-        s = self.settings
-        ok = np.flatnonzero(~failed)
-        if len(ok) < s.gate_min_particles:
+        pick = self._subsample(failed)
+        if pick is None:
             return False
-        w = self.weights[ok]
-        w = w / w.sum() if w.sum() > 0 else np.full(len(ok), 1.0 / len(ok))
-        pick = ok[systematic(w, self.rng, min(s.gate_subsample, len(ok)))]
         r = self.model.gate_residuals(prev, new, pick, obs)
         m = r.mean(axis=0)
         C = np.cov(r.T) + np.eye(r.shape[1])
-        return bool(m @ np.linalg.solve(C, m) > s.gate_chi2)
+        return bool(m @ np.linalg.solve(C, m) > self.settings.gate_chi2)
 
     def _hand_over_innovation(self, prev: State, new: State, failed: NDArray[np.bool_],
                               obs: Any) -> None:
         """The model learns from the observation's innovation: a weighted subsample
         (``gate_subsample``) of the propagated particles that did not fail, before the
         observation weighs them (``model.innovation``)."""
+        pick = self._subsample(failed)
+        if pick is not None:
+            self.model.innovation(prev, new, pick, obs)
+
+    def _subsample(self, failed: NDArray[np.bool_]) -> NDArray[np.int64] | None:
+        """``gate_subsample`` rows drawn by weight (systematic) among the propagations
+        that did not fail, or None when fewer than ``gate_min_particles`` did not."""
+        s = self.settings
         ok = np.flatnonzero(~failed)
-        if len(ok) < self.settings.gate_min_particles:
-            return
+        if len(ok) < s.gate_min_particles:
+            return None
         w = self.weights[ok]
         w = w / w.sum() if w.sum() > 0 else np.full(len(ok), 1.0 / len(ok))
-        pick = ok[systematic(w, self.rng, min(self.settings.gate_subsample, len(ok)))]
-        self.model.innovation(prev, new, pick, obs)
+        return ok[systematic(w, self.rng, min(s.gate_subsample, len(ok)))]
 
     def _reanchor(self, new: State, log_w: Array, obs: Any, report: StepReport) -> None:
         """Recovery from a lost prediction: the gate has refused two observations in a
