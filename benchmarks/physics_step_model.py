@@ -13,7 +13,17 @@ hand frame, ``handcli.run.online.observation_of``):
 - ``lambda_miss``: eq. 9 from the anchor (the previous observation) through the true
   joints' grasp frames against the observation, position mm and rotation deg, with the
   description's contact points, with the real contacts of the step before (held), and
-  with the real contacts before and after (rolling on the fingertip);
+  with the real contacts before and after (rolling on the fingertip); and the same
+  against the noiseless truth (``lambda_miss_noiseless*``: the world's true POM pose at
+  the anchor and now), which separates the model's miss from the tag noise;
+- ``creep``: eq. 6 over the whole run, from the TRUE joints: the POM's pose now against
+  G(c_t) G(c_0)^-1 applied to its pose at the start (both true), mm and deg: how far the
+  object has moved in the grasp frame since the start (eq. 6 says it never does; the
+  refinement's fixed psi over the whole history pays for it);
+- ``chain_drift_rad``: the largest joint error of Gamma chained from the true c_0
+  through the run's moves against the true joints, with the described hand, and with the
+  median take-up and the real contacts at the start (an oracle hand): what the
+  refinement's one c_0 per history pays for Gamma's per-step miss;
 - ``prior_residual_rad``: at the start, the tendon prior's residual of the true joints,
   (r_p th_p + r_d th_d - r_m u_0) / r_d per finger (eq. 16; the prior's band is
   ``filter.tendon_slack``, 0.05 rad): negative where the tendon is stretched at rest.
@@ -43,7 +53,7 @@ from handcli.sim.physics.departures import contact_state
 
 WORLDS = (("model_o", "C", 1.0, 5e4), ("model_o", "C", 1.0, 2e5), ("model_o", "C", 1.0, 5e5),
           ("model_o", "SC", 1.0, 2e5), ("t42", "MC", 1.0, 5e4), ("t42", "MC", 1.0, 2e5),
-          ("t42", "MC", 1.0, 5e5))
+          ("t42", "MC", 1.0, 5e5), ("model_o", "C", 0.5, 5e5), ("t42", "MC", 0.5, 5e5))
 
 
 def _miss(h0, h1, c0, c1, anchor, obs) -> tuple[float, float]:
@@ -72,6 +82,9 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
     tl = world.initial_frames(3)
     anchor = observation_of(tl.frames, cam, settings, "all")
     cs_prev = contact_state(world)
+    contacts_first = cs_prev.on_finger[:, :2].copy()
+    c_first, true_first = c_prev.copy(), world.pom_in_hand.copy()
+    true_anchor = true_first
     rows = []
     for _ in range(steps):
         du = rng.uniform(-0.15, 0.15, hand.n_fingers)
@@ -79,6 +92,7 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
         tl = world.step_frames(du)
         obs = observation_of(tl.frames, cam, settings, "all")
         c_new = world.truth().copy()
+        true_now = world.pom_in_hand.copy()
         cs_new = contact_state(world)
         if obs is None or anchor is None or np.allclose(c_new, c_prev):
             continue
@@ -92,8 +106,13 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
             "lambda_miss_described": _miss(hand, hand, c_prev, c_new, anchor.pose, obs.pose),
             "lambda_miss_real_held": _miss(held, held, c_prev, c_new, anchor.pose, obs.pose),
             "lambda_miss_real_rolling": _miss(held, after, c_prev, c_new, anchor.pose,
-                                              obs.pose)})
-        anchor, c_prev, cs_prev = obs, c_new, cs_new
+                                              obs.pose),
+            "lambda_miss_noiseless_described": _miss(hand, hand, c_prev, c_new, true_anchor,
+                                                     true_now),
+            "lambda_miss_noiseless_real_held": _miss(held, held, c_prev, c_new,
+                                                     true_anchor, true_now),
+            "creep": _miss(hand, hand, c_first, c_new, true_first, true_now)})
+        anchor, true_anchor, c_prev, cs_prev = obs, true_now, c_new, cs_new
     g = float(np.median([r["take_up"] for r in rows])) if rows else 1.0
     for r in rows:
         r["gamma_miss_rad"] = {}
@@ -101,6 +120,15 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
             cn, failed = gamma(hand, np.array([r["c_prev"]]), gain * np.array([r["du"]]))
             r["gamma_miss_rad"][key] = None if failed[0] else \
                 float(np.max(np.abs(cn[0] - np.array(r["c_new"]))))
+    oracle = hand.replace(transmission=g, contact_st=contacts_first)
+    for key, h in (("described", hand), ("oracle", oracle)):
+        c = c_first[None]
+        for r in rows:
+            c, failed = gamma(h, c, np.array([r["du"]]))
+            r.setdefault("chain_drift_rad", {})[key] = None if failed[0] else \
+                float(np.max(np.abs(c[0] - np.array(r["c_new"]))))
+            if failed[0]:
+                break
     return {"hand": hand_name, "object": obj, "friction": friction, "stiffness": stiffness,
             "seed": seed, "median_take_up": g, "prior_residual_rad": prior_res.tolist(),
             "steps": rows}
@@ -112,6 +140,10 @@ def summary(res: dict) -> dict:
     def med(f) -> float | None:
         v = [x for x in map(f, rows) if x is not None]
         return float(np.median(v)) if v else None
+
+    def last(key: str) -> float | None:       # the chain's drift at the run's last step
+        v = [r["chain_drift_rad"].get(key) for r in rows if "chain_drift_rad" in r]
+        return v[-1] if v else None
     return {
         "steps": len(rows), "median_take_up": res["median_take_up"],
         "prior_residual_rad": res["prior_residual_rad"],
@@ -120,7 +152,10 @@ def summary(res: dict) -> dict:
         "gamma_miss_gmed_rad": med(lambda r: r["gamma_miss_rad"]["g=median take-up"]),
         **{f"lambda_{k}_mm_deg": [med(lambda r, k=k, i=i: r[f"lambda_miss_{k}"][i])
                                   for i in (0, 1)]
-           for k in ("described", "real_held", "real_rolling")},
+           for k in ("described", "real_held", "real_rolling", "noiseless_described",
+                     "noiseless_real_held")},
+        "creep_last_mm_deg": list(rows[-1]["creep"]) if rows else None,
+        "chain_drift_last_rad": {k: last(k) for k in ("described", "oracle")},
     }
 
 
@@ -147,7 +182,16 @@ def main() -> None:
               f"{fmt(s['lambda_real_held_mm_deg'][0])} mm "
               f"{fmt(s['lambda_real_held_mm_deg'][1])} deg, rolling "
               f"{fmt(s['lambda_real_rolling_mm_deg'][0])} mm "
-              f"{fmt(s['lambda_real_rolling_mm_deg'][1])} deg", file=sys.stderr, flush=True)
+              f"{fmt(s['lambda_real_rolling_mm_deg'][1])} deg | noiseless: described "
+              f"{fmt(s['lambda_noiseless_described_mm_deg'][0])} mm "
+              f"{fmt(s['lambda_noiseless_described_mm_deg'][1])} deg, real held "
+              f"{fmt(s['lambda_noiseless_real_held_mm_deg'][0])} mm "
+              f"{fmt(s['lambda_noiseless_real_held_mm_deg'][1])} deg | creep at the end "
+              f"{fmt(s['creep_last_mm_deg'][0])} mm {fmt(s['creep_last_mm_deg'][1])} deg | "
+              f"chain drift at the end: described "
+              f"{fmt(s['chain_drift_last_rad']['described'])}, oracle "
+              f"{fmt(s['chain_drift_last_rad']['oracle'])} rad",
+              file=sys.stderr, flush=True)
     emit(a.json, __file__, {"seed": a.seed, "steps": a.steps, "worlds": out})
 
 
