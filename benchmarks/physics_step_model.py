@@ -24,6 +24,11 @@ hand frame, ``handcli.run.online.observation_of``):
   through the run's moves against the true joints, with the described hand, and with the
   median take-up and the real contacts at the start (an oracle hand): what the
   refinement's one c_0 per history pays for Gamma's per-step miss;
+- ``fit_cost_at_truth``: the whole-history refinement's cost per residual (its
+  whitened pose residuals' mean square, ``refine.FIT_GATE`` the largest it believes)
+  with psi from the first observation, at the true joints of every step, and along
+  each of the two Gamma chains: whether the model with one c_0 and one psi can explain
+  the run at all;
 - ``prior_residual_rad``: at the start, the tendon prior's residual of the true joints,
   (r_p th_p + r_d th_d - r_m u_0) / r_d per finger (eq. 16; the prior's band is
   ``filter.tendon_slack``, 0.05 rad): negative where the tendon is stretched at rest.
@@ -43,6 +48,7 @@ import numpy as np
 from _results import add_json_option, emit  # benchmarks/_results.py
 
 from handcli.description import load_hand
+from handcli.estimation.pose_residual import pose_residuals
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.motion import gamma
 from handcli.model.se3 import inv, rotvec_from_matrix
@@ -65,6 +71,16 @@ def _miss(h0, h1, c0, c1, anchor, obs) -> tuple[float, float]:
             float(np.degrees(np.linalg.norm(rotvec_from_matrix(obs[:3, :3].T @ pred[:3, :3])))))
 
 
+def _fit_cost(hand, cs: np.ndarray, seen: list, settings) -> float:
+    """Mean square of the whitened residuals z_t = G(c_t) psi against the observations
+    ``seen`` (Observation per row of ``cs`` (T, 2F)), psi from the first."""
+    G = grasp_frames_of(hand, cs)
+    psi = inv(G[0]) @ seen[0].pose
+    r = [pose_residuals((G[t] @ psi)[None], o.pose[None], np.sqrt(o.frames) / settings.sigma_p,
+                        np.sqrt(o.frames) / settings.sigma_r)[0] for t, o in enumerate(seen)]
+    return float(np.mean(np.square(r)))
+
+
 def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed: int,
               steps: int) -> dict:
     cfg = load_config(None)
@@ -85,6 +101,7 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
     contacts_first = cs_prev.on_finger[:, :2].copy()
     c_first, true_first = c_prev.copy(), world.pom_in_hand.copy()
     true_anchor = true_first
+    seen, seen_c = [anchor], [c_prev.copy()]
     rows = []
     for _ in range(steps):
         du = rng.uniform(-0.15, 0.15, hand.n_fingers)
@@ -113,6 +130,8 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
                                                      true_anchor, true_now),
             "creep": _miss(hand, hand, c_first, c_new, true_first, true_now)})
         anchor, true_anchor, c_prev, cs_prev = obs, true_now, c_new, cs_new
+        seen.append(obs)
+        seen_c.append(c_new)
     g = float(np.median([r["take_up"] for r in rows])) if rows else 1.0
     for r in rows:
         r["gamma_miss_rad"] = {}
@@ -121,17 +140,22 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
             r["gamma_miss_rad"][key] = None if failed[0] else \
                 float(np.max(np.abs(cn[0] - np.array(r["c_new"]))))
     oracle = hand.replace(transmission=g, contact_st=contacts_first)
+    fit_cost = {"true joints": _fit_cost(hand, np.array(seen_c), seen, settings)}
     for key, h in (("described", hand), ("oracle", oracle)):
         c = c_first[None]
+        chain = [c[0]]
         for r in rows:
             c, failed = gamma(h, c, np.array([r["du"]]))
             r.setdefault("chain_drift_rad", {})[key] = None if failed[0] else \
                 float(np.max(np.abs(c[0] - np.array(r["c_new"]))))
             if failed[0]:
                 break
+            chain.append(c[0])
+        fit_cost[f"Gamma chain, {key}"] = (_fit_cost(h, np.array(chain), seen, settings)
+                                           if len(chain) == len(seen) else None)
     return {"hand": hand_name, "object": obj, "friction": friction, "stiffness": stiffness,
             "seed": seed, "median_take_up": g, "prior_residual_rad": prior_res.tolist(),
-            "steps": rows}
+            "fit_cost_at_truth": fit_cost, "steps": rows}
 
 
 def summary(res: dict) -> dict:
@@ -156,6 +180,7 @@ def summary(res: dict) -> dict:
                      "noiseless_real_held")},
         "creep_last_mm_deg": list(rows[-1]["creep"]) if rows else None,
         "chain_drift_last_rad": {k: last(k) for k in ("described", "oracle")},
+        "fit_cost_at_truth": res["fit_cost_at_truth"],
     }
 
 
@@ -190,7 +215,8 @@ def main() -> None:
               f"{fmt(s['creep_last_mm_deg'][0])} mm {fmt(s['creep_last_mm_deg'][1])} deg | "
               f"chain drift at the end: described "
               f"{fmt(s['chain_drift_last_rad']['described'])}, oracle "
-              f"{fmt(s['chain_drift_last_rad']['oracle'])} rad",
+              f"{fmt(s['chain_drift_last_rad']['oracle'])} rad | fit cost per residual: "
+              + ", ".join(f"{k} {fmt(v)}" for k, v in s["fit_cost_at_truth"].items()),
               file=sys.stderr, flush=True)
     emit(a.json, __file__, {"seed": a.seed, "steps": a.steps, "worlds": out})
 

@@ -1,0 +1,143 @@
+"""How much of the physics world's error each piece of truth would remove: an oracle ladder.
+
+Runs the online estimator (``handcli estimate --sim --world physics``: the CLI's
+defaults, active twiddles) on seeded physics worlds, handing it more of the world's
+truth one rung at a time:
+
+- ``described``: the hand as its YAML describes it (what a lab has);
+- ``take-up``: the hand's ``transmission`` set to the world's median tendon take-up
+  (measured on a copy of the world over 6 random moves before the run);
+- ``take-up, contacts``: and the contact points the fingertips really touch at the
+  start (``contact_state``);
+- ``take-up, contacts, stretch``: and the tendon prior's band widened by the world's
+  largest tendon stretch at the start (``filter.tendon_stretch_max``);
+- ``take-up, contacts, motion noise N``: the second rung with eq. 10's motion noise
+  of N rad per joint and step (``filter.motion_noise``), for each N of
+  ``--motion-noise``.
+
+The world is the same on every rung (same seed): only what the estimator is told
+changes. The estimator's hand reaches ``estimate_online`` through a view of the world
+whose ``hand`` is replaced; the physics itself keeps the described hand.
+
+    python benchmarks/physics_oracle_ladder.py [--hand t42] [--object MC] [--seeds 4]
+        [--friction 1] [--stiffness 5e5] [--jobs 2] [--json [PATH]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+from _parallel import Runner, add_parallel_options, single_threaded_kernels
+from _results import add_json_option, emit  # benchmarks/_results.py
+
+from handcli.description import load_hand
+from handcli.model.hand import HandModel
+from handcli.run.config import load_config
+from handcli.run.online import estimate_online
+from handcli.run.recorder import NullRecorder
+from handcli.run.worlds import make_world
+from handcli.sim.physics.departures import contact_state
+
+
+class _Told:
+    """The world as the estimator sees it: every attribute the world's, but ``hand``."""
+
+    def __init__(self, world: Any, hand: HandModel) -> None:
+        self.__dict__["_world"] = world
+        self.__dict__["hand"] = hand
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._world, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._world, name, value)
+
+
+def median_take_up(world: Any, hand: HandModel, rng: np.random.Generator, moves: int = 6
+                   ) -> float:
+    """The tendon taken up per motor move, dl / (r_m du), median over ``moves`` random
+    moves of up to 0.15 rad made on a copy of ``world``."""
+    w = copy.deepcopy(world)
+    g = []
+    for _ in range(moves):
+        du = rng.uniform(-0.15, 0.15, hand.n_fingers)
+        l0 = w.tendon_length().copy()
+        w.step_frames(du)
+        g.append((w.tendon_length() - l0) / (np.asarray(hand.r_m) * du))
+    return float(np.median(g))
+
+
+def run_one(spec: dict) -> dict:
+    single_threaded_kernels()
+    cfg = load_config(None)
+    w = dataclasses.replace(cfg.world, kind="physics", object=spec["object"])
+    w = dataclasses.replace(w, physics=dataclasses.replace(
+        w.physics, friction=spec["friction"], tendon_stiffness=spec["stiffness"]))
+    hand = load_hand(spec["hand"])
+    world = make_world(hand, w, spec["seed"])
+    settings = cfg.filter_for(hand)
+    told, rung = world.hand, spec["rung"]
+    if rung != "described":
+        told = told.replace(transmission=median_take_up(
+            world, hand, np.random.default_rng(spec["seed"])))
+    if "contacts" in rung:
+        told = told.replace(contact_st=contact_state(world).on_finger[:, :2].copy())
+    if "stretch" in rung:
+        stretch = float(np.max(np.abs(world.tendon_stretch())))
+        settings = dataclasses.replace(settings, tendon_stretch_max=min(0.05, 1.2 * stretch))
+    if "motion noise" in rung:
+        settings = dataclasses.replace(settings, motion_noise=spec["motion_noise"])
+    t0 = time.process_time()
+    res = estimate_online(_Told(world, told), settings,
+                          np.random.default_rng([spec["seed"], 17]), NullRecorder(),
+                          twiddle=cfg.twiddle, estimation=cfg.estimation)
+    err = np.abs(res.mean - res.truth)
+    return {**spec, "status": res.status, "iterations": res.iterations,
+            "max_abs_error_rad": res.max_abs_error_rad, "fit_cost": res.fit_cost,
+            "within_2std": float(np.mean(err <= 2.0 * res.std)),
+            "cpu_s": time.process_time() - t0}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--hand", default="t42")
+    ap.add_argument("--object", default="MC")
+    ap.add_argument("--seeds", type=int, default=4, help="seeds 1000, 1001, ...")
+    ap.add_argument("--friction", type=float, default=1.0)
+    ap.add_argument("--stiffness", type=float, default=5e5)
+    ap.add_argument("--motion-noise", default="0.005,0.01,0.02")
+    add_parallel_options(ap)
+    add_json_option(ap, "every run and each rung's summary")
+    a = ap.parse_args()
+    rungs = [("described", None), ("take-up", None), ("take-up, contacts", None),
+             ("take-up, contacts, stretch", None)]
+    rungs += [(f"take-up, contacts, motion noise {n}", float(n))
+              for n in a.motion_noise.split(",") if n]
+    specs = [{"hand": a.hand, "object": a.object, "friction": a.friction,
+              "stiffness": a.stiffness, "seed": 1000 + s, "rung": r, "motion_noise": n}
+             for r, n in rungs for s in range(a.seeds)]
+    rows = []
+    with Runner(a.jobs, a.scheduler) as pool:
+        for r in pool.map(run_one, specs):
+            rows.append(r)
+    summary = {}
+    for rung, _n in rungs:
+        rs = [r for r in rows if r["rung"] == rung]
+        e = [r["max_abs_error_rad"] for r in rs]
+        summary[rung] = {
+            "statuses": [r["status"] for r in rs],
+            "max_abs_error_rad": {"min": min(e), "median": float(np.median(e)), "max": max(e)},
+            "iterations": [r["iterations"] for r in rs],
+            "fit_cost": [r["fit_cost"] for r in rs]}
+        print(f"{rung}: {', '.join(summary[rung]['statuses'])}; max joint error "
+              f"{min(e):.3f}-{max(e):.3f} rad (median {np.median(e):.3f})", flush=True)
+    emit(a.json, __file__, {"args": vars(a), "summary": summary, "runs": rows})
+
+
+if __name__ == "__main__":
+    main()
