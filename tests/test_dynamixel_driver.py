@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 
 from handcli.devices.calibration import HandCalibration, MotorCalibration
 from handcli.devices.dynamixel import (
-    EMULATED_REPLY_WAIT_MS,
     DynamixelHand,
     _port_error,
     decode_hardware_error,
@@ -320,47 +319,6 @@ def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
     assert "unreachable: left" in msg
     assert len(sync_reads) == hand.retries == 3  # bounded: three tries, then the safe stop
     _holding(bus, [1, 2, 4])
-
-
-def test_an_emulated_bus_is_given_time_to_answer(monkeypatch):
-    """The in-process emulated bus answers from a thread that a busy machine schedules
-    late: the driver waits at least EMULATED_REPLY_WAIT_MS for it (the SDK's own 34 ms,
-    its default latency timer, would read a healthy motor as unreachable), and waits
-    that long again before a retry."""
-    import dynamixel_sdk.port_handler as sdk_port
-
-    monkeypatch.setattr(sdk_port, "LATENCY_TIMER", 16)      # the SDK's default
-    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
-    late = 0.25 * EMULATED_REPLY_WAIT_MS * 1e-3             # 50 ms: past the SDK's 34
-    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock(),
-                     reply_delay_s=late) as bus, \
-            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
-        port = hand._port
-        port.setPacketTimeout(15)
-        assert port.packet_timeout >= EMULATED_REPLY_WAIT_MS
-        assert port.least_reply_wait_ms == EMULATED_REPLY_WAIT_MS
-        assert hand.ping_all() == dict.fromkeys(hand.motor_names, 1020)
-        pos, _, _ = hand.read()
-        assert np.all(np.isfinite(pos))
-    assert bus.error is None
-
-
-def test_a_serial_port_keeps_the_sdk_reply_timeout(monkeypatch):
-    """Only an emulated bus of this process gets the longer wait: a port no emulator
-    serves keeps the SDK's packet timeout (2 x latency timer + 2 ms)."""
-    import dynamixel_sdk.port_handler as sdk_port
-
-    monkeypatch.setattr(sdk_port, "LATENCY_TIMER", 16)
-    master, slave = os.openpty()
-    try:
-        path = os.ttyname(slave)
-        with DynamixelHand(path, MOTORS, make_cal(), baud=1000000) as hand:
-            hand._port.setPacketTimeout(15)
-            assert hand._port.packet_timeout < EMULATED_REPLY_WAIT_MS
-            assert not hasattr(hand._port, "least_reply_wait_ms")
-    finally:
-        os.close(master)
-        os.close(slave)
 
 
 def test_transient_silence_is_retried(hand, bus):

@@ -72,7 +72,6 @@ from handcli.devices.servo_emulator import (
     EmulatedBus,
     MotorPlantParams,
     ServoPlant,
-    running_bus,
 )
 from handcli.errors import CalibrationError, DeviceError, InputError, SafetyError
 
@@ -88,16 +87,11 @@ STATE_ADDR = ADDR_PRESENT_CURRENT  # sync read 126..135: current (2), velocity (
 STATE_LEN = 10
 SAFE_STATES = ("hold", "release")
 RAMP_STEP_S = 0.02
-"""A ramp's goal advances at most speed x this per write: a slow loop slows the ramp
-down instead of making the goal jump."""
 READ_WAIT_S = 0.0005
 """Longest a serial read waits for the bytes it asked for, s (the SDK's packet timeouts
 are 10 ms and more; see :meth:`DynamixelHand.open`)."""
-EMULATED_REPLY_WAIT_MS = 200.0
-"""The least time a status packet from an in-process emulated bus (``--port virtual``)
-is waited for, ms. The SDK allows a USB adapter 2 x its latency timer + 2 ms (34 ms);
-the emulated servos answer from a thread of this process, which a busy machine may not
-schedule that soon, and a healthy emulated motor was then read as unreachable."""
+"""A ramp's goal advances at most speed x this per write: a slow loop slows the ramp
+down instead of making the goal jump."""
 STILL_SPEED_RAD_S = 0.05
 """A motor slower than this is still (motion has ended)."""
 HOLD_LOAD_A = 0.05
@@ -191,21 +185,6 @@ VIRTUAL_SPRING_MAX_A = 0.3
 VIRTUAL_OBJECT_RAD = 1.0
 """Virtual bus: the object is this far (rad of closing) past the taut point of every
 finger, so that ``handcli grasp --port virtual`` finds contact."""
-
-
-def _wait_at_least(port: Any, least_ms: float) -> None:
-    """Make ``port`` (a dynamixel_sdk PortHandler) wait at least ``least_ms`` for a status
-    packet: the SDK's packet timeout, set before each reply, becomes at least the packet's
-    transmission time plus ``least_ms`` (the SDK's own is kept when it is longer)."""
-    sdk_timeout = port.setPacketTimeout
-
-    def set_packet_timeout(packet_length: int) -> None:
-        sdk_timeout(packet_length)
-        port.packet_timeout = max(port.packet_timeout,
-                                  port.tx_time_per_byte * packet_length + least_ms)
-
-    port.setPacketTimeout = set_packet_timeout
-    port.least_reply_wait_ms = float(least_ms)
 
 
 @contextlib.contextmanager
@@ -434,8 +413,6 @@ class DynamixelHand:
         # A read that waits up to READ_WAIT_S for the bytes it asked for answers as
         # soon as they come, and lets the core go meanwhile
         port.ser.timeout = READ_WAIT_S
-        if running_bus(self.port_name) is not None:
-            _wait_at_least(port, EMULATED_REPLY_WAIT_MS)
         try:
             fcntl.flock(port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -512,8 +489,7 @@ class DynamixelHand:
         retry (Protocol 2.0 status packets carry the servo id, not the address read)."""
         import dynamixel_sdk.port_handler as sdk_port
 
-        wait_ms = 2.0 * sdk_port.LATENCY_TIMER + 2.0
-        time.sleep(max(wait_ms, getattr(self._port, "least_reply_wait_ms", 0.0)) * 1e-3)
+        time.sleep((2.0 * sdk_port.LATENCY_TIMER + 2.0) * 1e-3)
         self._port.clearPort()
 
     def _read(self, k: int, addr: int, size: int, what: str, safe_stop: bool = True) -> int:
