@@ -321,6 +321,35 @@ def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
     _holding(bus, [1, 2, 4])
 
 
+def test_the_safe_stop_after_an_interrupted_sync_read_holds_where_the_motors_are():
+    """Ctrl-C while the driver waits for a sync read's replies: they still come, late
+    (here 50 ms, a busy machine). The safe stop waits them out before its first packet;
+    read as its answer, the abduction motor's 10-byte state would have been taken for
+    its Present Position and written back as the goal to hold."""
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock(),
+                     reply_delay_s=0.05) as bus, \
+            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
+        _engaged(hand, bus)
+        with bus.lock:
+            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+
+        def interrupted(*_args):
+            raise KeyboardInterrupt
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(hand._ph, "readRx", interrupted)
+            with pytest.raises(KeyboardInterrupt):
+                hand.read()
+        report = hand.stop()
+        assert report == dict.fromkeys(hand.motor_names, "holding")
+        with bus.lock:
+            for _n, i, _d in MOTORS:
+                s = bus.servo(i)
+                assert s.torque_on, i
+                assert abs(s.goal_ticks - present[i]) <= 1, (i, s.goal_ticks, present[i])
+    assert bus.error is None
+
+
 def test_transient_silence_is_retried(hand, bus):
     _engaged(hand, bus)
     bus.silence(4, packets=2)  # two sync reads lost, the third answers

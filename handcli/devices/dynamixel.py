@@ -87,11 +87,11 @@ STATE_ADDR = ADDR_PRESENT_CURRENT  # sync read 126..135: current (2), velocity (
 STATE_LEN = 10
 SAFE_STATES = ("hold", "release")
 RAMP_STEP_S = 0.02
+"""A ramp's goal advances at most speed x this per write: a slow loop slows the ramp
+down instead of making the goal jump."""
 READ_WAIT_S = 0.0005
 """Longest a serial read waits for the bytes it asked for, s (the SDK's packet timeouts
 are 10 ms and more; see :meth:`DynamixelHand.open`)."""
-"""A ramp's goal advances at most speed x this per write: a slow loop slows the ramp
-down instead of making the goal jump."""
 STILL_SPEED_RAD_S = 0.05
 """A motor slower than this is still (motion has ended)."""
 HOLD_LOAD_A = 0.05
@@ -360,6 +360,7 @@ class DynamixelHand:
         self._ph: Any = None
         self._torque: dict[str, bool] = dict.fromkeys(self.motor_names, False)
         self._in_safe_stop = False
+        self._awaiting = False    # a request is out whose replies have not all been read
         self.goal_current_only: list[str] = []
 
     # -- setup --
@@ -471,7 +472,9 @@ class DynamixelHand:
         for attempt in range(self.retries):
             if attempt:
                 self._drop_late_reply()
+            self._awaiting = True
             value, result, error = fn()
+            self._awaiting = False
             if result == sdk.COMM_SUCCESS:
                 break
         else:
@@ -484,13 +487,21 @@ class DynamixelHand:
         return value, error
 
     def _drop_late_reply(self) -> None:
-        """Before a retry, wait one reply timeout and empty the port: a status packet that
-        arrives after its request timed out would otherwise be read as the answer to the
-        retry (Protocol 2.0 status packets carry the servo id, not the address read)."""
+        """Wait one reply timeout and empty the port: before a retry, and in the safe stop
+        after an interrupted transaction. A status packet that arrives after its request
+        timed out, or after the request was abandoned, would otherwise be read as the
+        answer to the next request of the same servo (Protocol 2.0 status packets carry
+        the servo id, not the address read: a sync read's 10-byte state would be read as
+        a 4-byte Present Position). The timeout is the SDK's (2 x its latency timer +
+        2 ms) plus the port's ``reply_margin_ms``
+        (:func:`handcli.devices.live.lenient_timeouts`)."""
         import dynamixel_sdk.port_handler as sdk_port
 
-        time.sleep((2.0 * sdk_port.LATENCY_TIMER + 2.0) * 1e-3)
+        wait_ms = 2.0 * sdk_port.LATENCY_TIMER + 2.0 + getattr(self._port, "reply_margin_ms",
+                                                               0.0)
+        time.sleep(wait_ms * 1e-3)
         self._port.clearPort()
+        self._awaiting = False
 
     def _read(self, k: int, addr: int, size: int, what: str, safe_stop: bool = True) -> int:
         fn = {1: self._ph.read1ByteTxRx, 2: self._ph.read2ByteTxRx, 4: self._ph.read4ByteTxRx}[size]
@@ -559,10 +570,14 @@ class DynamixelHand:
         self._in_safe_stop = True
         self.retries = 1
         # a KeyboardInterrupt in the middle of an SDK transaction leaves the port marked
-        # in use (every later packet would fail with COMM_PORT_BUSY) and stale bytes
+        # in use (every later packet would fail with COMM_PORT_BUSY), stale bytes, and
+        # replies still to come: the first packet of the stop would read one of them
         self._port.is_using = False
         with contextlib.suppress(Exception):
-            self._port.clearPort()
+            if self._awaiting:
+                self._drop_late_reply()
+            else:
+                self._port.clearPort()
         try:
             for k, name in enumerate(self.motor_names):
                 try:
@@ -831,6 +846,7 @@ class DynamixelHand:
         errors: list[int] = []
         for _ in range(self.retries):
             data, errors = [], []
+            self._awaiting = True
             result = gsr.txPacket()
             failed_k = 0
             if result != sdk.COMM_SUCCESS:
@@ -843,6 +859,7 @@ class DynamixelHand:
                 data.append(bytes(d))
                 errors.append(err)
             if result == sdk.COMM_SUCCESS:
+                self._awaiting = False
                 break
         else:
             raise self._fault(f"{self._comm_text(result)} {self._who(failed_k)} on "

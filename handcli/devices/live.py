@@ -415,6 +415,7 @@ def lenient_timeouts(dyn: Any, margin_ms: float) -> None:
         port.packet_timeout += margin_ms
 
     port.setPacketTimeout = set_packet_timeout
+    port.reply_margin_ms = float(margin_ms)
 
 
 def safe_stop(dyn: Any) -> None:

@@ -915,14 +915,17 @@ class EmulatedBus:
         ids: servo ids on the bus.
         plant: the physics (default :class:`ServoPlant` with no load).
         tick_s: physics tick when the bus is idle (s).
+        reply_delay_s: how long the serving thread waits before it sends the replies to
+            a packet, s (0: at once): a machine too busy to schedule it sooner.
     """
 
     def __init__(self, ids: Iterable[int], plant: Plant | None = None,
                  tick_s: float = 0.002, strict_baud: bool = False,
-                 **emulator_kwargs: float) -> None:
+                 reply_delay_s: float = 0.0, **emulator_kwargs: float) -> None:
         self.emulator = ServoEmulator(ids, plant, **emulator_kwargs)
         self.emulator.strict_baud = bool(strict_baud)
         self.tick_s = float(tick_s)
+        self.reply_delay_s = float(reply_delay_s)
         self.lock = threading.RLock()
         self.port_path = ""
         self._master = self._slave = -1
@@ -995,6 +998,8 @@ class EmulatedBus:
                             if self.emulator.strict_baud:
                                 self.emulator.port_baud = self._client_baud()
                             replies = self.emulator.handle_bytes(data, parser)
+                        if replies and self.reply_delay_s > 0:
+                            time.sleep(self.reply_delay_s)
                         for r in replies:
                             self._write(r)
                         continue
