@@ -7,13 +7,12 @@ truth one rung at a time:
 - ``described``: the hand as its YAML describes it (what a lab has);
 - ``take-up``: the hand's ``transmission`` set to the world's median tendon take-up
   (measured on a copy of the world over 6 random moves before the run);
-- ``take-up, contacts``: and the contact points the fingertips really touch at the
+- ``take-up+contacts``: and the contact points the fingertips really touch at the
   start (``contact_state``);
-- ``take-up, contacts, stretch``: and the tendon prior's band widened by the world's
+- ``take-up+contacts+stretch``: and the tendon prior's band widened by the world's
   largest tendon stretch at the start (``filter.tendon_stretch_max``);
-- ``take-up, contacts, motion noise N``: the second rung with eq. 10's motion noise
-  of N rad per joint and step (``filter.motion_noise``), for each N of
-  ``--motion-noise``.
+- ``take-up+contacts+motion-noise-N``: the third rung with eq. 10's motion noise of N
+  rad per joint and step (``filter.motion_noise``), for each N of ``--motion-noise``.
 
 The world is the same on every rung (same seed): only what the estimator is told
 changes. ``--amplitude A`` makes every move at most A rad (the twiddle amplitude and
@@ -112,7 +111,7 @@ def run_one(spec: dict) -> dict:
     if "stretch" in rung:
         stretch = float(np.max(np.abs(world.tendon_stretch())))
         settings = dataclasses.replace(settings, tendon_stretch_max=min(0.05, 1.2 * stretch))
-    if "motion noise" in rung:
+    if "motion-noise" in rung:
         settings = dataclasses.replace(settings, motion_noise=spec["motion_noise"])
     twiddle = cfg.twiddle
     if spec["amplitude"] is not None:
@@ -153,14 +152,14 @@ def main() -> None:
     ap.add_argument("--motion-noise", default="0.005,0.01,0.02")
     ap.add_argument("--amplitude", type=float, default=None,
                     help="every move at most this, rad (default: the CLI's twiddles)")
-    ap.add_argument("--rungs", default=None, help="only these rungs (comma-separated "
-                    "prefixes of their names)")
+    ap.add_argument("--rungs", default=None, help="only these rungs (their names, "
+                    "comma-separated)")
     add_parallel_options(ap)
     add_json_option(ap, "every run and each rung's summary")
     a = ap.parse_args()
-    rungs = [("described", None), ("take-up", None), ("take-up, contacts", None),
-             ("take-up, contacts, stretch", None)]
-    rungs += [(f"take-up, contacts, motion noise {n}", float(n))
+    rungs = [("described", None), ("take-up", None), ("take-up+contacts", None),
+             ("take-up+contacts+stretch", None)]
+    rungs += [(f"take-up+contacts+motion-noise-{n}", float(n))
               for n in a.motion_noise.split(",") if n]
     if a.rungs:
         rungs = [(r, n) for r, n in rungs if r in a.rungs.split(",")]
