@@ -202,13 +202,15 @@ def test_the_learned_model_error_is_the_innovation_beyond_spread_and_noise() -> 
 def test_the_learned_model_error_grows_where_the_model_is_wrong() -> None:
     """Online in a world whose tendon takes up 0.6 of each move, with the filter told an
     inextensible tendon: the learned model error is several times the one learned
-    where the tendon is as described (the idealised world), and it is reported."""
+    where the tendon is as described (the idealised world), and it is reported. At most
+    12 moves: the term is learned from the first ones."""
     out = []
     for g in (1.0, 0.6):
         cfg, hand, world = _world_with_transmission(0, g)
         s = dataclasses.replace(cfg.filter_for(hand), model_error_learn=True)
         res = estimate_online(world, s, np.random.default_rng(0), NullRecorder(),
-                              twiddle=cfg.twiddle, estimation=cfg.estimation)
+                              twiddle=dataclasses.replace(cfg.twiddle, max_steps=12),
+                              estimation=cfg.estimation)
         assert res.to_json()["model_error"]["position_per_m"] == res.model_error[0]
         out.append(res.model_error)
     assert out[1][0] > 3 * out[0][0] and out[1][0] > 0.1
