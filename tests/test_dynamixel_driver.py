@@ -32,6 +32,7 @@ from handcli.devices.dynamixel import (
     ticks_to_raw_rad,
 )
 from handcli.devices.servo_emulator import (
+    ADDR_TORQUE_ENABLE,
     CURRENT_UNIT_A,
     INST_SYNC_READ,
     RAD_PER_TICK,
@@ -347,6 +348,30 @@ def test_the_safe_stop_after_an_interrupted_sync_read_holds_where_the_motors_are
                 s = bus.servo(i)
                 assert s.torque_on, i
                 assert abs(s.goal_ticks - present[i]) <= 1, (i, s.goal_ticks, present[i])
+    assert bus.error is None
+
+
+def test_the_safe_stop_after_a_timed_out_read_waits_for_its_late_reply():
+    """A read of the abduction motor's Torque Enable (1 byte) times out and its reply
+    comes later (0.5 s, a starved emulator thread): the safe stop that follows waits it
+    out, and does not take it for the same motor's 4-byte Present Position."""
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as bus, \
+            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
+        _engaged(hand, bus)
+        with bus.lock:
+            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+        hand._port.reply_margin_ms = 1000.0       # the drain outlasts the late reply
+        bus.reply_delay_s = 0.5                   # past the 202 ms reply timeout
+        hand.retries = 1
+        with pytest.raises(DeviceError, match="no status packet"):
+            hand._read(0, ADDR_TORQUE_ENABLE, 1, "reading Torque Enable", safe_stop=False)
+        bus.reply_delay_s = 0.0
+        hand.retries = 3
+        assert hand.stop() == dict.fromkeys(hand.motor_names, "holding")
+        with bus.lock:
+            for _n, i, _d in MOTORS:
+                assert abs(bus.servo(i).goal_ticks - present[i]) <= 1, i
     assert bus.error is None
 
 

@@ -474,8 +474,8 @@ class DynamixelHand:
                 self._drop_late_reply()
             self._awaiting = True
             value, result, error = fn()
-            self._awaiting = False
             if result == sdk.COMM_SUCCESS:
+                self._awaiting = False      # a timed-out reply may still come
                 break
         else:
             msg = (f"{self._comm_text(result)} {self._who(k)} on {self.port_name} after "
