@@ -46,7 +46,7 @@ from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
 from handcli.run.online import estimate_online, twiddle_metadata
-from handcli.run.view import live_view, with_view
+from handcli.run.view import with_view
 from handcli.run.worlds import make_world
 from handcli.sim.world import Mismatch
 
@@ -320,7 +320,7 @@ def _online(hand_name: str, cfg: Config, seed: int, log_out: Path | None, overwr
     hand = load_hand(hand_name)
     settings = cfg.filter_for(hand)
     world = make_world(hand, cfg.world, seed)
-    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
+    with shown.live_view(hand, quiet) as viewer, \
             recording_path(log_out, "handcli-estimate-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -346,7 +346,7 @@ def _online_live(setup: Setup, cfg: Config, seed: int, log_out: Path | None,
     tw = cfg.twiddle
     print(f"handcli: live estimate on port {setup.port}, camera {setup.camera}"
           + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
-    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
+    with shown.live_view(hand, quiet) as viewer, \
             recording_path(log_out, "handcli-estimate-") as path, \
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=cfg.world.object,

@@ -44,7 +44,7 @@ from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
 from handcli.run.online import twiddle_metadata
 from handcli.run.track import TrackRun, check_track_steps, track_online
-from handcli.run.view import live_view, with_view
+from handcli.run.view import with_view
 from handcli.run.worlds import make_world
 
 
@@ -246,7 +246,7 @@ def _track_sim(hand_name: str, cfg: Config, seed: int, steps: int, log_out: Path
     --log, shown with --view)."""
     hand = load_hand(hand_name)
     world = make_world(hand, cfg.world, seed)
-    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
+    with shown.live_view(hand, quiet) as viewer, \
             recording_path(log_out, "handcli-track-") as path, \
             sigint_as_keyboard_interrupt(), LogWriter(
                 path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -268,7 +268,7 @@ def _track_live(setup: Setup, cfg: Config, seed: int, steps: int, log_out: Path 
     everything recorded to one log (and shown with --view); the motors end in the safe
     state."""
     hand = load_hand(setup.hand or "model_o")
-    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
+    with shown.live_view(hand, quiet) as viewer, \
             recording_path(log_out, "handcli-track-") as path, \
             sigint_as_keyboard_interrupt(), open_live(
                 setup, hand, seed=seed, object_name=cfg.world.object,

@@ -44,7 +44,7 @@ from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
 from handcli.run.twiddle import record_twiddle
-from handcli.run.view import live_view, with_view
+from handcli.run.view import with_view
 from handcli.run.worlds import make_world
 from handcli.sim.world import Mismatch
 
@@ -217,7 +217,7 @@ def _run_sim(output: Path, hand_name: str, cfg: Config, steps: int, seed: int,
         def progress_cb(k: int, n: int, s: object) -> None:
             bar.update(task, completed=k, note=f"refused {s.refused}")  # type: ignore[attr-defined]
 
-    with live_view(shown.enabled, hand, shown.port, wait=shown.wait) as viewer, \
+    with shown.live_view(hand) as viewer, \
             sigint_as_keyboard_interrupt(), \
             LogWriter(output, hand_yaml=hand_yaml, metadata=meta, overwrite=overwrite,
                       calibration_yaml=cal_text, sim_model=world.sim_model()) as log_writer:
@@ -271,7 +271,7 @@ def _run_live(setup: Setup, output: Path, cfg: Config, steps: int, seed: int,
             "window_rad": repr(win), **config_metadata(cfg)}
     print(f"handcli: live twiddle on port {setup.port}, camera {setup.camera}"
           + (f" (setup {setup.source})" if setup.source else ""), file=sys.stderr, flush=True)
-    with live_view(shown.enabled, hand, shown.port, wait=shown.wait) as viewer, \
+    with shown.live_view(hand) as viewer, \
             sigint_as_keyboard_interrupt(), \
             open_live(setup, hand, timing=timing, seed=seed, object_name=cfg.world.object,
                       no_mismatch=cfg.world.mismatch == Mismatch.none(), window=win) as run:

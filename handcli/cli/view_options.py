@@ -1,15 +1,17 @@
-"""The ``--view`` and ``--view-port`` options of ``twiddle``, ``estimate``, ``track`` and
-``write`` (the live 3-D view, :mod:`handcli.run.view`; docs/viewer.md)."""
+"""The ``--view``, ``--view-port`` and ``--view-wait`` options of ``twiddle``,
+``estimate``, ``track`` and ``write`` (the live 3-D view, :mod:`handcli.run.view`;
+docs/viewer.md)."""
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from typing import NamedTuple
 
 import typer
 
 from handcli.errors import InputError
-
-DEFAULT_PORT = 8765
+from handcli.model.hand import HandModel
+from handcli.run.view import DEFAULT_PORT, LiveView, live_view
 
 VIEW = typer.Option(False, "--view", help="Stream the run to a live 3-D view: a Foxglove "
                     "WebSocket server on 127.0.0.1 (needs the view extra, foxglove-sdk; "
@@ -30,6 +32,12 @@ class Shown(NamedTuple):
     enabled: bool
     port: int
     wait: bool = False
+
+    def live_view(self, hand: HandModel, quiet: bool = False
+                  ) -> AbstractContextManager[LiveView | None]:
+        """The started live view these options ask for, or None
+        (:func:`handcli.run.view.live_view`)."""
+        return live_view(self.enabled, hand, self.port, quiet, wait=self.wait)
 
 
 NOT_SHOWN = Shown(False, 0)

@@ -63,7 +63,7 @@ from handcli.logs.writer import LogWriter
 from handcli.run.config import Config, config_metadata, load_config
 from handcli.run.live import live_log_writer, open_live
 from handcli.run.online import twiddle_metadata
-from handcli.run.view import live_view, with_view
+from handcli.run.view import with_view
 from handcli.run.worlds import make_world
 from handcli.run.write import (
     REGRASP_SEED,
@@ -418,7 +418,7 @@ def _run_sim(hand_name: str, *, text: str, cfg: Config, seed: int, output: Path 
             err_console().print(f"handcli: {why}; regrasping ({k}/{cfg.writing.max_regrasps}"
                                 f", world seed {seed + REGRASP_SEED * k})")
 
-    with live_view(shown.enabled, hand, shown.port, quiet, wait=shown.wait) as viewer, \
+    with shown.live_view(hand, quiet) as viewer, \
             sigint_as_keyboard_interrupt(), recording_path(output, "handcli-write-") as log_path:
         writer = with_view(LogWriter(
             log_path, hand_yaml=Path(hand.source).read_text(encoding="utf-8"),
@@ -456,8 +456,7 @@ def _run_live(setup: Setup, estimate_path: Path | None, force: bool, *, text: st
     print(f"handcli: live write on port {setup.port}, camera {setup.camera}",
           file=sys.stderr, flush=True)
     with sigint_as_keyboard_interrupt(), contextlib.ExitStack() as stack:
-        viewer = stack.enter_context(live_view(shown.enabled, hand, shown.port, quiet,
-                                               wait=shown.wait))
+        viewer = stack.enter_context(shown.live_view(hand, quiet))
         run = stack.enter_context(open_live(setup, hand, seed=seed,
                                             object_name=cfg.world.object,
                                             window=cfg.writing.window))
