@@ -48,7 +48,7 @@ import numpy as np
 from _results import add_json_option, emit  # benchmarks/_results.py
 
 from handcli.description import load_hand
-from handcli.estimation.pose_residual import pose_residuals
+from handcli.estimation.refine import _pose_rows
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.motion import gamma
 from handcli.model.se3 import inv, rotvec_from_matrix
@@ -72,12 +72,12 @@ def _miss(h0, h1, c0, c1, anchor, obs) -> tuple[float, float]:
 
 
 def _fit_cost(hand, cs: np.ndarray, seen: list, settings) -> float:
-    """Mean square of the whitened residuals z_t = G(c_t) psi against the observations
-    ``seen`` (Observation per row of ``cs`` (T, 2F)), psi from the first."""
+    """The refinement's whitened pose residuals' mean square (``refine._pose_rows``,
+    an exact camera) for z_t = G(c_t) psi against the observations ``seen``
+    (Observation per row of ``cs`` (T, 2F)), psi from the first."""
     G = grasp_frames_of(hand, cs)
-    psi = inv(G[0]) @ seen[0].pose
-    r = [pose_residuals((G[t] @ psi)[None], o.pose[None], np.sqrt(o.frames) / settings.sigma_p,
-                        np.sqrt(o.frames) / settings.sigma_r)[0] for t, o in enumerate(seen)]
+    r = _pose_rows([g[None] for g in G], seen, inv(G[0]) @ seen[0].pose, np.eye(4),
+                   settings.sigma_p, settings.sigma_r)
     return float(np.mean(np.square(r)))
 
 
