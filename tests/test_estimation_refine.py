@@ -464,3 +464,88 @@ def test_per_finger_ratios_answer_fingers_strung_apart(hand_name):
         e_hand.append(np.max(np.abs(one.c - cs[-1])))
         e_finger.append(np.max(err))
     assert np.mean(e_finger) < np.mean(e_hand), (e_finger, e_hand)
+
+
+CAMERA = make_pose(matrix_from_rotvec(np.array([2.4, 0.3, -0.2])),
+                   np.array([0.05, -0.12, 0.27]))   # a camera 0.3 m from the hand's origin
+
+
+def test_the_camera_error_pose_is_the_worlds_calibration_error_in_the_hand_frame(model_o):
+    """Oracle: the simulator's reported camera is the true one times an error in the
+    camera's own frame; camera_error_pose of that error's offsets, taken at the reported
+    camera, is the motion in the hand frame from what the camera really sees to what
+    the estimator is told (reported camera times the true one's inverse)."""
+    from handcli.estimation.refine import camera_error_pose
+    from handcli.model.se3 import inv, rotvec_from_matrix
+    from handcli.sim.world import SimWorld
+
+    for seed in range(3):
+        w = SimWorld(model_o, seed=seed)
+        err = w.camera_error
+        assert np.linalg.norm(err[:3, 3]) > 1e-4           # the lab's error is on
+        d = np.concatenate([err[:3, 3], rotvec_from_matrix(err[:3, :3])])
+        E = camera_error_pose(d[None], w.camera_in_hand)[0]
+        np.testing.assert_allclose(E, w.camera_in_hand @ inv(w.camera_in_hand_true),
+                                   atol=1e-12)
+        # the same offsets taken in the hand frame are another motion: millimetres apart
+        # where the object is
+        E_hand = camera_error_pose(d[None], None)[0]
+        p = np.array([0.0, 0.0, 0.1, 1.0])
+        assert np.linalg.norm((E - E_hand) @ p) > 1e-4
+
+
+def test_fitting_the_camera_in_its_own_frame_answers_a_camera_pose_error(model_o):
+    """Noise-free data seen through an error of the camera's pose (1 mm, 0.5 degree in
+    its own frame, the camera 0.3 m away), 6 seeded runs: the fit whose camera error is
+    taken in the camera's frame covers its error within 3 std on every joint of every
+    run, costs less than the fit that takes the same prior in the hand frame, and lands
+    closer to the truth on average."""
+    from handcli.estimation.refine import camera_error_pose
+
+    rng = np.random.default_rng(12)
+    e_hand, e_cam = [], []
+    for seed in range(6):
+        cs, du, _, z = _run(model_o, seed=50 + seed, T=10, amplitude=0.3)
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        d = np.concatenate([CAM[0] * a / np.linalg.norm(a), CAM[1] * b / np.linalg.norm(b)])
+        hist = _history(camera_error_pose(d[None], CAMERA)[0][None] @ z, du)
+        guess = cs[-1] + rng.normal(0.0, 0.01, 6)
+        hand_frame = refine(model_o, hist, guess, SP, SR, with_model=True, camera_prior=CAM,
+                            max_iter=40)
+        cam_frame = refine(model_o, hist, guess, SP, SR, with_model=True, camera_prior=CAM,
+                           camera=CAMERA, max_iter=40)
+        assert hand_frame.ok and cam_frame.ok
+        np.testing.assert_allclose(cam_frame.camera, CAMERA)
+        assert cam_frame.cost < hand_frame.cost, (seed, cam_frame.cost, hand_frame.cost)
+        err = np.abs(cam_frame.c - cs[-1])
+        assert np.all(err < 3 * cam_frame.std), (seed, err, cam_frame.std)
+        e_hand.append(np.max(np.abs(hand_frame.c - cs[-1])))
+        e_cam.append(np.max(err))
+    assert np.mean(e_cam) < np.mean(e_hand), (e_cam, e_hand)
+
+
+def test_variance_after_a_move_with_the_camera_in_its_own_frame_is_the_refit(model_o):
+    """The lookahead's oracle for a fit whose camera error is taken in the camera's
+    frame: the predicted observation seen through that fitted error appended, the
+    refit's Laplace covariance is the prediction's."""
+    from handcli.estimation.refine import camera_error_pose, hand_with, max_variance_after
+
+    cs, du, _, z = _run(model_o, seed=3, T=5)
+    rng = np.random.default_rng(4)
+    d = np.concatenate([rng.normal(0.0, CAM[0], 3), rng.normal(0.0, CAM[1], 3)])
+    hist = _history(_noisy(camera_error_pose(d[None], CAMERA)[0][None] @ z, rng), du)
+    fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
+                 camera=CAMERA, max_iter=40)
+    assert fit.ok
+    h = hand_with(model_o, fit.theta)
+    E = camera_error_pose(fit.dcam[None], CAMERA)[0]
+    moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(1))
+    pred = max_variance_after(model_o, fit, moves, SP, SR, frames=4)
+    for k, dm in enumerate(moves):
+        c_new, failed = gamma(h, fit.c[None], dm)
+        assert not failed[0]
+        z_new = E @ grasp_frames_of(h, c_new)[0] @ fit.psi
+        h2 = History(hist.initial, [*hist.du, dm], [*hist.obs, Observation(z_new, 4)])
+        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
+                     camera=CAMERA, max_iter=40)
+        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)

@@ -17,9 +17,10 @@ perceived previous pose, each frame's noise enters once, so no information is lo
 to the anchor's noise. The Laplace approximation (J^T J)^-1 at the optimum, carried
 to c_T by L = dc_T/d(c_0, psi, theta) (psi, and the hand's parameters theta when they
 are fitted, marginalised), L (J^T J)^-1 L^T, is the estimate's covariance. The
-camera-to-hand calibration may be fitted as well: its error E (a rigid motion in the
-hand frame, under the calibration's prior) enters as z_t = E G(c_t) psi and is
-marginalised the same way.
+camera-to-hand calibration may be fitted as well: its error enters as
+z_t = E G(c_t) psi, E = C exp(dcam) C^-1 with C the (reported) camera pose in the hand
+frame and dcam the camera's pose error in its own frame, under the calibration's prior
+(:func:`camera_error_pose`), and is marginalised the same way.
 Jacobians are central finite differences through Gamma, batched (all perturbations
 in one Gamma call per step, those of the hand's parameters too: one hand per
 perturbation, :func:`handcli.model.motion.gamma_hands`).
@@ -90,6 +91,8 @@ class Refined:
     reason: str = ""            # why the refinement failed (ok False), else ""
     dcam: Array | None = None   # (Q,) fitted camera-to-hand error (Q = 6), else (0,)
     hand: HandModel | None = None  # the hand the fit started from (theta applies to it)
+    camera: Array | None = None  # (4, 4) the camera pose dcam is taken in (None: the hand
+    #                              frame), see camera_error_pose
 
     @property
     def std(self) -> Array:
@@ -226,6 +229,23 @@ def _observations(hist: History) -> list[Observation]:
     return [hist.initial] + [o for o in hist.obs if o is not None]
 
 
+def camera_error_pose(dcam: Array, camera: Array | None) -> Array:
+    """The camera-to-hand calibration's error E (B, 4, 4) in the hand frame, for errors
+    dcam (B, 6) = [translation (m), rotation vector (rad)] of the camera's pose in its own
+    frame: E = C exp(dcam) C^-1 with C = ``camera`` (4, 4), the reported camera pose in
+    the hand frame; a perceived pose in the hand frame is then E times the true one.
+
+    A calibration error is an error of the camera's pose: a rotation of 0.5 degree about
+    the camera 0.3 m away moves the object, in the hand frame, by 2.6 mm. Taken as a
+    rigid motion in the hand frame (``camera`` None: E = exp(dcam)), the same prior
+    would allow that rotation only about the hand's origin."""
+    T = pose_of_offset(np.asarray(dcam, dtype=float))
+    if camera is None:
+        return T
+    C = np.asarray(camera, dtype=float)
+    return C[None] @ T @ inv(C)[None]
+
+
 def _pose_rows(frames: list[Array], observed: list[Observation], psi: Array, cam: Array,
                sigma_p: float, sigma_r: float) -> Array:
     """The whitened pose residuals (B, 6 K) of the module docstring at K observations:
@@ -336,7 +356,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
            pulley_prior: float = 0.03, c0_guess: Array | None = None,
            camera_prior: tuple[float, float] | None = None,
            per_finger: bool = False, transmission_prior: float | None = None,
-           stretch_max: float = 0.0) -> Refined:
+           stretch_max: float = 0.0, camera: Array | None = None) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -353,6 +373,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         camera_prior: (position m, rotation rad) std of the camera-to-hand calibration:
             also estimate its error E (6 parameters, z_t = E G(c_t) psi, under this
             prior), marginalised in the covariance; None: the calibration is exact.
+        camera: (4, 4) the reported camera pose in the hand frame, the frame in which
+            that error is taken (:func:`camera_error_pose`); None: the hand frame.
         stretch_max: the tendon prior's stretch band, m (``filter.tendon_stretch_max``).
         transmission_prior: std of the log of the hand's transmission (the tendon's
             take-up per move, ``hand.transmission`` the prior's centre): also estimate
@@ -406,7 +428,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         c0s = np.concatenate([rows, np.repeat(x[None, :d], 2 * P, axis=0)])
         frames, cT, failed = _trajectories(hands, counts, hist, c0s)
         psi = psi_of(psi0, x[d:n][None])[0]
-        cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
+        cam = camera_error_pose(dcam[None], camera)[0] if Q else np.eye(4)
         r = _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
         if prior_u is not None:
             tendon = [_tendon_rows(h, rows, prior_u, slack, stretch_max)] + [
@@ -425,8 +447,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             cols.append(((r[plus] - r[minus]) / (2 * eps))[:, None])
             Th[:, j] = (cT[plus] - cT[minus]) / (2 * eps)
         if Q:
-            rc = _pose_rows(base, observed, psi, pose_of_offset(dcam + both), sigma_p,
-                            sigma_r)
+            rc = _pose_rows(base, observed, psi, camera_error_pose(dcam + both, camera),
+                            sigma_p, sigma_r)
             cols.append(np.pad(((rc[:6] - rc[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         if failed.any():
             return None
@@ -468,7 +490,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
                    n_residuals=len(r), info=info, dcT_dc0=A, psi0=psi0,
                    dpsi=x[d:n].copy(), theta=x[n : n + P].copy(), dcT_dtheta=Th,
                    reason=reason, dcam=x[n + P :].copy(), n_gain=n_gain,
-                   hand=hand)
+                   hand=hand, camera=None if camera is None else np.array(camera, float))
 
 
 def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
@@ -515,7 +537,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     cp = np.concatenate([c_new[:, None] + E[None], c_new[:, None] - E[None]], axis=1)
     dcam = np.zeros(0) if fit.dcam is None else fit.dcam
     Q = len(dcam)
-    cam = pose_of_offset(dcam[None])[0] if Q else np.eye(4)
+    cam = camera_error_pose(dcam[None], fit.camera)[0] if Q else np.eye(4)
     G_raw = grasp_frames_of(h, np.concatenate([c_new, cp.reshape(-1, d)])).reshape(-1, 4, 4)
     psi = fit.psi                                    # (4, 4), made once
     G = cam @ G_raw                                  # as the camera sees them (eq. 5-6)
@@ -563,7 +585,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
             Ht[live, :, j] = (r_theta[2 * j] - r_theta[2 * j + 1]) / (2 * eps)
     Hcam = np.zeros((K, 6, Q))        # d r_new / d dcam, the camera-to-hand error
     if Q:
-        Tcam = pose_of_offset(dcam + np.concatenate([D, -D]))            # (12, 4, 4)
+        Tcam = camera_error_pose(dcam + np.concatenate([D, -D]), fit.camera)  # (12,4,4)
         raw = G_raw[:K] @ psi                                             # (K, 4, 4)
         rcam = resid(Tcam[None] @ raw[:, None])                           # (K, 12, 6)
         Hcam = np.swapaxes((rcam[:, :6] - rcam[:, 6:]) / (2 * eps), 1, 2)

@@ -388,9 +388,13 @@ class Estimation:
     def __init__(self, hand: HandModel, settings: FilterSettings, rng: np.random.Generator,
                  initial: Observation, u0: Array, *, truth0: Array | None = None,
                  estimation: EstimationSettings = EstimationSettings(),
-                 bound: Any = None) -> None:
+                 bound: Any = None, camera_in_hand: Array | None = None) -> None:
         validate(estimation, "estimation.")
         self.cfg = estimation
+        # (4, 4) the reported camera pose in the hand frame: the frame of the
+        # calibration's error in the hand-parameter fit (None: the hand frame)
+        self.camera_in_hand = None if camera_in_hand is None else \
+            np.asarray(camera_in_hand, dtype=float)
         if np.isfinite(estimation.tendon_stiffness):
             hand = hand.replace(tendon_stiffness=estimation.tendon_stiffness,
                                 spring_scale=estimation.spring_scale)
@@ -613,6 +617,7 @@ class Estimation:
             (max(c.camera_pos_prior, 1e-9), max(np.radians(c.camera_rot_prior_deg), 1e-9))
         return {"with_model": True, "contact_prior": c.contact_prior,
                 "pulley_prior": c.pulley_prior, "camera_prior": cam,
+                "camera": self.camera_in_hand,
                 # the elastic Gamma takes one set of pulleys and springs for the hand
                 "per_finger": c.per_finger_fit and not np.isfinite(self.hand.tendon_stiffness)}
 
@@ -813,7 +818,7 @@ def estimate(hand: HandModel, data: RunData, settings: FilterSettings,
     """Algorithm 2 over the steps of ``data`` until convergence (or the data runs out);
     see :class:`Estimation`."""
     est = Estimation(hand, settings, rng, data.initial, data.u0, truth0=data.truth0,
-                     estimation=estimation, bound=bound)
+                     estimation=estimation, bound=bound, camera_in_hand=data.camera_in_hand)
     est.notes.extend(data.notes)          # what reading the log assumed
     for st in data.steps:
         rec = est.step(st)

@@ -119,7 +119,7 @@ def estimate_online(world: Backend, settings: FilterSettings, rng: np.random.Gen
     u_meas = np.asarray(first.frames[-1].motor_position, dtype=float)[fi]
     truth0 = first.frames[-1].c_true
     est = Estimation(hand, settings, rng, init, np.asarray(world.u0, dtype=float),
-                     truth0=truth0, estimation=estimation, bound=True)
+                     truth0=truth0, estimation=estimation, bound=True, camera_in_hand=cam)
     n_frames = max(1, len([f for f in first.frames if f.tag_in_camera is not None]))
     u_start = np.asarray(world.u0, dtype=float)
     converged_at: int | None = None
