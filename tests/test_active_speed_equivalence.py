@@ -298,7 +298,6 @@ def test_the_continuation_skipping_failed_rows_is_the_plain_continuation(model_o
         c, f, _, _, _ = motion._gamma_once(model_o, c, part, opts, True)
         first[f & ~bad] = k
         bad |= f
-    bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > o.max_joint_step
     ref[idx] = np.where(bad[:, None], c_prev[idx], c)
     ref_failed[idx] = bad
     assert hard.sum() > 100 and np.sum(first < o.substeps - 1) > 50   # skipped later

@@ -202,7 +202,9 @@ def test_failures_are_flagged_not_nan(hand):
     c = c.copy()
     du = du.copy()
     c[0, 1] = np.nan
-    du[1] = 3.0                       # far beyond the joint limits' reach
+    # far beyond the joint limits' reach (3 rad is not, with this stretching tendon: the
+    # distal joints of a T42 grasp can take 0.9 rad of it, at 600-900 N of tension)
+    du[1] = 10.0
     du[2, 0] = np.inf
     c_new, failed, T = compliant_gamma(hand, c, du, 5e4, with_tension=True)
     assert np.all(np.isfinite(c_new)) and np.all(np.isfinite(T))

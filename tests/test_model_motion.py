@@ -132,3 +132,26 @@ def test_zero_move_is_identity(hand):
     c_new, failed = gamma(hand, c, np.zeros(hand.n_fingers))
     assert not failed.any()
     np.testing.assert_allclose(c_new, c, atol=1e-12)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_large_move_that_turns_a_joint_far_along_its_path_is_not_a_jump(model_o, compiled):
+    """A 0.6 rad motor move can turn a joint by more than max_joint_step (0.6 rad) along
+    a path with no jump: seeded grasps and moves whose 16-part path (each part a Gamma
+    call) succeeds and turns a joint by more than that. Gamma in one call follows the
+    same path to its end (the continuation checks each part for a jump, not the whole
+    path); before, it flagged every one of them failed and the true particle died."""
+    from handcli.model.gamma_options import DEFAULT_OPTIONS
+
+    rng = np.random.default_rng(0)
+    c = sample_grasps(model_o, rng, 1500)
+    du = rng.uniform(-0.6, 0.6, (len(c), model_o.n_fingers))
+    path, path_failed = c.copy(), np.zeros(len(c), dtype=bool)
+    for _ in range(16):
+        path, f = gamma(model_o, path, du / 16, compiled=compiled)
+        path_failed |= f
+    far = ~path_failed & (np.max(np.abs(path - c), axis=1) > DEFAULT_OPTIONS.max_joint_step)
+    assert far.sum() >= 20
+    c_new, failed = gamma(model_o, c[far], du[far], compiled=compiled)
+    assert np.mean(failed) <= 0.1, failed.sum()
+    np.testing.assert_allclose(c_new[~failed], path[far][~failed], atol=1e-6)

@@ -145,7 +145,8 @@ def test_bad_input_is_flagged_never_nan(name, seed, data):
     for m in bad_u:
         du[m, data.draw(st.integers(0, F - 1))] = value
     huge = data.draw(st.integers(0, 11))
-    du[huge] = data.draw(st.floats(4.0, 50.0)) * np.sign(data.draw(st.floats(-1, 1)) + 0.5)
+    # (a sign drawn as sign(x + 0.5) was 0 at x = -0.5: no move, nothing to flag)
+    du[huge] = data.draw(st.floats(4.0, 50.0)) * data.draw(st.sampled_from([1.0, -1.0]))
     for compiled in (True, False):
         c_new, failed = gamma(hand, c, du, compiled=compiled)
         assert np.all(np.isfinite(c_new))

@@ -353,8 +353,7 @@ def compliant_gamma(hand: HandModel, c_prev: ArrayLike, du: ArrayLike,
             # the stretch carried to the next part (eq. C1 at the new configuration)
             s = s + hand.r_m * part - (tendon_length(hand, c2) - tendon_length(hand, c))
             c = c2
-            fl |= f
-        fl |= np.max(np.abs(c - c_safe[idx]), axis=1) > options.max_joint_step
+            fl |= f      # each part checked for a jump (max_joint_step), not the path
         c_new[idx] = np.where(fl[:, None], c_safe[idx], c)
         T[idx] = np.where(fl[:, None], T[idx], T_i)
         failed[idx] = fl

@@ -17,8 +17,10 @@ class GammaOptions:
         here, so the error after that step is of the order of its square: 1e-6 leaves
         about 1e-12 rad (measured 1.5e-12 against 1e-11 and 1e-10 m, with one Newton
         iteration fewer: 1.1-1.15x faster on 10,000 Model O or 1,000 T42 particles).
-    max_joint_step: a step moving any joint by more than this (rad) is flagged as a
-        jump to another branch of the constraint set.
+    max_joint_step: one solve moving any joint by more than this (rad) is flagged as a
+        jump to another branch of the constraint set. A continuation (below) checks
+        each of its parts, not the whole path: a 0.6 rad motor move can turn a joint
+        by more than 0.6 rad along a path without a jump.
     min_pivot: a Jacobian whose |det| (normalised) is below this is flagged singular.
     limit_slack: joint limits may be exceeded by this much (rad) before flagging.
     max_newton_step: largest change of any joint in one Newton iteration, rad (a trust

@@ -517,7 +517,8 @@ def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
                 continue
             c, f, _, _, nm = solve(idx, c, part, opts)
             bad |= f
-        bad |= np.max(np.abs(c - c_prev[idx]), axis=1) > options.max_joint_step
+        # each part's solve flags a jump of more than max_joint_step; the whole path
+        # may turn a joint further (a 0.6 rad motor move can turn one by more than that)
         c_new[idx] = np.where(bad[:, None], c_prev[idx], c)
         failed[idx] = bad
         if cs is not None:               # the re-solved rows: evaluated
@@ -558,7 +559,7 @@ def _continue_to_minimum(solve: _Solve, rows: NDArray[np.int64], c_prev: Array, 
     the move in n equal parts from c_prev, each part by Newton with the tangent
     curvature made positive (``convexify``) and checked for a minimum; a row is solved
     by the first n at which every part converges to a minimum and the whole move
-    stays within max_joint_step of c_prev.
+    does not jump (each part within max_joint_step of where it started).
 
     Args:
         rows: (K,) which rows of the batch these are (sorted), for ``solve``.
@@ -575,8 +576,7 @@ def _continue_to_minimum(solve: _Solve, rows: NDArray[np.int64], c_prev: Array, 
         bad = np.zeros(len(todo), dtype=bool)
         for _ in range(n):
             c, f, _, _, _ = solve(rows[todo], c, part, options, convexify=True)
-            bad |= f
-        bad |= np.max(np.abs(c - c_prev[todo]), axis=1) > options.max_joint_step
+            bad |= f          # each part checked for a jump (max_joint_step), not the path
         c_out[todo[~bad]] = c[~bad]
         failed[todo[~bad]] = False
         todo = todo[bad]
