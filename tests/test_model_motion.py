@@ -155,3 +155,30 @@ def test_a_large_move_that_turns_a_joint_far_along_its_path_is_not_a_jump(model_
     c_new, failed = gamma(model_o, c[far], du[far], compiled=compiled)
     assert np.mean(failed) <= 0.1, failed.sum()
     np.testing.assert_allclose(c_new[~failed], path[far][~failed], atol=1e-6)
+
+
+def test_a_two_finger_move_follows_its_path():
+    """Seeded T42 grasps of the thin cuboid with moves of up to 0.6 rad: Gamma ends where
+    the move's path ends (the move in 32 parts, each a Gamma call), as the hand does when
+    the motor turns. One solve of the whole move (path_part 0) lands elsewhere, on
+    another minimum of the energy, for some of them."""
+    import dataclasses
+
+    from handcli.model.gamma_options import DEFAULT_OPTIONS
+    from handcli.sim.objects import get_object
+
+    hand = load_hand("t42")
+    rng = np.random.default_rng(1)
+    c = sample_grasps(hand, rng, 1500, width=get_object("TC", "t42").grasp_width)
+    du = rng.uniform(-0.6, 0.6, (len(c), 2))
+    path, path_failed = c.copy(), np.zeros(len(c), dtype=bool)
+    for _ in range(32):
+        path, f = gamma(hand, path, du / 32)
+        path_failed |= f
+    c_new, failed = gamma(hand, c, du)
+    one, one_failed = gamma(hand, c, du, dataclasses.replace(DEFAULT_OPTIONS, path_part=0.0))
+    both = ~path_failed & ~failed
+    assert both.sum() > 1000
+    np.testing.assert_allclose(c_new[both], path[both], atol=1e-4)
+    elsewhere = ~path_failed & ~one_failed & (np.max(np.abs(one - path), axis=1) > 1e-3)
+    assert elsewhere.sum() >= 3

@@ -227,8 +227,11 @@ def test_the_optimality_oracle_is_the_energy_curvature_along_the_constraint():
     hand = HANDS["t42"]
     c = np.array([case[0] for case in T42_NON_MINIMA])
     du = np.array([case[1] for case in T42_NON_MINIMA])
+    # one solve of the whole move (path_part 0: two of the moves are above 0.15 rad,
+    # and followed along their path they reach the minimum)
     maxima, failed = gamma(hand, c, du, dataclasses.replace(DEFAULT_OPTIONS,
-                                                            check_minimum=False))
+                                                            check_minimum=False,
+                                                            path_part=0.0))
     assert not failed.any()
     points = np.concatenate([c, maxima])
     kkt, curvature = optimality(hand, points)

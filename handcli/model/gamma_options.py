@@ -43,6 +43,13 @@ class GammaOptions:
         least-squares multipliers, every part checked), and failed if none reaches a
         minimum.
         ``check_minimum=False``: no test (the solver as it was before the test).
+    path_part: two fingers only: a move whose largest motor increment exceeds this
+        (rad) is followed along its path, in the fewest equal parts of at most this
+        size, each solved as above: the hand follows the path as the motor turns, and
+        on a two-finger grasp one solve of a large move can land on another minimum of
+        the energy (18 of 2,381 seeded T42 grasps of the thin cuboid with moves up to
+        0.6 rad, 0.1-0.3 rad from the path's end; none with parts of 0.2 rad or less).
+        0: one solve of the whole move.
     """
 
     max_iter: int = 20
@@ -58,6 +65,7 @@ class GammaOptions:
     min_reduced_hessian: float = 1e-9
     tol_stationary: float = 1e-6
     minimum_substeps: tuple[int, ...] = (2, 4, 8)
+    path_part: float = 0.15
 
 
 DEFAULT_OPTIONS = GammaOptions()

@@ -456,8 +456,8 @@ def gamma(hand: HandModel, c_prev: Array, du: Array,
               x0: Array | None = None, convexify: bool = False) -> tuple:
         return _gamma_once(hand, c, d, opts, compiled, x0, convexify)
 
-    return _continued(solve, c_prev, du, options, x_init, with_cs,
-                      compiled_rows=compiled and _kernels is not None)
+    return _along_path(solve, c_prev, du, options, x_init, with_cs,
+                       compiled_rows=compiled and _kernels is not None)
 
 
 _Solve = Callable[..., tuple]
@@ -465,6 +465,41 @@ _Solve = Callable[..., tuple]
 Gamma (:func:`_gamma_once`'s returns) of the rows ``rows`` (sorted indices into the
 batch :func:`_continued` was given; None: all of them), whose inputs are c_prev and
 du."""
+
+
+def _along_path(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
+                x_init: Array | None, with_cs: bool, compiled_rows: bool = False) -> tuple:
+    """:func:`_continued`, on a two-finger hand along the move's path: a row whose
+    largest motor increment exceeds ``options.path_part`` takes the move in the fewest
+    equal parts of at most that size (each part by :func:`_continued`); a row that
+    fails a part is failed and keeps c_prev. The parts depend on the row alone, so any
+    batching of the rows gives the same result."""
+    F = c_prev.shape[1] // 2
+    n = np.ones(len(c_prev), dtype=np.int64)
+    if F == 2 and options.path_part > 0 and len(c_prev):
+        big = np.max(np.abs(np.where(np.isfinite(du), du, 0.0)), axis=1)
+        n = np.maximum(1, np.ceil(big / options.path_part - 1e-12)).astype(np.int64)
+    if np.all(n == 1):
+        return _continued(solve, c_prev, du, options, x_init, with_cs, compiled_rows)
+    c_new = c_prev.copy()
+    failed = np.zeros(len(c_prev), dtype=bool)
+    part = du / n[:, None]
+    for k in range(int(n.max())):
+        sel = np.flatnonzero((n > k) & ~failed)
+        if len(sel) == 0:
+            break
+
+        def sub(idx: NDArray[np.int64] | None, c: Array, d: Array, opts: GammaOptions,
+                x0: Array | None = None, convexify: bool = False,
+                sel: NDArray[np.int64] = sel) -> tuple:
+            return solve(sel if idx is None else sel[idx], c, d, opts, x0, convexify)
+
+        c_part, f_part = _continued(sub, c_new[sel], part[sel], options, None, False,
+                                    compiled_rows)
+        c_new[sel] = c_part
+        failed[sel] |= f_part
+    c_new = np.where(failed[:, None], np.where(np.isfinite(c_prev), c_prev, 0.0), c_new)
+    return (c_new, failed, None) if with_cs else (c_new, failed)
 
 
 def _continued(solve: _Solve, c_prev: Array, du: Array, options: GammaOptions,
@@ -689,7 +724,7 @@ def gamma_hands(rows: HandRows, c_prev: Array, du: Array,
         out, failed, curv, not_min = _kernels.gamma2_ranges(c, d, ranges, convexify)
         return out, failed, curv, None, not_min
 
-    return _continued(solve, c_prev, du, options, None, False, compiled_rows=True)
+    return _along_path(solve, c_prev, du, options, None, False, compiled_rows=True)
 
 
 def trig_of(c: Array) -> Array:
