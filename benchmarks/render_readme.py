@@ -441,7 +441,40 @@ def render_coverage(model: dict, physics: dict) -> str:
     return "\n".join(lines)
 
 
+BOUND_ROWS = {"contacts-3mm": "3 mm (the model world's default)",
+              "contacts-1mm": "1 mm (contacts calibrated)"}
+
+
+def render_bound(doc: dict) -> str:
+    """What the data can fix: per contact error and iteration, the medians of the
+    largest joint std of the whole-history fit from the truth with the hand's
+    parameters marginalised and with the hand as described, and of the estimator's
+    own largest error (benchmarks/hand_parameter_bound.py)."""
+    r = doc["result"]
+    at = r["args"]["at"].split(",")
+    lines = ["| contact points off by | " + " | ".join(f"after {k}" for k in at) + " |",
+             "|---|" + "---|" * len(at)]
+    fmt = lambda x: "-" if x is None else _g(x)  # noqa: E731
+    for row, s in r["summary"].items():
+        cells = [f"{fmt(s[k]['bound_with_parameters_max_std_median'])} / "
+                 f"{fmt(s[k]['bound_as_described_max_std_median'])} / "
+                 f"{fmt(s[k]['estimate_max_abs_error_median'])} ({s[k]['runs']})" for k in at]
+        lines.append(f"| {BOUND_ROWS.get(row, row)} | " + " | ".join(cells) + " |")
+    a = r["args"]
+    lines += ["", "Each cell: the median over the runs that reached that iteration (their "
+              "number in brackets) of the largest joint std, rad, with the hand's parameters "
+              "marginalised / with the hand as described, and of the estimator's own largest "
+              f"joint error. Model world with a lab's calibration errors, {a['per_object']} "
+              "seeds per object (both hands, every object), active twiddles; convergence is "
+              "judged on the std with the hand's parameters, so a run ends when that is below "
+              "0.01 rad, on a model mismatch, or after "
+              f"{a['steps']} iterations; the fits start from the true joints.", "",
+              f"From {_provenance(doc)}."]
+    return "\n".join(lines)
+
+
 BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
+    "hand-bound": (("hand_parameter_bound.json",), render_bound),
     "coverage": (("std_coverage_model.json", "std_coverage_physics.json"), render_coverage),
     "sample-logs": (("sample_logs.json",), render_sample_logs),
     "table1": (("table1.json",), render_table1),

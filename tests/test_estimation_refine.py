@@ -212,8 +212,11 @@ def test_fitting_the_hand_reduces_the_bias_of_a_mis_described_one(model_o):
         cs, du, _, z = _run(true_hand, seed=seed, T=10, amplitude=0.3)
         hist = _history(z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, 6)
-        plain = refine(model_o, hist, guess, SP, SR)
-        fitted = refine(model_o, hist, guess, SP, SR, with_model=True)
+        # where undoing the moves from the guess leaves the joint limits (a joint near
+        # its limit), a start near c_0, as the estimator gives the previous fit's
+        start = cs[0] + np.random.default_rng(100 + seed).normal(0.0, 0.005, 6)
+        plain = refine(model_o, hist, guess, SP, SR, c0_guess=start)
+        fitted = refine(model_o, hist, guess, SP, SR, with_model=True, c0_guess=start)
         assert plain.ok and fitted.ok
         e_plain.append(np.max(np.abs(plain.c - cs[-1])))
         e_fit.append(np.max(np.abs(fitted.c - cs[-1])))

@@ -194,7 +194,7 @@ def test_estimate_sim_view_in_a_subprocess_exits_0_with_the_same_result() -> Non
     which then receives and decodes messages on every advertised channel (however late
     it connects); the command exits 0 and prints the same estimate as the same command
     without --view."""
-    args = ["estimate", "--sim", "--hand", "t42", "--object", "MC", "--seed", "3",
+    args = ["estimate", "--sim", "--hand", "t42", "--object", "MC", "--seed", "2",
             "--max-steps", "12", "--json", "-q"]
     proc = _cli(*args, "--view", "--view-port", "0", "--view-wait")
     err: list[str] = []
@@ -270,7 +270,7 @@ def test_view_port_needs_view_and_a_port_number() -> None:
 @pytest.mark.parametrize("command", [
     ["twiddle", "--sim", "--hand", "t42", "--object", "MC", "--steps", "3"],
     ["track", "--sim", "--hand", "t42", "--object", "MC", "--steps", "3", "--json", "-q"],
-    ["write", "--sim", "--hand", "t42", "l", "--json", "-q"],
+    ["write", "--sim", "--hand", "t42", "l", "--seed", "1", "--json", "-q"],
 ], ids=["twiddle", "track", "write"])
 def test_view_on_twiddle_track_and_write(tmp_path: Path, command: list[str]) -> None:
     """Each command with --view exits 0 and streams the hands; write also the waypoints

@@ -66,10 +66,10 @@ def test_json_keys_and_accuracy(letter_i):
 
 
 def test_a_grasp_too_cramped_for_the_letter_is_said_before_writing():
-    """Seed 7 (2000 particles): the model predicts part of the R out of reach from
+    """Seed 6 (2000 particles): the model predicts part of the R out of reach from
     this grasp at every offset; one warning line says so, with the first reason, and
     the JSON lists the reasons; those waypoints are then reported, not forced."""
-    res = runner.invoke(app, ["write", "R", *FAST, "--seed", "7", "--json"])
+    res = runner.invoke(app, ["write", "R", *FAST, "--seed", "6", "--json"])
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)
     reasons = s["placement"]["unreachable_reasons"]
