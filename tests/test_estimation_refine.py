@@ -552,3 +552,31 @@ def test_variance_after_a_move_with_the_camera_in_its_own_frame_is_the_refit(mod
         ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
                      camera=CAMERA, max_iter=40)
         np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+
+
+def test_gamma_failure_names_a_joint_only_beyond_its_limit(model_o):
+    """Seeded grasps and moves of up to 0.6 rad that Gamma refuses: wherever the reason
+    names a joint, the angle it gives lies beyond the limit it gives. A move whose end
+    is inside the limits but whose path passes one is said to pass it on the way (the
+    reason named a joint inside its limits before)."""
+    import re
+
+    from handcli.estimation.refine import gamma_failure
+
+    rng = np.random.default_rng(0)
+    c = sample_grasps(model_o, rng, 1500)
+    du = rng.uniform(-0.6, 0.6, (len(c), 3))
+    _, failed = gamma(model_o, c, du)
+    on_the_way = 0
+    for m in np.flatnonzero(failed):
+        why = gamma_failure(model_o, c[m], du[m])
+        hit = re.search(r"(?:reach|pass) (-?[\d.]+) rad.*?joint limit (-?[\d.]+) rad", why)
+        if hit is None:
+            assert "grasp would break" in why or "neither" in why, why
+            continue
+        angle, limit = float(hit.group(1)), float(hit.group(2))
+        lower = np.isclose(limit, model_o.limits[:, 0], atol=1e-6).any()
+        upper = np.isclose(limit, model_o.limits[:, 1], atol=1e-6).any()
+        assert (lower and angle < limit) or (upper and angle > limit), why
+        on_the_way += "on the way" in why
+    assert on_the_way >= 1

@@ -161,9 +161,28 @@ def gamma_failure(hand: HandModel, c: Array, du: Array) -> str:
     hi = np.tile(hand.limits[:, 1], hand.n_fingers)
     over = np.maximum(lo - c_new[0], c_new[0] - hi)
     j = int(np.argmax(over))
-    bound = lo[j] if c_new[0, j] < lo[j] else hi[j]
-    return (f"{hand.joint_names[j]} would reach {c_new[0, j]:.4f} rad, beyond its joint "
-            f"limit {bound:g} rad (from {c[j]:.4f})")
+    if over[j] > 0:
+        bound = lo[j] if c_new[0, j] < lo[j] else hi[j]
+        return (f"{hand.joint_names[j]} would reach {c_new[0, j]:.4f} rad, beyond its "
+                f"joint limit {bound:g} rad (from {c[j]:.4f})")
+    # the move ends inside the limits: its path leaves them on the way (Gamma follows
+    # the path in parts, each checked), or something else stops it
+    parts = max(DEFAULT_OPTIONS.substeps, 1)
+    x, worst = c[None].copy(), (0.0, -1, 0.0)
+    for _ in range(parts):
+        x, f = gamma(hand, x, np.asarray(du, dtype=float) / parts, relaxed)
+        if f[0]:
+            break
+        o = np.maximum(lo - x[0], x[0] - hi)
+        k = int(np.argmax(o))
+        if o[k] > worst[0]:
+            worst = (float(o[k]), k, float(x[0, k]))
+    if worst[1] < 0:
+        return "Gamma fails there, though neither its path nor its end leaves the limits"
+    _, k, v = worst
+    bound = lo[k] if v < lo[k] else hi[k]
+    return (f"{hand.joint_names[k]} would pass {v:.4f} rad on the way, beyond its joint "
+            f"limit {bound:g} rad (from {c[k]:.4f}; the move ends inside the limits)")
 
 
 def _trajectory_failure(hand: HandModel, hist: History, c0: Array) -> str:
