@@ -417,22 +417,29 @@ def test_variance_after_a_move_with_the_camera_fitted_is_the_refit(model_o):
     the camera-to-hand error: the observation predicted after the move (on the fitted
     hand, through the fitted camera error) appended, the refit's Laplace covariance
     is the prediction's."""
-    from handcli.estimation.pose_residual import pose_of_offset
-    from handcli.estimation.refine import hand_with, max_variance_after
-
     cs, du, _, z = _run(model_o, seed=3, T=5)
     hist, fit = _fit_through_a_camera_error(model_o, cs, du, z, np.random.default_rng(4))
-    h = hand_with(model_o, fit.theta)
-    E = pose_of_offset(fit.dcam[None])[0]
-    moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(1))
-    pred = max_variance_after(model_o, fit, moves, SP, SR, frames=4)
+    _assert_variance_after_is_the_refit(model_o, hist, fit, None)
+
+
+def _assert_variance_after_is_the_refit(hand, hist: History, fit, camera) -> None:
+    """max_variance_after of ``fit`` (the hand's parameters and the camera's error
+    fitted, that error taken in the frame of ``camera``) equals, for 3 seeded moves,
+    the refit's Laplace variance with the observation the fitted model predicts after
+    the move (seen through the fitted camera error) appended."""
+    from handcli.estimation.refine import camera_error_pose, hand_with, max_variance_after
+
+    h = hand_with(hand, fit.theta)
+    E = camera_error_pose(fit.dcam[None], camera)[0]
+    moves = feasible_twiddles(hand, fit.c, 3, 0.2, np.random.default_rng(1))
+    pred = max_variance_after(hand, fit, moves, SP, SR, frames=4)
     for k, d in enumerate(moves):
         c_new, failed = gamma(h, fit.c[None], d)
         assert not failed[0]
         z_new = E @ grasp_frames_of(h, c_new)[0] @ fit.psi
         h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
-        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
-                     max_iter=40)
+        ref = refine(hand, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
+                     camera=camera, max_iter=40)
         np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
 
 
@@ -531,7 +538,7 @@ def test_variance_after_a_move_with_the_camera_in_its_own_frame_is_the_refit(mod
     """The lookahead's oracle for a fit whose camera error is taken in the camera's
     frame: the predicted observation seen through that fitted error appended, the
     refit's Laplace covariance is the prediction's."""
-    from handcli.estimation.refine import camera_error_pose, hand_with, max_variance_after
+    from handcli.estimation.refine import camera_error_pose
 
     cs, du, _, z = _run(model_o, seed=3, T=5)
     rng = np.random.default_rng(4)
@@ -540,18 +547,7 @@ def test_variance_after_a_move_with_the_camera_in_its_own_frame_is_the_refit(mod
     fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
                  camera=CAMERA, max_iter=40)
     assert fit.ok
-    h = hand_with(model_o, fit.theta)
-    E = camera_error_pose(fit.dcam[None], CAMERA)[0]
-    moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(1))
-    pred = max_variance_after(model_o, fit, moves, SP, SR, frames=4)
-    for k, dm in enumerate(moves):
-        c_new, failed = gamma(h, fit.c[None], dm)
-        assert not failed[0]
-        z_new = E @ grasp_frames_of(h, c_new)[0] @ fit.psi
-        h2 = History(hist.initial, [*hist.du, dm], [*hist.obs, Observation(z_new, 4)])
-        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
-                     camera=CAMERA, max_iter=40)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+    _assert_variance_after_is_the_refit(model_o, hist, fit, CAMERA)
 
 
 def test_gamma_failure_names_a_joint_only_beyond_its_limit(model_o):
