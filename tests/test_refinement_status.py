@@ -242,3 +242,27 @@ def test_the_reported_std_covers_every_fit_and_keeps_the_prior_when_none_fits(mo
     _, est = _run(model_o, 4, dataclasses.replace(nothing_fits,
                                                   prior_when_unexplained=False))
     assert np.any(est.result().std < 0.5 * est.prior_std)
+
+
+def test_a_failed_fit_with_the_hands_parameters_is_no_convergence(model_o, monkeypatch):
+    """The physics world's failure: the fixed-hand fit passed the gate, the fit with the
+    hand's parameters failed (Gamma at one of its finite-difference neighbours), and the
+    run was declared converged with the narrow fixed-hand std, 10 times off. The same
+    run with that fit failing is a model mismatch that says why."""
+    _, est = _run(model_o, 18)
+    assert est.status == "converged" and est.model_refinement == "ok"
+    real = session.refine
+
+    def hand_fit_fails(hand, hist, guess, *args, with_model=False, **kwargs):
+        if not with_model:
+            return real(hand, hist, guess, *args, **kwargs)
+        d = hand.d_c
+        return Refined(np.asarray(guess, float), np.full((d, d), np.inf), guess, np.inf,
+                       False, reason="the trajectory from the starting c_0 fails at move 3")
+
+    monkeypatch.setattr(session, "refine", hand_fit_fails)
+    _, est = _run(model_o, 18)
+    assert est.refinement == "ok" and est.model_refinement.startswith("failed")
+    assert est.status == "model_mismatch"
+    assert "the fit with the hand's parameters failed" in est.mismatch_reason()
+    assert est.result().to_json()["status"] == "model_mismatch"

@@ -475,7 +475,9 @@ class Estimation:
     def mismatch_reason(self) -> str:
         """Why the observations contradict the model ("" when they do not): the
         whole-history refinement did not run, failed or cost more than ``fit_gate`` per
-        residual; or, in the last ``recent_steps``, more than ``collapse_failed`` of the
+        residual; the fit with the hand's parameters, which gives the point and the
+        std that carries the hand's uncertainty (``point`` "model"), failed or cost more
+        than that; or, in the last ``recent_steps``, more than ``collapse_failed`` of the
         particles failed Gamma, or the filter had to re-anchor or re-inflate."""
         cfg = self.cfg
         recent = self.records[-cfg.recent_steps:]
@@ -497,6 +499,11 @@ class Estimation:
         if not np.isfinite(fit.cost) or fit.cost_per_residual > cfg.fit_gate:
             return (f"the whole-history fit costs {fit.cost_per_residual:.3g} per whitened "
                     f"residual; the noise model explains at most {cfg.fit_gate:g}")
+        if self.point == "model" and self.model_refinement.startswith(("failed", "rejected")):
+            # without it the reported std lacks the hand's uncertainty, and whether the
+            # data agree with the model within that uncertainty is unknown
+            return (f"the fit with the hand's parameters "
+                    f"{self.model_refinement.replace(': ', ' (', 1)})")
         return ""
 
     def _reported_std(self, fixed: Refined | None = None) -> Array:
