@@ -36,15 +36,13 @@ import time
 import numpy as np
 from _parallel import Runner, add_parallel_options, single_threaded_kernels
 from _results import add_json_option, emit  # benchmarks/_results.py
-from physics_oracle_ladder import _Kept  # the online estimator, kept after the run
+from physics_oracle_ladder import estimate_kept  # the estimator, kept after the run
 from std_coverage import OBJECTS
 
 from handcli.description import load_hand
 from handcli.estimation.refine import History, refine
 from handcli.estimation.session import Estimation
-from handcli.run import online
 from handcli.run.config import load_config
-from handcli.run.online import estimate_online
 from handcli.run.recorder import NullRecorder
 from handcli.run.worlds import make_world
 
@@ -84,13 +82,8 @@ def run_one(spec: dict) -> dict:
     hand = load_hand(spec["hand"])
     world = make_world(hand, w, spec["seed"])
     t0 = time.process_time()
-    online.Estimation = _Kept
-    try:
-        res = estimate_online(world, cfg.filter_for(hand), np.random.default_rng(
-            [spec["seed"], 17]), NullRecorder(), twiddle=tw, estimation=est_cfg)
-    finally:
-        online.Estimation = Estimation
-    est = _Kept.last
+    res, est = estimate_kept(world, cfg.filter_for(hand), np.random.default_rng(
+        [spec["seed"], 17]), NullRecorder(), twiddle=tw, estimation=est_cfg)
     at = [k for k in spec["at"] if k <= len(est.records)]
     return {**spec, "status": res.status, "iterations": res.iterations,
             "bounds": [_bound_at(est, k) for k in at], "cpu_s": time.process_time() - t0}

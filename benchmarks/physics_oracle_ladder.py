@@ -79,6 +79,18 @@ class _Kept(Estimation):
         _Kept.last = self
 
 
+def estimate_kept(world: Any, *args: Any, **kwargs: Any) -> tuple[Any, Estimation]:
+    """``estimate_online(world, *args, **kwargs)`` and the Estimation it ran (its
+    history, for fits after the run): the result and the estimator."""
+    online.Estimation = _Kept
+    try:
+        res = estimate_online(world, *args, **kwargs)
+    finally:
+        online.Estimation = Estimation
+    assert _Kept.last is not None
+    return res, _Kept.last
+
+
 def median_take_up(world: Any, hand: HandModel, rng: np.random.Generator, moves: int = 6
                    ) -> float:
     """The tendon taken up per motor move, dl / (r_m du), median over ``moves`` random
@@ -118,18 +130,14 @@ def run_one(spec: dict) -> dict:
         twiddle = dataclasses.replace(twiddle, amplitude=spec["amplitude"],
                                       late_amplitude=spec["amplitude"])
     t0 = time.process_time()
-    online.Estimation = _Kept
-    try:
-        res = estimate_online(_Told(world, told), settings,
-                              np.random.default_rng([spec["seed"], 17]), NullRecorder(),
-                              twiddle=twiddle, estimation=cfg.estimation)
-    finally:
-        online.Estimation = Estimation
+    res, est = estimate_kept(_Told(world, told), settings,
+                             np.random.default_rng([spec["seed"], 17]), NullRecorder(),
+                             twiddle=twiddle, estimation=cfg.estimation)
     cpu = time.process_time() - t0
     err = np.abs(res.mean - res.truth)
     from_truth = {}
     for key, model in (("as told", False), ("hand fitted", True)):
-        r = _Kept.last._refine(res.truth, model=model)
+        r = est._refine(res.truth, model=model)
         ok = r.ok and bool(np.all(np.isfinite(r.c)))
         from_truth[key] = {
             "cost_per_residual": float(r.cost_per_residual) if ok else None,
