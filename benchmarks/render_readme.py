@@ -454,7 +454,9 @@ def render_bound(doc: dict) -> str:
     at = r["args"]["at"].split(",")
     lines = ["| contact points off by | " + " | ".join(f"after {k}" for k in at) + " |",
              "|---|" + "---|" * len(at)]
-    fmt = lambda x: "-" if x is None else _g(x)  # noqa: E731
+    def fmt(x: float | None) -> str:
+        return "-" if x is None else _g(x)
+
     for row, s in r["summary"].items():
         cells = [f"{fmt(s[k]['bound_with_parameters_max_std_median'])} / "
                  f"{fmt(s[k]['bound_as_described_max_std_median'])} / "
