@@ -375,6 +375,41 @@ def test_the_safe_stop_after_a_timed_out_read_waits_for_its_late_reply():
     assert bus.error is None
 
 
+def test_a_retried_sync_read_does_not_take_the_late_replies_of_the_try_before():
+    """The first sync read's replies come late (0.5 s, past the reply timeout), while
+    the motors move to a new goal before the retry: the retry waits the late replies out
+    and returns where the motors are then. Read as the retry's, the late replies would
+    give where they were, and every later read would come one set of replies late."""
+    import dynamixel_sdk as sdk
+
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as bus, \
+            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
+        _engaged(hand, bus)
+        hand._port.reply_margin_ms = 1000.0       # the drain outlasts the late replies
+        u1 = np.array([0.0, 0.6, 0.5, 0.3])
+        hand.command(u1)
+        sync(hand)
+        send = sdk.GroupSyncRead.txPacket
+        sent: list[int] = []
+
+        def first_late(gsr):
+            sent.append(1)
+            if len(sent) == 1:
+                bus.reply_delay_s = 0.5
+            elif len(sent) == 2:
+                bus.reply_delay_s = 0.0
+                advance(bus, 2.0)                 # the motors reach the new goal
+            return send(gsr)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(sdk.GroupSyncRead, "txPacket", first_late)
+            pos = hand.read()[0]
+        assert len(sent) == 2
+        np.testing.assert_allclose(pos, u1, atol=2 * RAD_PER_TICK)
+        np.testing.assert_allclose(hand.read()[0], u1, atol=2 * RAD_PER_TICK)
+    assert bus.error is None
+
+
 def test_transient_silence_is_retried(hand, bus):
     _engaged(hand, bus)
     bus.silence(4, packets=2)  # two sync reads lost, the third answers

@@ -844,7 +844,11 @@ class DynamixelHand:
         failed_k, result = 0, sdk.COMM_TX_FAIL
         data: list[bytes] = []
         errors: list[int] = []
-        for _ in range(self.retries):
+        for attempt in range(self.retries):
+            if attempt:
+                # the try before may still be answered: its late replies carry the same
+                # ids and lengths, and would be read as this try's
+                self._drop_late_reply()
             data, errors = [], []
             self._awaiting = True
             result = gsr.txPacket()
