@@ -52,7 +52,7 @@ from handcli.run.config import load_config
 from handcli.run.online import estimate_online
 from handcli.run.recorder import NullRecorder
 from handcli.run.worlds import make_world
-from handcli.sim.physics.departures import contact_state
+from handcli.sim.physics.departures import contact_state, step_taking_up
 
 
 class _Told:
@@ -96,12 +96,8 @@ def median_take_up(world: Any, hand: HandModel, rng: np.random.Generator, moves:
     """The tendon taken up per motor move, dl / (r_m du), median over ``moves`` random
     moves of up to 0.15 rad made on a copy of ``world``."""
     w = copy.deepcopy(world)
-    g = []
-    for _ in range(moves):
-        du = rng.uniform(-0.15, 0.15, hand.n_fingers)
-        l0 = w.tendon_length().copy()
-        w.step_frames(du)
-        g.append((w.tendon_length() - l0) / (np.asarray(hand.r_m) * du))
+    g = [step_taking_up(w, rng.uniform(-0.15, 0.15, hand.n_fingers))[1]
+         for _ in range(moves)]
     return float(np.median(g))
 
 

@@ -55,7 +55,7 @@ from handcli.model.se3 import inv, rotvec_from_matrix
 from handcli.run.config import load_config
 from handcli.run.online import observation_of
 from handcli.run.worlds import make_world
-from handcli.sim.physics.departures import contact_state
+from handcli.sim.physics.departures import contact_state, step_taking_up
 
 WORLDS = (("model_o", "C", 1.0, 5e4), ("model_o", "C", 1.0, 2e5), ("model_o", "C", 1.0, 5e5),
           ("model_o", "SC", 1.0, 2e5), ("t42", "MC", 1.0, 5e4), ("t42", "MC", 1.0, 2e5),
@@ -105,15 +105,13 @@ def one_world(hand_name: str, obj: str, friction: float, stiffness: float, seed:
     rows = []
     for _ in range(steps):
         du = rng.uniform(-0.15, 0.15, hand.n_fingers)
-        l0 = world.tendon_length().copy()
-        tl = world.step_frames(du)
+        tl, take_up = step_taking_up(world, du)
         obs = observation_of(tl.frames, cam, settings, "all")
         c_new = world.truth().copy()
         true_now = world.pom_in_hand.copy()
         cs_new = contact_state(world)
         if obs is None or anchor is None or np.allclose(c_new, c_prev):
             continue
-        take_up = (world.tendon_length() - l0) / (np.asarray(hand.r_m) * du)
         held = hand.replace(contact_st=cs_prev.on_finger[:, :2].copy())
         after = hand.replace(contact_st=cs_new.on_finger[:, :2].copy())
         rows.append({

@@ -135,6 +135,20 @@ class StepDeparture:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
 
+def step_taking_up(world: PhysicsWorld, du: ArrayLike) -> tuple[StepTimeline, Array]:
+    """Run ``world.step_frames(du)`` and return its timeline and the tendon's take-up
+    (F,): the tendon the finger took up over the motor's share, dl / (r_m du) (1 for the
+    paper's inextensible tendon, eq. 18; what ``HandModel.transmission`` models).
+
+    Args:
+        du: (F,) commanded finger-motor increment, rad (no zeros).
+    """
+    du = np.asarray(du, dtype=float)
+    l0 = world.tendon_length()
+    tl = world.step_frames(du)
+    return tl, (world.tendon_length() - l0) / (np.asarray(world.hand.r_m) * du)
+
+
 def measure_step(world: PhysicsWorld, du: ArrayLike) -> tuple[StepTimeline, StepDeparture | None]:
     """Run ``world.step_frames(du)`` and measure its departures (None when refused).
 
