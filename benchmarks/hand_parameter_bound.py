@@ -59,7 +59,7 @@ def _bound_at(est: Estimation, k: int) -> dict:
     s = est.settings
     out: dict = {"iteration": k, "estimate_max_abs_error_rad": rec.max_abs_error_rad,
                  "estimate_max_std_rad": float(np.max(rec.std))}
-    for key, extra in (("with_parameters", est._model_fit_args()), ("as_described", {})):
+    for key, extra in (("with_parameters", est.model_fit_args()), ("as_described", {})):
         r = refine(est.fit_hand(), hist, rec.truth, s.sigma_p, s.sigma_r, est.prior_u,
                    s.tendon_slack, **extra)
         ok = r.ok and bool(np.all(np.isfinite(r.std)))

@@ -133,7 +133,7 @@ def run_one(spec: dict) -> dict:
     err = np.abs(res.mean - res.truth)
     from_truth = {}
     for key, model in (("as told", False), ("hand fitted", True)):
-        r = est._refine(res.truth, model=model)
+        r = est.refit(res.truth, model=model)
         ok = r.ok and bool(np.all(np.isfinite(r.c)))
         from_truth[key] = {
             "cost_per_residual": float(r.cost_per_residual) if ok else None,

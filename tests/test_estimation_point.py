@@ -99,7 +99,7 @@ def test_the_hand_parameter_fit_takes_the_calibration_prior_from_the_settings():
     def args(**kw):
         return Estimation(hand, FilterSettings(n_particles=10, prior="box"),
                           np.random.default_rng(0), Observation(np.eye(4), 1), np.zeros(3),
-                          estimation=EstimationSettings(**kw))._model_fit_args()
+                          estimation=EstimationSettings(**kw)).model_fit_args()
 
     a = args()
     assert a["with_model"] and a["per_finger"]

@@ -10,6 +10,9 @@ must equal it).
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -22,42 +25,13 @@ from handcli.model.grasps import sample_grasps
 from handcli.model.motion import gamma
 from handcli.model.se3 import make_pose, matrix_from_rotvec
 
-SP, SR = 5e-4, 0.01
-
-
-def _run(hand, seed: int, T: int, amplitude: float = 0.15):
-    """Truth c_0..c_T (T+1, 2F), moves (T, F), psi (4, 4) and noise-free z (T+1, 4, 4)."""
-    rng = np.random.default_rng(seed)
-    c0 = sample_grasps(hand, rng, 1)[0]
-    du = feasible_twiddles(hand, c0, T, amplitude, rng, mode="around")
-    psi = make_pose(matrix_from_rotvec(rng.normal(0.0, 0.5, 3)),
-                    np.array([0.003, -0.002, 0.02]) + rng.normal(0.0, 0.002, 3))
-    cs = [c0]
-    for d in du:
-        c, failed = gamma(hand, cs[-1][None], d)
-        assert not failed[0]
-        cs.append(c[0])
-    cs = np.array(cs)
-    return cs, du, psi, grasp_frames_of(hand, cs) @ psi
-
-
-def _noisy(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    out = z.copy()
-    out[..., :3, 3] += rng.normal(0.0, SP, (*z.shape[:-2], 3))
-    w = rng.normal(0.0, SR, (*z.shape[:-2], 3))
-    out[..., :3, :3] = z[..., :3, :3] @ matrix_from_rotvec(w.reshape(-1, 3)).reshape(
-        (*z.shape[:-2], 3, 3))
-    return out
-
-
-def _history(z: np.ndarray, du: np.ndarray, skip: tuple[int, ...] = ()) -> History:
-    obs = [None if t + 1 in skip else Observation(z[t + 1]) for t in range(len(du))]
-    return History(Observation(z[0]), list(du), obs)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _refine_runs import SP, SR, history_of, noisy, run_truth
 
 
 @pytest.fixture(scope="module")
 def run8(model_o):
-    return _run(model_o, seed=0, T=8)
+    return run_truth(model_o, seed=0, T=8)
 
 
 def test_replay_backward_undoes_the_moves(model_o, run8):
@@ -73,10 +47,10 @@ def test_replay_backward_undoes_the_moves(model_o, run8):
                                                ("t42", 0.02)])
 def test_noise_free_refine_recovers_the_truth(hand_name, perturb):
     hand = load_hand(hand_name)
-    cs, du, _, z = _run(hand, seed=3, T=8)
+    cs, du, _, z = run_truth(hand, seed=3, T=8)
     rng = np.random.default_rng(1)
     guess = cs[-1] + rng.normal(0.0, perturb, hand.d_c)
-    r = refine(hand, _history(z, du), guess, SP, SR)
+    r = refine(hand, history_of(z, du), guess, SP, SR)
     assert r.ok
     assert np.max(np.abs(r.c - cs[-1])) < 1e-5, r.c - cs[-1]
     assert np.max(np.abs(r.c0 - cs[0])) < 1e-5
@@ -89,9 +63,9 @@ def test_cost_per_residual_tells_a_fit_from_a_slipped_pom(model_o):
     POM slips 2 cm and turns 0.3 rad in the grasp frame halfway (eq. 6 broken), no c_0
     and psi explain the history, and the cost per residual exceeds the gate by far
     (a 5 mm slip alone is absorbed: 4.5 per residual)."""
-    cs, du, psi, z = _run(model_o, seed=5, T=10)
-    zn = _noisy(z, np.random.default_rng(6))
-    r = refine(model_o, _history(zn, du), cs[-1], SP, SR)
+    cs, du, psi, z = run_truth(model_o, seed=5, T=10)
+    zn = noisy(z, np.random.default_rng(6))
+    r = refine(model_o, history_of(zn, du), cs[-1], SP, SR)
     assert r.ok and r.fits
     assert r.n_residuals == 6 * 11
     assert 0.3 < r.cost_per_residual < 2.0, r.cost_per_residual
@@ -99,8 +73,8 @@ def test_cost_per_residual_tells_a_fit_from_a_slipped_pom(model_o):
                      np.array([0.02, 0.0, 0.0]))
     zs = zn.copy()
     zs[6:] = grasp_frames_of(model_o, cs[6:]) @ (psi @ slip)
-    zs[6:] = _noisy(zs[6:], np.random.default_rng(7))
-    bad = refine(model_o, _history(zs, du), cs[-1], SP, SR)
+    zs[6:] = noisy(zs[6:], np.random.default_rng(7))
+    bad = refine(model_o, history_of(zs, du), cs[-1], SP, SR)
     assert bad.ok and not bad.fits
     assert bad.cost_per_residual > 4 * FIT_GATE, bad.cost_per_residual
 
@@ -108,13 +82,13 @@ def test_cost_per_residual_tells_a_fit_from_a_slipped_pom(model_o):
 def test_noise_free_refine_with_predict_only_steps(model_o, run8):
     cs, du, _, z = run8
     guess = cs[-1] + np.random.default_rng(2).normal(0.0, 0.02, 6)
-    r = refine(model_o, _history(z, du, skip=(2, 5)), guess, SP, SR)
+    r = refine(model_o, history_of(z, du, skip=(2, 5)), guess, SP, SR)
     assert r.ok and np.max(np.abs(r.c - cs[-1])) < 1e-5
 
 
 def test_refine_with_a_failing_replay_reports_not_ok(model_o, run8):
     cs, du, _, z = run8
-    hist = _history(z, du)
+    hist = history_of(z, du)
     hist.du[0] = np.full(3, 5.0)   # cannot be undone from the guess
     r = refine(model_o, hist, cs[-1], SP, SR)
     assert not r.ok
@@ -124,7 +98,7 @@ def test_refine_with_a_failing_replay_reports_not_ok(model_o, run8):
 
 def test_laplace_covariance_at_the_truth_is_the_crlb(model_o, run8):
     cs, du, _, z = run8
-    r = refine(model_o, _history(z, du), cs[-1], SP, SR)
+    r = refine(model_o, history_of(z, du), cs[-1], SP, SR)
     bound = crlb(model_o, cs[0], z[0], du, SP, SR, prior="none")
     np.testing.assert_allclose(r.std, bound.std[-1], rtol=2e-3)
 
@@ -136,7 +110,7 @@ def test_noisy_refine_spread_near_the_crlb(model_o, run8):
     rng = np.random.default_rng(10)
     est = []
     for _ in range(30):
-        r = refine(model_o, _history(_noisy(z, rng), du), cs[-1], SP, SR)
+        r = refine(model_o, history_of(noisy(z, rng), du), cs[-1], SP, SR)
         assert r.ok
         est.append(r.c)
     est = np.array(est)
@@ -152,14 +126,14 @@ def test_noisy_refine_with_tendon_prior_near_the_crlb(model_o):
     eq. 16 residual is N(0, slack) (the prior the bound assumes); spread over 50
     realisations within x[0.6, 1.6] of the bound with the same (tendon only, no box)
     prior (measured 0.9-1.1 over 120)."""
-    cs, du, _, z = _run(model_o, seed=4, T=5)
+    cs, du, _, z = run_truth(model_o, seed=4, T=5)
     slack = 0.05
     rng = np.random.default_rng(11)
     u_true = model_o.tendon_motor(cs[0])
     est = []
     for _ in range(50):
         u_seen = u_true + rng.normal(0.0, 1.0, 3) * slack * model_o.r_d / model_o.r_m
-        r = refine(model_o, _history(_noisy(z, rng), du), cs[-1], SP, SR, prior_u=u_seen,
+        r = refine(model_o, history_of(noisy(z, rng), du), cs[-1], SP, SR, prior_u=u_seen,
                    slack=slack)
         assert r.ok
         est.append(r.c)
@@ -209,8 +183,8 @@ def test_fitting_the_hand_reduces_the_bias_of_a_mis_described_one(model_o):
     e_plain, e_fit = [], []
     for seed in range(8):
         true_hand = hand_with(model_o, rng.normal(0.0, 1.0, len(std)) * std * 0.7)
-        cs, du, _, z = _run(true_hand, seed=seed, T=10, amplitude=0.3)
-        hist = _history(z, du)
+        cs, du, _, z = run_truth(true_hand, seed=seed, T=10, amplitude=0.3)
+        hist = history_of(z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, 6)
         # where undoing the moves from the guess leaves the joint limits (a joint near
         # its limit), a start near c_0, as the estimator gives the previous fit's
@@ -234,8 +208,8 @@ def test_variance_after_a_move_is_the_refit_with_that_observation(hand_name):
     from handcli.estimation.refine import max_variance_after
 
     hand = load_hand(hand_name)
-    cs, du, _, z = _run(hand, seed=3, T=5)
-    hist = _history(_noisy(z, np.random.default_rng(4)), du)
+    cs, du, _, z = run_truth(hand, seed=3, T=5)
+    hist = history_of(noisy(z, np.random.default_rng(4)), du)
     fit = refine(hand, hist, cs[-1], SP, SR)
     assert fit.ok and fit.info is not None and np.max(np.abs(fit.dpsi)) > 1e-5
     moves = feasible_twiddles(hand, fit.c, 4, 0.2, np.random.default_rng(1))
@@ -254,8 +228,8 @@ def test_variance_after_counts_the_model_error_of_large_moves(model_o):
     Gamma cannot follow scores inf."""
     from handcli.estimation.refine import max_variance_after
 
-    cs, du, _, z = _run(model_o, seed=4, T=4)
-    fit = refine(model_o, _history(z, du), cs[-1], SP, SR)
+    cs, du, _, z = run_truth(model_o, seed=4, T=4)
+    fit = refine(model_o, history_of(z, du), cs[-1], SP, SR)
     rng = np.random.default_rng(2)
     small = feasible_twiddles(model_o, cs[-1], 1, 0.05, rng)[0]
     moves = np.array([small, 4.0 * small, [40.0, 40.0, 40.0]])
@@ -273,8 +247,8 @@ def test_variance_after_with_the_hand_fitted_is_the_refit_with_that_observation(
     its covariance L (J^T J)^-1 L^T (L = dc_T/d(c_0, psi, theta)) is the prediction."""
     from handcli.estimation.refine import hand_with, max_variance_after
 
-    cs, du, _, z = _run(model_o, seed=5, T=5)
-    hist = _history(_noisy(z, np.random.default_rng(7)), du)
+    cs, du, _, z = run_truth(model_o, seed=5, T=5)
+    hist = history_of(noisy(z, np.random.default_rng(7)), du)
     fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
     assert fit.ok and len(fit.theta) > 0 and np.any(fit.theta != 0)
     moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(3))
@@ -295,8 +269,8 @@ def test_the_fitted_hand_std_carries_the_parameters_effect_on_the_motion(model_o
     finite differences of the whole replay), not the c_0 block carried alone."""
     from handcli.estimation.refine import _residuals, hand_with
 
-    cs, du, _, z = _run(model_o, seed=6, T=6)
-    hist = _history(_noisy(z, np.random.default_rng(8)), du)
+    cs, du, _, z = run_truth(model_o, seed=6, T=6)
+    hist = history_of(noisy(z, np.random.default_rng(8)), du)
     fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
     x = np.concatenate([fit.c0, fit.dpsi])[None]
     eps = 1e-6
@@ -332,7 +306,7 @@ def _camera_error(rng: np.random.Generator, pos: float, rot: float) -> np.ndarra
 def _fit_through_a_camera_error(hand, cs, du, z, rng: np.random.Generator):
     """The noisy history of a run seen through a camera-to-hand error drawn at the prior
     (CAM), and its fit with the hand's parameters and the camera's error."""
-    hist = _history(_noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
+    hist = history_of(noisy(_camera_error(rng, *CAM)[None] @ z, rng), du)
     fit = refine(hand, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
                  max_iter=40)
     assert fit.ok and np.max(np.abs(fit.dcam)) > 1e-5
@@ -343,7 +317,7 @@ def test_a_negligible_camera_prior_is_the_exact_calibration(model_o, run8):
     """With a prior std of 1e-9 the six camera parameters cannot move: the fit, its
     cost and its covariance are those of the fit that takes the calibration as exact."""
     cs, du, _, z = run8
-    hist = _history(_noisy(z, np.random.default_rng(5)), du)
+    hist = history_of(noisy(z, np.random.default_rng(5)), du)
     plain = refine(model_o, hist, cs[-1], SP, SR, with_model=True)
     cam = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=(1e-9, 1e-9))
     assert plain.ok and cam.ok and cam.dcam is not None and len(cam.dcam) == 6
@@ -362,9 +336,9 @@ def test_fitting_the_camera_answers_a_calibration_error(model_o):
     rng = np.random.default_rng(11)
     e_plain, e_cam = [], []
     for seed in range(8):
-        cs, du, _, z = _run(model_o, seed=20 + seed, T=10, amplitude=0.3)
+        cs, du, _, z = run_truth(model_o, seed=20 + seed, T=10, amplitude=0.3)
         Ecam = _camera_error(rng, *CAM)
-        hist = _history(Ecam[None] @ z, du)
+        hist = history_of(Ecam[None] @ z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, 6)
         plain = refine(model_o, hist, guess, SP, SR, with_model=True)
         cam = refine(model_o, hist, guess, SP, SR, with_model=True, camera_prior=CAM)
@@ -417,7 +391,7 @@ def test_variance_after_a_move_with_the_camera_fitted_is_the_refit(model_o):
     the camera-to-hand error: the observation predicted after the move (on the fitted
     hand, through the fitted camera error) appended, the refit's Laplace covariance
     is the prediction's."""
-    cs, du, _, z = _run(model_o, seed=3, T=5)
+    cs, du, _, z = run_truth(model_o, seed=3, T=5)
     hist, fit = _fit_through_a_camera_error(model_o, cs, du, z, np.random.default_rng(4))
     _assert_variance_after_is_the_refit(model_o, hist, fit, None)
 
@@ -461,8 +435,8 @@ def test_per_finger_ratios_answer_fingers_strung_apart(hand_name):
     for seed in range(6):
         true_hand = hand_with(hand, rng.normal(0.0, 1.0, len(std)) * std * 0.7)
         assert np.ndim(true_hand.r_m) == 1 and len(true_hand.r_m) == F
-        cs, du, _, z = _run(true_hand, seed=40 + seed, T=10, amplitude=0.2)
-        hist = _history(z, du)
+        cs, du, _, z = run_truth(true_hand, seed=40 + seed, T=10, amplitude=0.2)
+        hist = history_of(z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, hand.d_c)
         start = cs[0] + rng.normal(0.0, 0.005, hand.d_c)   # where undoing the moves fails
         one = refine(hand, hist, guess, SP, SR, with_model=True, c0_guess=start)
@@ -515,10 +489,10 @@ def test_fitting_the_camera_in_its_own_frame_answers_a_camera_pose_error(model_o
     rng = np.random.default_rng(12)
     e_hand, e_cam = [], []
     for seed in range(6):
-        cs, du, _, z = _run(model_o, seed=50 + seed, T=10, amplitude=0.3)
+        cs, du, _, z = run_truth(model_o, seed=50 + seed, T=10, amplitude=0.3)
         a, b = rng.normal(size=3), rng.normal(size=3)
         d = np.concatenate([CAM[0] * a / np.linalg.norm(a), CAM[1] * b / np.linalg.norm(b)])
-        hist = _history(camera_error_pose(d[None], CAMERA)[0][None] @ z, du)
+        hist = history_of(camera_error_pose(d[None], CAMERA)[0][None] @ z, du)
         guess = cs[-1] + rng.normal(0.0, 0.01, 6)
         hand_frame = refine(model_o, hist, guess, SP, SR, with_model=True, camera_prior=CAM,
                             max_iter=40)
@@ -540,10 +514,10 @@ def test_variance_after_a_move_with_the_camera_in_its_own_frame_is_the_refit(mod
     refit's Laplace covariance is the prediction's."""
     from handcli.estimation.refine import camera_error_pose
 
-    cs, du, _, z = _run(model_o, seed=3, T=5)
+    cs, du, _, z = run_truth(model_o, seed=3, T=5)
     rng = np.random.default_rng(4)
     d = np.concatenate([rng.normal(0.0, CAM[0], 3), rng.normal(0.0, CAM[1], 3)])
-    hist = _history(_noisy(camera_error_pose(d[None], CAMERA)[0][None] @ z, rng), du)
+    hist = history_of(noisy(camera_error_pose(d[None], CAMERA)[0][None] @ z, rng), du)
     fit = refine(model_o, hist, cs[-1], SP, SR, with_model=True, camera_prior=CAM,
                  camera=CAMERA, max_iter=40)
     assert fit.ok

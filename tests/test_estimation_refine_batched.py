@@ -144,5 +144,6 @@ def test_batched_evaluation_equals_one_hand_at_a_time(name, per_finger, camera, 
         assert got is not None and want is not None
         np.testing.assert_array_equal(got.r, want[0])
         np.testing.assert_array_equal(got.J, want[1])
-        for a, b in zip(got.extra, want[2], strict=True):
+        for a, b in zip(got.extra[:3], want[2], strict=True):
             np.testing.assert_array_equal(a, b)
+        assert got.extra[3:] == (None, None)        # no drift: no walk's last mean

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,6 +85,7 @@ class Refined:
     dcT_dc0: Array | None = None  # (2F, 2F) dc_T / dc_0 at the optimum
     psi0: Array | None = None   # (4, 4) the POM in the grasp frame the fit started from
     dpsi: Array | None = None   # (6,) the fitted offset: psi = psi0 [exp(dpsi[3:]), dpsi[:3]]
+    #                             (with the drift, the walk's last: psi_T)
     theta: Array | None = None  # (P,) fitted hand parameters (with_model, then the log
     #                             transmission when fitted), else (0,)
     n_gain: int = 0             # 1 when theta's last entry is the log transmission
@@ -93,6 +95,8 @@ class Refined:
     hand: HandModel | None = None  # the hand the fit started from (theta applies to it)
     camera: Array | None = None  # (4, 4) the camera pose dcam is taken in (None: the hand
     #                              frame), see camera_error_pose
+    drift: tuple[float, float] | None = None  # the POM's drift in the grasp the fit took
+    #                              (kappa_p, kappa_r), see drift_weights; None: eq. 6
 
     @property
     def std(self) -> Array:
@@ -278,6 +282,101 @@ def _pose_rows(frames: list[Array], observed: list[Observation], psi: Array, cam
     return np.concatenate(res, axis=1)
 
 
+@dataclass(frozen=True)
+class DriftFilter:
+    """The Kalman filter of :func:`drift_weights` as linear maps of the measurements
+    y (K, 6): W (K - 1, K) gives the whitened innovations, a (K,) the last mean
+    (psi_T's offset from psi0), P its variance; _p for the position axes, _r for the
+    rotation axes."""
+
+    W_p: Array
+    W_r: Array
+    a_p: Array
+    a_r: Array
+    P_p: float
+    P_r: float
+
+
+def drift_weights(observed: list[Observation], sigma_p: float, sigma_r: float,
+                  drift: tuple[float, float]) -> DriftFilter:
+    """The Kalman filter of the POM drifting in the grasp frame, as two linear maps.
+
+    The drift model: the POM's pose in the grasp frame is no longer one psi (eq. 6) but
+    a random walk psi_t = psi_{t-1} exp(w_t), each axis of w_t of variance
+    (kappa_p |dp_t|)^2 in position and (kappa_r |dth_t|)^2 in rotation, for the
+    perceived POM's move (dp_t m, dth_t rad) between observations t-1 and t; each
+    observation measures psi_t with the tag noise sigma^2 / K_t per axis. With a
+    diffuse start, the scalar Kalman filter of one axis turns the K measurements y into
+    the K - 1 whitened innovations W y (the first measurement only starts the filter):
+    their sum of squares is the walk's marginal fit, the constant psi minimised out when
+    kappa is 0. The variances do not depend on y, so W does not either.
+
+    Args:
+        observed: the K observations (poses (4, 4), frames).
+        drift: (kappa_p, kappa_r), m per m moved and rad per rad turned.
+    """
+    K = len(observed)
+    poses = np.array([o.pose for o in observed])
+    moved_p = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)            # (K-1,)
+    moved_r = np.linalg.norm(rotvec_from_matrix(
+        np.swapaxes(poses[:-1, :3, :3], 1, 2) @ poses[1:, :3, :3]), axis=1)       # (K-1,)
+    frames = np.array([max(o.frames, 1) for o in observed], dtype=float)
+    out: list[tuple[Array, Array, float]] = []
+    for sigma, kappa, moved in ((sigma_p, drift[0], moved_p), (sigma_r, drift[1], moved_r)):
+        R = sigma**2 / frames                                  # measurement variances
+        W = np.zeros((K - 1, K))
+        a = np.zeros(K)                                        # the mean, as weights of y
+        a[0], P = 1.0, R[0]
+        for t in range(1, K):
+            Pm = P + (kappa * moved[t - 1]) ** 2               # predict: the walk's step
+            S = Pm + R[t]
+            e = -a
+            e[t] += 1.0                                        # innovation y_t - mean
+            W[t - 1] = e / np.sqrt(S)
+            gain = Pm / S
+            a = a + gain * e
+            P = (1.0 - gain) * Pm
+        out.append((W, a, float(P)))
+    (W_p, a_p, P_p), (W_r, a_r, P_r) = out
+    return DriftFilter(W_p, W_r, a_p, a_r, P_p, P_r)
+
+
+def _drift_measurements(frames: list[Array], observed: list[Observation], psi0: Array,
+                        cam: Array) -> Array:
+    """Each observation's measurement y_t (B, K, 6) of the POM in the grasp frame,
+    linearised at psi0 on the right (psi_t = psi0 exp(y_t)), for the grasp frames of K
+    observations (K arrays (B, 4, 4) or (1, 4, 4)) and the camera error cam:
+    y_t = [-R^T (p(E G_t psi0) - p(z_t)), -log(R(z_t)^T R(E G_t psi0))] with R the
+    rotation of E G_t psi0 (the position part exact, the rotation part to first order)."""
+    preds = [cam @ G @ psi0 for G in frames]
+    B = max(len(p) for p in preds)
+    y = np.empty((B, len(frames), 6))
+    for t, (pred, obs) in enumerate(zip(preds, observed, strict=True)):
+        a = pose_residuals(pred, obs.pose[None], 1.0, 1.0)                 # (B', 6)
+        y[:, t, :3] = -np.einsum("bji,bj->bi", pred[:, :3, :3], a[:, :3])
+        y[:, t, 3:] = -a[:, 3:]
+    return y
+
+
+def _drift_rows(frames: list[Array], observed: list[Observation], psi0: Array, cam: Array,
+                kf: DriftFilter) -> Array:
+    """The whitened innovations (B, 6 (K - 1)) of the drift model (:func:`drift_weights`)
+    at the grasp frames of K observations: W y per axis, y of
+    :func:`_drift_measurements`."""
+    y = _drift_measurements(frames, observed, psi0, cam)
+    rp = np.einsum("st,btj->bsj", kf.W_p, y[:, :, :3])
+    rr = np.einsum("st,btj->bsj", kf.W_r, y[:, :, 3:])
+    return np.concatenate([rp, rr], axis=2).reshape(len(y), -1)
+
+
+def _drift_last(frames: list[Array], observed: list[Observation], psi0: Array, cam: Array,
+                kf: DriftFilter) -> Array:
+    """The drift filter's last mean (B, 6): psi_T = psi0 exp(m_T)."""
+    y = _drift_measurements(frames, observed, psi0, cam)
+    return np.concatenate([np.einsum("t,btj->bj", kf.a_p, y[:, :, :3]),
+                           np.einsum("t,btj->bj", kf.a_r, y[:, :, 3:])], axis=1)
+
+
 def _tendon_rows(hand: HandModel, c0: Array, prior_u: Array, slack: float,
                  stretch_max: float = 0.0) -> Array:
     """The tendon prior's residuals (B, F) at c_0 (B, 2F): (r_p th_p + r_d th_d - r_m u_0)
@@ -375,7 +474,8 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
            pulley_prior: float = 0.03, c0_guess: Array | None = None,
            camera_prior: tuple[float, float] | None = None,
            per_finger: bool = False, transmission_prior: float | None = None,
-           stretch_max: float = 0.0, camera: Array | None = None) -> Refined:
+           stretch_max: float = 0.0, camera: Array | None = None,
+           drift: tuple[float, float] | None = None) -> Refined:
     """Levenberg-Marquardt on c_0 over the whole history; see the module docstring.
 
     Args:
@@ -398,6 +498,10 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         transmission_prior: std of the log of the hand's transmission (the tendon's
             take-up per move, ``hand.transmission`` the prior's centre): also estimate
             it, marginalised in the covariance; None: the hand's is exact.
+        drift: (kappa_p, kappa_r), m per m and rad per rad of the POM's perceived move:
+            the POM drifts in the grasp frame as a random walk of that size per step
+            (:func:`drift_weights`) instead of sitting at one psi (eq. 6), and the walk
+            is marginalised by its Kalman filter; None or (0, 0): eq. 6.
     """
     d = hand.d_c
     c0, failed_at = _replay(hand, c_T_guess, hist.du)
@@ -412,7 +516,11 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
                        f"particles' mean: {why}")
 
     psi0 = inv(grasp_frames_of(hand, c0[None])[0]) @ hist.initial.pose
-    n = d + 6
+    observed = _observations(hist)
+    kf = drift_weights(observed, sigma_p, sigma_r, drift) \
+        if drift is not None and max(drift) > 0 and len(observed) > 1 else None
+    npsi = 0 if kf is not None else 6            # the walk is marginalised, not fitted
+    n = d + npsi
     E = np.eye(d) * eps
     D = np.eye(6) * eps
     prior_std = model_parameters(hand, contact_prior, pulley_prior, per_finger)[1] \
@@ -424,12 +532,17 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     cam_std = np.zeros(0) if camera_prior is None else \
         np.repeat(np.asarray(camera_prior, dtype=float), 3)
     Q = len(cam_std)
-    observed = _observations(hist)
     both = np.concatenate([D, -D])
 
-    def evaluate(x: Array) -> Evaluation[tuple[Array, Array, Array]] | None:
-        """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P)) at x, or None
-        where Gamma fails (at x or a finite-difference neighbour).
+    def pose_rows(frames: list[Array], psi: Array, cam: Array) -> Array:
+        if kf is not None:
+            return _drift_rows(frames, observed, psi0, cam, kf)
+        return _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
+
+    def evaluate(x: Array) -> Evaluation[tuple[Any, ...]] | None:
+        """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P), and with the
+        drift the walk's last mean m_T (6,) and its Jacobian (6, 2F + P + Q), else None,
+        None) at x, or None where Gamma fails (at x or a finite-difference neighbour).
 
         One batch of trajectories: c_0 = x's and its 2d neighbours on the hand of
         theta, then x's c_0 on the hands of theta +- eps along each of the P
@@ -446,9 +559,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         counts = [len(rows)] + [1] * (2 * P)
         c0s = np.concatenate([rows, np.repeat(x[None, :d], 2 * P, axis=0)])
         frames, cT, failed = _trajectories(hands, counts, hist, c0s)
-        psi = psi_of(psi0, x[d:n][None])[0]
+        psi = psi_of(psi0, x[d:n][None])[0] if npsi else psi0
         cam = camera_error_pose(dcam[None], camera)[0] if Q else np.eye(4)
-        r = _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
+        r = pose_rows(frames, psi, cam)
         if prior_u is not None:
             tendon = [_tendon_rows(h, rows, prior_u, slack, stretch_max)] + [
                 _tendon_rows(hj, x[None, :d], prior_u, slack, stretch_max)
@@ -457,18 +570,30 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         m = len(rows)                         # the rows of the hand's parameters follow
         base = [f[:1] for f in frames]        # the trajectory of x itself
         cols = [((r[1 : d + 1] - r[d + 1 : m]) / (2 * eps)).T]          # (R, d) on c_0
-        rp = _pose_rows(base, observed, psi_of(psi0, x[d:n] + both), cam, sigma_p, sigma_r)
-        extra = r.shape[1] - rp.shape[1]      # the tendon rows, which psi does not move
-        cols.append(np.pad(((rp[:6] - rp[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
+        extra = r.shape[1] - pose_rows(base, psi, cam).shape[1]  # the tendon rows
+        if npsi:
+            rp = _pose_rows(base, observed, psi_of(psi0, x[d:n] + both), cam, sigma_p,
+                            sigma_r)
+            cols.append(np.pad(((rp[:6] - rp[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         Th = np.zeros((d, P))                                            # dc_T / dtheta
         for j in range(P):
             plus, minus = m + 2 * j, m + 2 * j + 1
             cols.append(((r[plus] - r[minus]) / (2 * eps))[:, None])
             Th[:, j] = (cT[plus] - cT[minus]) / (2 * eps)
         if Q:
-            rc = _pose_rows(base, observed, psi, camera_error_pose(dcam + both, camera),
-                            sigma_p, sigma_r)
+            rc = pose_rows(base, psi, camera_error_pose(dcam + both, camera))
             cols.append(np.pad(((rc[:6] - rc[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
+        m_last = J_last = None
+        if kf is not None:   # the walk's last mean m_T (6,), its Jacobian (6, d + P + Q)
+            mT = _drift_last(frames, observed, psi0, cam, kf)
+            jl = [((mT[1 : d + 1] - mT[d + 1 : m]) / (2 * eps)).T]
+            jl += [((mT[m + 2 * j] - mT[m + 2 * j + 1]) / (2 * eps))[:, None]
+                   for j in range(P)]
+            if Q:
+                mc = _drift_last(base, observed, psi0, camera_error_pose(dcam + both, camera),
+                                 kf)
+                jl.append(((mc[:6] - mc[6:]) / (2 * eps)).T)
+            m_last, J_last = mT[0], np.concatenate(jl, axis=1)
         if failed.any():
             return None
         J = np.concatenate(cols, axis=1)
@@ -479,9 +604,9 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             J = np.concatenate([J, np.concatenate([np.zeros((P + Q, n)), np.diag(1 / std)],
                                                   axis=1)])
         A = ((cT[1 : d + 1] - cT[d + 1 : m]) / (2 * eps)).T             # dc_T / dc_0
-        return Evaluation(r0, J, (cT[0], A, Th))
+        return Evaluation(r0, J, (cT[0], A, Th, m_last, J_last))
 
-    x0 = np.concatenate([c0, np.zeros(6 + P + Q)])
+    x0 = np.concatenate([c0, np.zeros(npsi + P + Q)])
     first = evaluate(x0)
     if first is None:
         # the trajectory from c_0 or one of its finite-difference neighbours (c_0 +- eps,
@@ -492,8 +617,17 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
                        f"finite-difference neighbours) fails at {where}")
     fit = levenberg_marquardt(evaluate, x0, first, max_iter=max_iter, ftol=1e-10, xtol=1e-7)
     x, r, J, cost = fit.x, fit.at.r, fit.at.J, fit.cost
-    cT, A, Th = fit.at.extra
+    cT, A, Th, m_last, J_last = fit.at.extra
     info = J.T @ J
+    dpsi = x[d:n].copy()
+    if kf is not None:
+        # psi_T as a parameter beside (c_0, theta, dcam), in refine's usual layout: its
+        # filtered Gaussian N(m_T(x), P_T) adds the rows (m - m_T(x)) / sqrt(P_T)
+        s = 1.0 / np.sqrt(np.repeat([kf.P_p, kf.P_r], 3))
+        Jm = np.concatenate([-J_last[:, :d], np.eye(6), -J_last[:, d:]], axis=1) * s[:, None]
+        Jr = np.concatenate([J[:, :d], np.zeros((len(J), 6)), J[:, d:]], axis=1)
+        info = Jr.T @ Jr + Jm.T @ Jm
+        dpsi = m_last.copy()
     # c_T = c_T(c_0, theta): L (J^T J)^-1 L^T with L = [dc_T/dc_0, 0, dc_T/dtheta, 0]
     L = np.concatenate([A, np.zeros((d, 6)), Th, np.zeros((d, Q))], axis=1)
     reason = ""
@@ -507,9 +641,10 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         reason = "the covariance at the optimum is not finite"
     return Refined(cT, cov_T, x[:d], cost, ok,
                    n_residuals=len(r), info=info, dcT_dc0=A, psi0=psi0,
-                   dpsi=x[d:n].copy(), theta=x[n : n + P].copy(), dcT_dtheta=Th,
+                   dpsi=dpsi, theta=x[n : n + P].copy(), dcT_dtheta=Th,
                    reason=reason, dcam=x[n + P :].copy(), n_gain=n_gain,
-                   hand=hand, camera=None if camera is None else np.array(camera, float))
+                   hand=hand, camera=None if camera is None else np.array(camera, float),
+                   drift=None if kf is None else (float(drift[0]), float(drift[1])))
 
 
 def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: float,
@@ -531,7 +666,9 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     ``kappa`` and ``kappa_r`` add the model's own error to the new observation's noise:
     std kappa |t| in position and kappa_r |angle| in rotation for the POM's predicted
     move (t, angle) from c_T, so that a move whose prediction would be dominated by the
-    hand's mis-description scores as carrying less.
+    hand's mis-description scores as carrying less. A fit with the POM's drift
+    (``fit.drift``) adds the walk's next step the same way (psi is then the walk's last,
+    psi_T, and the new observation sees psi_T exp(w)).
 
     Args:
         fit: a :class:`Refined` from :func:`refine` (``info``, ``dcT_dc0``, ``psi``, and
@@ -568,6 +705,9 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
     moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
     f = max(frames, 1.0)
+    if fit.drift is not None:
+        kappa, kappa_r = float(np.hypot(kappa, fit.drift[0])), float(np.hypot(kappa_r,
+                                                                              fit.drift[1]))
     wp = 1.0 / np.sqrt(sigma_p**2 / f + (kappa * moved_p) ** 2)          # (K,) 1/m
     wr = 1.0 / np.sqrt(sigma_r**2 / f + (kappa_r * moved_r) ** 2)        # (K,) 1/rad
 

@@ -71,6 +71,11 @@ class EstimationSettings:
     spring_scale: float = setting(1.0, lo=1e-6, hi=1e6,
                                   doc="the description's k_p, k_d times this are the joint "
                                   "springs, N m/rad (used with a finite tendon_stiffness)")
+    drift: bool = setting(False, doc="the whole-history fits let the POM drift in the "
+                          "grasp frame as a random walk of the filter's model-error "
+                          "term (filter.model_error_p, _r, learned with "
+                          "model_error_learn) per step, instead of fixing it at one "
+                          "pose (eq. 6)")
     fit_gate: float = setting(FIT_GATE, lo=0.0, hi=1e12, lo_open=True,
                               doc="largest cost per residual at which a refinement is "
                               "believed")
@@ -567,7 +572,7 @@ class Estimation:
         particles' std too wide for it to have run), cached per step."""
         k = len(self.records)
         if self._diagnostic is None or self._diagnostic[0] != k:
-            r = self._refine(self.pf.mean())
+            r = self.refit(self.pf.mean())
             self._diagnostic = (k, r)
             if r.ok:
                 self._c0_warm = r.c0
@@ -581,7 +586,7 @@ class Estimation:
         Returns whether it was used."""
         if not self.cfg.model_when_rejected:
             return False
-        rm = self._refine(self.mean, model=True)
+        rm = self.refit(self.mean, model=True)
         if rm.ok and np.all(np.isfinite(rm.c)) and np.all(np.isfinite(rm.std)):
             self.model_fit = rm
         if not (self._fits(rm) and np.all(np.isfinite(rm.c)) and
@@ -602,21 +607,23 @@ class Estimation:
             return self.hand
         return self.hand.replace(transmission=float(np.exp(self.pf.transmission()[0])))
 
-    def _refine(self, guess: Array, model: bool = False) -> Refined:
+    def refit(self, guess: Array, model: bool = False) -> Refined:
         """The whole-history refinement from ``guess`` (2F,), rad, with the hand as
         described (its transmission estimated too when the filter estimates it, under
         the filter's prior std of it: the particles' posterior would count the data
-        twice) or, ``model``, with its uncertain parameters (:meth:`_model_fit_args`)."""
+        twice) or, ``model``, with its uncertain parameters (:meth:`model_fit_args`)."""
         s = self.settings
-        extra: dict[str, Any] = self._model_fit_args() if model else {}
+        extra: dict[str, Any] = self.model_fit_args() if model else {}
         if self.pf.estimates_transmission:
             extra["transmission_prior"] = transmission_prior_std(s)
         if s.tendon_stretch_max > 0:
             extra["stretch_max"] = s.tendon_stretch_max
+        if self.cfg.drift:
+            extra["drift"] = self.pf.model.model_error()
         return refine(self.fit_hand(), self.hist, guess, s.sigma_p, s.sigma_r, self.prior_u,
                       s.tendon_slack, c0_guess=self._c0_warm, **extra)
 
-    def _model_fit_args(self) -> dict[str, Any]:
+    def model_fit_args(self) -> dict[str, Any]:
         """refine's arguments for the fit with the hand's uncertain parameters: their
         priors, and the camera-to-hand calibration's (None when both of its stds are 0)."""
         c = self.cfg
@@ -665,7 +672,7 @@ class Estimation:
             self.refinement = (f"not_run: the particles' largest std {pstd:.3g} rad is not "
                                f"below estimation.refine_below {self.refine_below:g} rad")
         else:
-            r = self._refine(self.mean, model=self.refine_model)
+            r = self.refit(self.mean, model=self.refine_model)
             self.last_refinement = self.fixed_fit = r
             if r.ok:
                 self._c0_warm = r.c0
@@ -699,7 +706,7 @@ class Estimation:
                     # the point from the refinement that also fits the hand's pulley
                     # ratios and contact points (less bias from a mis-described hand);
                     # the std that judges convergence stays the fixed-hand one
-                    rm = self._refine(guess, model=True)
+                    rm = self.refit(guess, model=True)
                     if rm.ok and np.all(np.isfinite(rm.std)):
                         self.model_fit = rm
                     if not rm.ok or not (np.all(np.isfinite(rm.c)) and
