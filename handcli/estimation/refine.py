@@ -520,6 +520,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     kf = drift_weights(observed, sigma_p, sigma_r, drift) \
         if drift is not None and max(drift) > 0 and len(observed) > 1 else None
     npsi = 0 if kf is not None else 6            # the walk is marginalised, not fitted
+    n_pose = 6 * (len(observed) - (npsi == 0))   # pose rows: one per observation (or step)
     n = d + npsi
     E = np.eye(d) * eps
     D = np.eye(6) * eps
@@ -570,7 +571,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         m = len(rows)                         # the rows of the hand's parameters follow
         base = [f[:1] for f in frames]        # the trajectory of x itself
         cols = [((r[1 : d + 1] - r[d + 1 : m]) / (2 * eps)).T]          # (R, d) on c_0
-        extra = r.shape[1] - pose_rows(base, psi, cam).shape[1]  # the tendon rows
+        extra = r.shape[1] - n_pose           # the tendon rows, which psi does not move
         if npsi:
             rp = _pose_rows(base, observed, psi_of(psi0, x[d:n] + both), cam, sigma_p,
                             sigma_r)
