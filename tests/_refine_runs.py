@@ -45,3 +45,23 @@ def noisy(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def history_of(z: np.ndarray, du: np.ndarray, skip: tuple[int, ...] = ()) -> History:
     obs = [None if t + 1 in skip else Observation(z[t + 1]) for t in range(len(du))]
     return History(Observation(z[0]), list(du), obs)
+
+
+def refit_variances(hand, hist: History, fit, moves: np.ndarray, refit,
+                    camera_error: np.ndarray | None = None, frames: int = 4) -> np.ndarray:
+    """The oracle of the lookahead's predicted variance: for each move (K, F), the
+    largest joint variance of ``refit(history, c_new)`` (a :class:`Refined`) of ``hist``
+    with the observation that ``fit`` predicts after the move appended (``frames``
+    averaged frames): c_new
+    by Gamma of ``hand`` from fit.c, z_new = E G(c_new) psi with E ``camera_error``
+    (None: exact). Returns (K,) rad^2."""
+    out = []
+    for d in moves:
+        c_new, failed = gamma(hand, fit.c[None], d)
+        assert not failed[0]
+        z_new = grasp_frames_of(hand, c_new)[0] @ fit.psi
+        if camera_error is not None:
+            z_new = camera_error @ z_new
+        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, frames)])
+        out.append(np.max(np.diag(refit(h2, c_new[0]).cov)))
+    return np.array(out)

@@ -26,7 +26,7 @@ from handcli.model.motion import gamma
 from handcli.model.se3 import make_pose, matrix_from_rotvec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _refine_runs import SP, SR, history_of, noisy, run_truth
+from _refine_runs import SP, SR, history_of, noisy, refit_variances, run_truth
 
 
 @pytest.fixture(scope="module")
@@ -214,13 +214,9 @@ def test_variance_after_a_move_is_the_refit_with_that_observation(hand_name):
     assert fit.ok and fit.info is not None and np.max(np.abs(fit.dpsi)) > 1e-5
     moves = feasible_twiddles(hand, fit.c, 4, 0.2, np.random.default_rng(1))
     pred = max_variance_after(hand, fit, moves, SP, SR, frames=4)
-    for k, d in enumerate(moves):
-        c_new, failed = gamma(hand, fit.c[None], d)
-        assert not failed[0]
-        z_new = grasp_frames_of(hand, c_new)[0] @ fit.psi
-        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
-        ref = refine(hand, h2, c_new[0], SP, SR)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=1e-4)
+    ref = refit_variances(hand, hist, fit, moves,
+                          lambda h2, c: refine(hand, h2, c, SP, SR))
+    np.testing.assert_allclose(pred, ref, rtol=1e-4)
 
 
 def test_variance_after_counts_the_model_error_of_large_moves(model_o):
@@ -253,14 +249,10 @@ def test_variance_after_with_the_hand_fitted_is_the_refit_with_that_observation(
     assert fit.ok and len(fit.theta) > 0 and np.any(fit.theta != 0)
     moves = feasible_twiddles(model_o, fit.c, 3, 0.2, np.random.default_rng(3))
     pred = max_variance_after(model_o, fit, moves, SP, SR, frames=9)
-    fitted = hand_with(model_o, fit.theta)
-    for k, d in enumerate(moves):
-        c_new, failed = gamma(fitted, fit.c[None], d)
-        assert not failed[0]
-        z_new = grasp_frames_of(fitted, c_new)[0] @ fit.psi
-        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 9)])
-        ref = refine(model_o, h2, c_new[0], SP, SR, with_model=True)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=1e-4)
+    ref = refit_variances(hand_with(model_o, fit.theta), hist, fit, moves,
+                          lambda h2, c: refine(model_o, h2, c, SP, SR, with_model=True),
+                          frames=9)
+    np.testing.assert_allclose(pred, ref, rtol=1e-4)
 
 
 def test_the_fitted_hand_std_carries_the_parameters_effect_on_the_motion(model_o):
@@ -407,14 +399,10 @@ def _assert_variance_after_is_the_refit(hand, hist: History, fit, camera) -> Non
     E = camera_error_pose(fit.dcam[None], camera)[0]
     moves = feasible_twiddles(hand, fit.c, 3, 0.2, np.random.default_rng(1))
     pred = max_variance_after(hand, fit, moves, SP, SR, frames=4)
-    for k, d in enumerate(moves):
-        c_new, failed = gamma(h, fit.c[None], d)
-        assert not failed[0]
-        z_new = E @ grasp_frames_of(h, c_new)[0] @ fit.psi
-        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
-        ref = refine(hand, h2, c_new[0], SP, SR, with_model=True, camera_prior=CAM,
-                     camera=camera, max_iter=40)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=2e-3)
+    ref = refit_variances(h, hist, fit, moves, lambda h2, c: refine(
+        hand, h2, c, SP, SR, with_model=True, camera_prior=CAM, camera=camera,
+        max_iter=40), camera_error=E)
+    np.testing.assert_allclose(pred, ref, rtol=2e-3)
 
 
 @pytest.mark.parametrize("hand_name", ["model_o", "t42"])

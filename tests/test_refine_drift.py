@@ -20,17 +20,15 @@ from handcli.estimation.crlb import feasible_twiddles
 from handcli.estimation.likelihood import Observation
 from handcli.estimation.refine import (
     FIT_GATE,
-    History,
     drift_weights,
     max_variance_after,
     refine,
 )
 from handcli.model.grasp_frame import grasp_frames_of
-from handcli.model.motion import gamma
 from handcli.model.se3 import make_pose, matrix_from_rotvec, rotvec_from_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _refine_runs import SP, SR, history_of, noisy, run_truth
+from _refine_runs import SP, SR, history_of, noisy, refit_variances, run_truth
 
 
 def _observed(rng: np.random.Generator, K: int) -> list[Observation]:
@@ -159,10 +157,6 @@ def test_variance_after_a_move_with_the_drift_is_the_refit(model_o):
     moves = np.array([feasible_twiddles(model_o, fit.c, 1, 0.2, np.random.default_rng(k))[0]
                       for k in range(3)])                 # each one from c_T
     pred = max_variance_after(model_o, fit, moves, SP, SR, frames=4)
-    for k, d in enumerate(moves):
-        c_new, failed = gamma(model_o, fit.c[None], d)
-        assert not failed[0]
-        z_new = grasp_frames_of(model_o, c_new)[0] @ fit.psi
-        h2 = History(hist.initial, [*hist.du, d], [*hist.obs, Observation(z_new, 4)])
-        ref = refine(model_o, h2, c_new[0], SP, SR, drift=kappa, max_iter=40)
-        np.testing.assert_allclose(pred[k], np.max(np.diag(ref.cov)), rtol=0.05)
+    ref = refit_variances(model_o, hist, fit, moves, lambda h2, c: refine(
+        model_o, h2, c, SP, SR, drift=kappa, max_iter=40))
+    np.testing.assert_allclose(pred, ref, rtol=0.05)
