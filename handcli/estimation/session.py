@@ -507,9 +507,13 @@ class Estimation:
         if self.point == "model" and self.model_refinement.startswith(("failed", "rejected")):
             # without it the reported std lacks the hand's uncertainty, and whether the
             # data agree with the model within that uncertainty is unknown
-            return (f"the fit with the hand's parameters "
-                    f"{self.model_refinement.replace(': ', ' (', 1)})")
+            return f"the fit with the hand's parameters {self._model_refinement_said()}"
         return ""
+
+    def _model_refinement_said(self) -> str:
+        """The fit with the hand's parameters' outcome as a clause: "failed: why" ->
+        "failed (why)"."""
+        return f"{self.model_refinement.replace(': ', ' (', 1)})"
 
     def _reported_std(self, fixed: Refined | None = None) -> Array:
         """The uncertainty reported with the point (2F,), rad: the std of the fit that
@@ -730,8 +734,7 @@ class Estimation:
                 not self.model_refinement.startswith("not_run"):
             failed = "; ".join(x for x in (failed, (
                 f"the refinement with the hand's parameters "
-                f"{self.model_refinement.replace(': ', ' (', 1)}); the fixed-hand point is "
-                "reported")) if x)
+                f"{self._model_refinement_said()}; the fixed-hand point is reported")) if x)
         self.std_reported = self._reported_std()
         if st.truth is not None:
             self.truth = st.truth
