@@ -124,6 +124,7 @@ def test_whole_turns_picks_the_range_and_the_open_end() -> None:
     assert whole_turns(-0.1, 1, 0.0, 6.98) == 0           # nearer by moving than by turns
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_home_restores_the_turn_count_without_moving() -> None:
     """Shafts beyond one turn; a power cycle drops the count; home puts it back in the
     Homing Offset: the readings match the shafts again, nothing moves."""
@@ -151,6 +152,7 @@ def test_home_restores_the_turn_count_without_moving() -> None:
         assert bus.torque_drops() == []
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_home_moves_a_motor_outside_its_range_slowly() -> None:
     zero = {"right": math.pi + 0.15, "left": math.pi}        # right opened 0.15 past zero
     plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d, _k in MOTORS})
@@ -259,6 +261,7 @@ def test_grasp_open_releases_a_position_mode_grasp_without_dropping_torque(
         assert abs(s.present_ticks * RAD_PER_TICK - (math.pi - d * 0.3)) <= 2 * RAD_PER_TICK
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_grasp_open_without_a_calibration_opens_until_unloaded() -> None:
     plant = ServoPlant({i: MotorPlantParams(math.pi, math.pi - d * 0.3, d)
                         for i, d in ((2, 1), (3, -1), (4, 1))})

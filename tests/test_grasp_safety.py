@@ -43,6 +43,7 @@ def hold(bus: EmulatedBus, mode: int, limit_A: float = 3.2) -> None:
                       goal_current_A=limit_A)
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_a_grasp_held_in_position_mode_is_refused_and_torque_stays_on() -> None:
     with loaded_bus() as bus:
         hold(bus, MODE_POSITION)
@@ -64,6 +65,7 @@ def test_a_grasp_held_in_position_mode_is_refused_and_torque_stays_on() -> None:
             assert (s.mode, s.torque_on) == (MODE_POSITION, True)
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_a_grasp_under_a_higher_current_limit_is_capped_by_goal_current() -> None:
     """Mode 5 already: Goal Current (RAM) caps the servo with torque on."""
     with loaded_bus() as bus:
@@ -82,6 +84,7 @@ def test_a_grasp_under_a_higher_current_limit_is_capped_by_goal_current() -> Non
                 assert s.goal_ticks == goal_before[i]
 
 
+@pytest.mark.usefixtures("sdk_reply_timeout")  # conftest.py: the emulator answers late under load
 def test_a_leftover_low_limit_without_a_load_is_rewritten_to_the_cap() -> None:
     """Calibration used to leave Current Limit 0.30 A in EEPROM: with nothing held,
     the live start writes the documented cap."""

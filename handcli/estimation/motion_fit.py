@@ -294,7 +294,7 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
                psi0: Array, X0: Array, *, sigma_p: float = 0.0005, sigma_r: float = 0.01,
                parameters: str = "none", fit_camera: bool = True, prior_scale: float = 1.0,
                prior_u: bool = True, slack: float = 0.05, max_iter: int = 30,
-               eps: float = 1e-6) -> MotionFit:
+               eps: float = 1e-6, theta0: dict[str, float] | None = None) -> MotionFit:
     """Levenberg-Marquardt on [c0, psi, X per run; theta] over ``data``; see the module
     docstring.
 
@@ -309,6 +309,8 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
         fit_camera: False keeps X0 (a known extrinsic calibration).
         prior_scale: multiplies every hand-parameter prior std.
         prior_u: the tendon prior on c0 (eq. 16 with the motor zeros).
+        theta0: where the named hand parameters start (offsets from the description;
+            the others start at 0); their priors stay centred on the description.
     """
     if parameters not in ("none", "model", "all"):
         raise InputError(f"parameters: expected none, model or all, found {parameters!r}")
@@ -405,8 +407,9 @@ def fit_motion(hand: HandModel, data: MotionData | list[MotionData], c0: Array,
             pJ.append(Jt)
         return Evaluation(np.concatenate(res + pr), np.concatenate(rows + pJ), cs)
 
+    th0 = np.array([(theta0 or {}).get(nm, 0.0) for nm in names], dtype=float)
     x0 = np.concatenate([np.concatenate([c0s[i], np.zeros(6 + nx)]) for i in range(R)]
-                        + [np.zeros(P)])
+                        + [th0])
     first = evaluate(x0)
     if first is None:
         raise InputError("the motion model (Gamma) cannot follow the recorded motor moves "

@@ -30,6 +30,7 @@ from handcli.estimation.motion_fit import (
     MotionFit,
     apply_parameters,
     fit_motion,
+    hand_parameters,
     initial_guess,
     is_planar,
 )
@@ -457,6 +458,67 @@ def hand_yaml_with(hand: HandModel, names: list[str], theta: Array, header: str)
     return header + body
 
 
+LEAN_SEARCH: tuple[float, ...] = tuple(round(0.15 * k, 2) for k in range(-4, 7) if k)
+"""Offsets of the rest lean (rad, every finger alike; + outward) from which
+``calibrate hand --from-log`` also starts when the description's own start does not
+explain the recordings: a lab's description can be off by more than the fit's prior
+(0.3 rad) allows it to travel from the description (a T42 whose open aperture implies
+a lean of 1.1 rad against the description's 0.4)."""
+
+
+def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | None],
+               rng: np.random.Generator, max_obs: int, sigma_p: float, sigma_r: float,
+               search_lean: bool) -> tuple[list[MotionFit], float, str]:
+    """Each recording's fixed-hand start (:func:`fit_start`) with the hand as described;
+    when that fails (Gamma cannot follow the recorded moves) or costs more than
+    :data:`FIT_GATE` per whitened residual, and ``search_lean``, also with every finger's
+    rest lean offset by each of :data:`LEAN_SEARCH`: the starts with the lowest whole
+    cost, the lean prior's (0.3 rad) included. Returns (starts, the lean offset they are
+    on (0: the description), why the description's start was not kept ("" when it
+    was))."""
+    F = hand.n_fingers
+    names = [f"{f}_lean" for f in hand.finger_names]
+    lean_std = float(hand_parameters(hand)[1][0])
+
+    def starts_of(h: HandModel, n_obs: int = max_obs) -> tuple[list[MotionFit], float,
+                                                                 float]:
+        out = [fit_start(h, dt, X, rng, n_obs, sigma_p, sigma_r)
+               for dt, X in zip(datas, known, strict=True)]
+        cost = float(sum(s.cost for s in out))
+        return out, cost, cost / max(sum(s.n_residuals for s in out), 1)
+
+    try:
+        starts, cost, per = starts_of(hand)
+    except InputError as exc:
+        if not search_lean:
+            raise
+        starts, cost, first = [], math.inf, exc
+        why = "the motion model could not follow the recorded moves"
+    else:
+        if per <= FIT_GATE or not search_lean:
+            return starts, 0.0, ""
+        why = f"the fixed-hand fit cost {per:.3g} per whitened residual"
+    # the search on at most 60 observations per recording (its fits' costs scaled to
+    # the full count), the chosen offset's starts on all of them
+    n_search = min(max_obs, 60)
+    scale = sum(len(dt.thinned(max_obs)) for dt in datas) / \
+        sum(len(dt.thinned(n_search)) for dt in datas)
+    best, best_total = 0.0, cost
+    for dl in LEAN_SEARCH:
+        try:
+            _, c, _ = starts_of(apply_parameters(hand, names, np.full(F, dl)), n_search)
+        except InputError:
+            continue
+        total = c * scale + F * (dl / lean_std) ** 2
+        if total < best_total:
+            best, best_total = dl, total
+    if best == 0.0:
+        if not starts:
+            raise first
+        return starts, 0.0, ""
+    return starts_of(apply_parameters(hand, names, np.full(F, best)))[0], best, why
+
+
 def calibrate_from_logs(logs: list[Any], hand: HandModel, *, parameters: str = "all",
                         prior_scale: float = 1.0, sigma_p: float = 0.0005,
                         sigma_r: float = 0.01, max_obs: int = 120, fit_camera: bool = True,
@@ -469,17 +531,17 @@ def calibrate_from_logs(logs: list[Any], hand: HandModel, *, parameters: str = "
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     datas = [motion_data_from_log(lg, hand).thinned(max_obs) for lg in logs]
-    starts = []
-    for lg, dt in zip(logs, datas, strict=True):
-        known = None if fit_camera or lg.camera_in_hand is None else \
-            np.asarray(lg.camera_in_hand, float)
-        starts.append(fit_start(hand, dt, known, rng, max_obs, sigma_p, sigma_r))
+    known = [None if fit_camera or lg.camera_in_hand is None else
+             np.asarray(lg.camera_in_hand, float) for lg in logs]
+    starts, lean, why = _stage_one(hand, datas, known, rng, max_obs, sigma_p, sigma_r,
+                                   search_lean=parameters == "all")
     fit_cam = fit_camera or any(lg.camera_in_hand is None for lg in logs)
     fit = fit_motion(hand, datas, np.array([s.c0 for s in starts]),
                      np.array([s.psi for s in starts]),
                      np.array([s.camera_in_hand for s in starts]), sigma_p=sigma_p,
                      sigma_r=sigma_r, parameters=parameters, fit_camera=fit_cam,
-                     prior_scale=prior_scale)
+                     prior_scale=prior_scale,
+                     theta0={f"{f}_lean": lean for f in hand.finger_names} if lean else None)
     unid = fit.unidentified()
     params = []
     for nm, th, sd, ps in zip(fit.names, fit.theta, fit.theta_std, fit.prior_std,
@@ -493,6 +555,10 @@ def calibrate_from_logs(logs: list[Any], hand: HandModel, *, parameters: str = "
         cams.append({"camera_in_hand": X.tolist(), "position_std_mm": (sd[:3] * 1e3).tolist(),
                      "rotation_std_deg": np.degrees(sd[3:]).tolist()})
     notes = []
+    if lean:
+        notes.append(f"with the described rest lean {why}; the fit started from every "
+                     f"finger leaned {lean:+.2f} rad further out, the best of the offsets "
+                     f"{LEAN_SEARCH[0]:+.2f} to {LEAN_SEARCH[-1]:+.2f} rad tried")
     if fit.cost_per_residual > 3.0:
         notes.append(f"the fit costs {fit.cost_per_residual:.3g} per whitened residual: the "
                      "poses scatter more than the noise model says or the model does not "
