@@ -44,6 +44,7 @@ def test_a_lean_far_from_the_description_is_found(tmp_path, hand_name):
     cal = json.loads(res.stdout)
     assert cal["fit_cost_per_residual"] < 2.0
     assert any("the fit started from every finger leaned" in n for n in cal["notes"])
+    assert "starting also from 10 other leans" in res.stderr      # said before the search
     by = {p["name"]: p for p in cal["parameters"]}
     for f in hand.finger_names:
         lean = by[f"{f}_lean"]

@@ -29,6 +29,7 @@ import typer
 from handcli.cli.common import (
     check_output_path,
     cli_errors,
+    err_console,
     from_old_spelling,
     old_spelling,
     print_json,
@@ -94,7 +95,8 @@ def hand_from_log(logs: list[Path], hand_name: str | None, output: Path, *, fit:
     hf = calibrate_from_logs(read, hand, parameters=fit, prior_scale=prior_scale,
                              sigma_p=sigma_p, sigma_r=sigma_r, max_obs=max_obs,
                              fit_camera=not keep_camera,
-                             source=", ".join(str(p) for p in logs))
+                             source=", ".join(str(p) for p in logs),
+                             progress=lambda msg: err_console().print(f"handcli: {msg}"))
     atomic_write_text(output, hf.hand_yaml)
     if extrinsics_out is not None:
         c = hf.cameras[0]

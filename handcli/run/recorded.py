@@ -16,6 +16,7 @@ camera from the motion in logs (docs/recorded-data.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -468,17 +469,18 @@ a lean of 1.1 rad against the description's 0.4)."""
 
 def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | None],
                rng: np.random.Generator, max_obs: int, sigma_p: float, sigma_r: float,
-               search_lean: bool) -> tuple[list[MotionFit], float, str]:
+               search_lean: bool, progress: Callable[[str], None] | None = None
+               ) -> tuple[list[MotionFit], float, str]:
     """Each recording's fixed-hand start (:func:`fit_start`) with the hand as described;
     when that fails (Gamma cannot follow the recorded moves) or costs more than
     :data:`FIT_GATE` per whitened residual, and ``search_lean``, also with every finger's
     rest lean offset by each of :data:`LEAN_SEARCH`: the starts with the lowest whole
     cost, the lean prior's (0.3 rad) included. Returns (starts, the lean offset they are
     on (0: the description), why the description's start was not kept ("" when it
-    was))."""
+    was)); ``progress`` is told when the search starts."""
     F = hand.n_fingers
     names = [f"{f}_lean" for f in hand.finger_names]
-    lean_std = float(hand_parameters(hand)[1][0])
+    lean_std = float(dict(zip(*hand_parameters(hand), strict=True))[names[0]])
 
     def starts_of(h: HandModel, n_obs: int = max_obs) -> tuple[list[MotionFit], float,
                                                                  float]:
@@ -500,32 +502,42 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
         why = f"the fixed-hand fit cost {per:.3g} per whitened residual"
     # the search on at most 60 observations per recording (its fits' costs scaled to
     # the full count), the chosen offset's starts on all of them
+    if progress is not None:
+        progress(f"with the described rest lean {why}: starting also from "
+                 f"{len(LEAN_SEARCH)} other leans ({LEAN_SEARCH[0]:+.2f} to "
+                 f"{LEAN_SEARCH[-1]:+.2f} rad), about a minute")
     n_search = min(max_obs, 60)
     scale = sum(len(dt.thinned(max_obs)) for dt in datas) / \
         sum(len(dt.thinned(n_search)) for dt in datas)
-    best, best_total = 0.0, cost
+    ranked = []
     for dl in LEAN_SEARCH:
         try:
             _, c, _ = starts_of(apply_parameters(hand, names, np.full(F, dl)), n_search)
         except InputError:
             continue
         total = c * scale + F * (dl / lean_std) ** 2
-        if total < best_total:
-            best, best_total = dl, total
-    if best == 0.0:
-        if not starts:
-            raise first
-        return starts, 0.0, ""
-    return starts_of(apply_parameters(hand, names, np.full(F, best)))[0], best, why
+        if total < cost:
+            ranked.append((total, dl))
+    for _, dl in sorted(ranked):      # the cheapest whose starts hold on every observation
+        try:
+            return starts_of(apply_parameters(hand, names, np.full(F, dl)))[0], dl, why
+        except InputError:
+            continue
+    if not starts:
+        raise first
+    return starts, 0.0, ""
 
 
 def calibrate_from_logs(logs: list[Any], hand: HandModel, *, parameters: str = "all",
                         prior_scale: float = 1.0, sigma_p: float = 0.0005,
                         sigma_r: float = 0.01, max_obs: int = 120, fit_camera: bool = True,
-                        rng: np.random.Generator | None = None, source: str = "") -> HandFit:
+                        rng: np.random.Generator | None = None, source: str = "",
+                        progress: Callable[[str], None] | None = None) -> HandFit:
     """Fit the hand's parameters (shared) and each log's start, object and camera.
 
-    Stage 1 fits each log alone with the hand as described (start: :func:`initial_guess`);
+    Stage 1 fits each log alone with the hand as described (start: :func:`initial_guess`),
+    or, when that does not explain them, with the rest lean of :data:`LEAN_SEARCH` whose
+    starts cost least (:func:`_stage_one`; ``progress`` is told when that search starts);
     stage 2 fits all of them together with the parameters of ``parameters``
     ("all" or "model", see :func:`~handcli.estimation.motion_fit.hand_parameters`).
     """
@@ -534,7 +546,7 @@ def calibrate_from_logs(logs: list[Any], hand: HandModel, *, parameters: str = "
     known = [None if fit_camera or lg.camera_in_hand is None else
              np.asarray(lg.camera_in_hand, float) for lg in logs]
     starts, lean, why = _stage_one(hand, datas, known, rng, max_obs, sigma_p, sigma_r,
-                                   search_lean=parameters == "all")
+                                   search_lean=parameters == "all", progress=progress)
     fit_cam = fit_camera or any(lg.camera_in_hand is None for lg in logs)
     fit = fit_motion(hand, datas, np.array([s.c0 for s in starts]),
                      np.array([s.psi for s in starts]),
