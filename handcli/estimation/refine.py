@@ -358,21 +358,17 @@ def _drift_measurements(frames: list[Array], observed: list[Observation], psi0: 
     return y
 
 
-def _drift_rows(frames: list[Array], observed: list[Observation], psi0: Array, cam: Array,
-                kf: DriftFilter) -> Array:
+def _drift_rows(y: Array, kf: DriftFilter) -> Array:
     """The whitened innovations (B, 6 (K - 1)) of the drift model (:func:`drift_weights`)
-    at the grasp frames of K observations: W y per axis, y of
-    :func:`_drift_measurements`."""
-    y = _drift_measurements(frames, observed, psi0, cam)
+    of the measurements y (B, K, 6) of :func:`_drift_measurements`: W y per axis."""
     rp = np.einsum("st,btj->bsj", kf.W_p, y[:, :, :3])
     rr = np.einsum("st,btj->bsj", kf.W_r, y[:, :, 3:])
     return np.concatenate([rp, rr], axis=2).reshape(len(y), -1)
 
 
-def _drift_last(frames: list[Array], observed: list[Observation], psi0: Array, cam: Array,
-                kf: DriftFilter) -> Array:
-    """The drift filter's last mean (B, 6): psi_T = psi0 exp(m_T)."""
-    y = _drift_measurements(frames, observed, psi0, cam)
+def _drift_last(y: Array, kf: DriftFilter) -> Array:
+    """The drift filter's last mean (B, 6) for the measurements y (B, K, 6):
+    psi_T = psi0 exp(m_T)."""
     return np.concatenate([np.einsum("t,btj->bj", kf.a_p, y[:, :, :3]),
                            np.einsum("t,btj->bj", kf.a_r, y[:, :, 3:])], axis=1)
 
@@ -535,10 +531,13 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
     Q = len(cam_std)
     both = np.concatenate([D, -D])
 
-    def pose_rows(frames: list[Array], psi: Array, cam: Array) -> Array:
+    def pose_rows(frames: list[Array], psi: Array, cam: Array) -> tuple[Array, Array | None]:
+        """The pose rows, and with the drift the walk's last mean m_T (B, 6) from the
+        same measurements (None without it)."""
         if kf is not None:
-            return _drift_rows(frames, observed, psi0, cam, kf)
-        return _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r)
+            y = _drift_measurements(frames, observed, psi0, cam)
+            return _drift_rows(y, kf), _drift_last(y, kf)
+        return _pose_rows(frames, observed, psi, cam, sigma_p, sigma_r), None
 
     def evaluate(x: Array) -> Evaluation[tuple[Any, ...]] | None:
         """r, J and (c_T (2F,), dc_T/dc_0 (2F, 2F), dc_T/dtheta (2F, P), and with the
@@ -562,7 +561,7 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
         frames, cT, failed = _trajectories(hands, counts, hist, c0s)
         psi = psi_of(psi0, x[d:n][None])[0] if npsi else psi0
         cam = camera_error_pose(dcam[None], camera)[0] if Q else np.eye(4)
-        r = pose_rows(frames, psi, cam)
+        r, mT = pose_rows(frames, psi, cam)
         if prior_u is not None:
             tendon = [_tendon_rows(h, rows, prior_u, slack, stretch_max)] + [
                 _tendon_rows(hj, x[None, :d], prior_u, slack, stretch_max)
@@ -581,18 +580,16 @@ def refine(hand: HandModel, hist: History, c_T_guess: Array, sigma_p: float, sig
             plus, minus = m + 2 * j, m + 2 * j + 1
             cols.append(((r[plus] - r[minus]) / (2 * eps))[:, None])
             Th[:, j] = (cT[plus] - cT[minus]) / (2 * eps)
+        mc = None
         if Q:
-            rc = pose_rows(base, psi, camera_error_pose(dcam + both, camera))
+            rc, mc = pose_rows(base, psi, camera_error_pose(dcam + both, camera))
             cols.append(np.pad(((rc[:6] - rc[6:]) / (2 * eps)).T, ((0, extra), (0, 0))))
         m_last = J_last = None
-        if kf is not None:   # the walk's last mean m_T (6,), its Jacobian (6, d + P + Q)
-            mT = _drift_last(frames, observed, psi0, cam, kf)
+        if mT is not None:   # the walk's last mean m_T (6,), its Jacobian (6, d + P + Q)
             jl = [((mT[1 : d + 1] - mT[d + 1 : m]) / (2 * eps)).T]
             jl += [((mT[m + 2 * j] - mT[m + 2 * j + 1]) / (2 * eps))[:, None]
                    for j in range(P)]
-            if Q:
-                mc = _drift_last(base, observed, psi0, camera_error_pose(dcam + both, camera),
-                                 kf)
+            if mc is not None:
                 jl.append(((mc[:6] - mc[6:]) / (2 * eps)).T)
             m_last, J_last = mT[0], np.concatenate(jl, axis=1)
         if failed.any():
