@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -62,13 +64,39 @@ def apriltag_photos() -> Path:
 def pytest_sessionstart(session: pytest.Session) -> None:
     """Compile the numerical kernels once, before the first test and outside every
     per-test time limit (a cold numba cache takes minutes on a loaded 2-core machine;
-    a warm one, a few seconds)."""
+    a warm one, a few seconds).
+
+    The first process of the run (pytest-xdist's controller, or pytest alone) compiles
+    the elastic-tendon kernels in a second process meanwhile, on another core; the
+    test workers start after it and load everything from numba's cache."""
     t0 = time.perf_counter()
     print("handcli tests: compiling (or loading) the numerical kernels once, before the "
           "first test...", file=sys.stderr, flush=True)
-    warm_up(elastic=True)
+    if "PYTEST_XDIST_WORKER" in os.environ or len(os.sched_getaffinity(0)) < 2:
+        warm_up(elastic=True)
+    else:
+        elastic = subprocess.Popen([sys.executable, "-c", "import handcli.run.warmup as w; "
+                                    "w.warm_up_elastic()"], cwd=REPO)
+        warm_up()
+        if elastic.wait() != 0:
+            raise pytest.UsageError("compiling the elastic-tendon kernels failed (see "
+                                    "above)")
     print(f"handcli tests: kernels ready in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr, flush=True)
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto``: one test worker per core, and one more. Many tests wait (for the
+    servo emulator's replies and read timeouts, for subprocesses to start), and the
+    extra worker uses a core meanwhile."""
+    return len(os.sched_getaffinity(0)) + 1
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The test files marked ``long`` first. Workers take whole files in the order
+    they are collected; a long file taken last would keep one worker busy after the
+    others have finished."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
 
 
 def _one_object(res) -> dict:

@@ -43,6 +43,8 @@ from handcli.run.recorder import NullRecorder
 from handcli.run.worlds import make_world
 from handcli.sim.world import Mismatch, SimWorld
 
+pytestmark = pytest.mark.long
+
 # ------------------------------------------------------------------ plain reference
 
 

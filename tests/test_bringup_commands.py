@@ -28,6 +28,8 @@ from handcli.devices.servo_emulator import (
 )
 from handcli.devices.setup import SetupError, apply_motor_ids, parse_setup
 
+pytestmark = pytest.mark.long
+
 runner = CliRunner()
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from handcli.cli.app import app
@@ -23,6 +24,8 @@ from handcli.devices.render import (
     render_tags,
 )
 from handcli.model.se3 import make_pose, matrix_from_rotvec
+
+pytestmark = pytest.mark.long
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "bringup.md"
 CAMERA = Intrinsics(K=[[560.0, 0, 319.5], [0, 560.0, 239.5], [0, 0, 1]], width=640, height=480)

@@ -325,7 +325,7 @@ def test_track_garbage_estimate_file(tmp_path):
 
 
 @pytest.mark.parametrize("cmd", [
-    ["track", "--sim", "--hand", "t42", "--object", "MC", "--steps", "2"],
+    ["track", "--sim", "--steps", "2"],
     ["write", "I", "--sim", "--hand", "t42", "--object", "MC", "--seed", "1"],
 ])
 def test_track_and_write_hand_late_amplitude_to_the_estimation(monkeypatch, cmd):

@@ -22,6 +22,8 @@ from handcli.devices.intrinsics import Intrinsics
 from handcli.devices.render import board_plane, chessboard_image, render_planes
 from handcli.model.se3 import make_pose, matrix_from_rotvec
 
+pytestmark = pytest.mark.long
+
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
 LOG = str(SAMPLES["model_o_C"].path)

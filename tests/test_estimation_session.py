@@ -34,6 +34,8 @@ from handcli.run.online import estimate_online
 from handcli.run.policy import TwiddleSettings, twiddle_bounds
 from handcli.sim.world import Mismatch, SimWorld
 
+pytestmark = pytest.mark.long
+
 REPO = Path(__file__).resolve().parents[1]
 MODEL_O_LOG = REPO / "sample_logs" / "model_o_C.mcap"
 T42_LOG = REPO / "sample_logs" / "t42_MC.mcap"

@@ -61,6 +61,8 @@ from handcli.logs.writer import LogWriter
 from handcli.model import se3
 from handcli.yaml_io import YAML_LIMIT_BYTES, load_yaml, shown
 
+pytestmark = pytest.mark.long
+
 LIMIT_S = 20            # any single case: far above what it takes (well under 1 s)
 MEMORY = 1 << 30        # RLIMIT_AS of the subprocesses
 REPO = Path(__file__).resolve().parents[1]

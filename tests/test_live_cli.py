@@ -18,6 +18,8 @@ from handcli.cli.app import app
 from handcli.devices.intrinsics import Intrinsics
 from handcli.logs.reader import read_log
 
+pytestmark = pytest.mark.long
+
 runner = CliRunner()
 
 

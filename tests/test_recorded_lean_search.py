@@ -22,6 +22,8 @@ from handcli.run.synthetic_recording import make_recording, true_hand_of
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_recorded_pipeline import _import_args
 
+pytestmark = pytest.mark.long
+
 runner = CliRunner()
 LEAN = 0.7
 

@@ -18,6 +18,8 @@ from handcli.run.synthetic_recording import make_recording, true_hand_of
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_recorded_pipeline import LEAN, R_M, _import_args
 
+pytestmark = pytest.mark.long
+
 runner = CliRunner()
 
 

@@ -44,6 +44,8 @@ pytest.importorskip("google.protobuf")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _foxglove_client import Client
 
+pytestmark = pytest.mark.long
+
 REPO = Path(__file__).resolve().parents[1]
 T42_LOG = REPO / "sample_logs" / "t42_MC.mcap"
 

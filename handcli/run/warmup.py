@@ -29,18 +29,29 @@ from handcli.sim.world import SimWorld
 def warm_up(hands: tuple[str, ...] = ("model_o", "t42"), elastic: bool = False) -> float:
     """Run every kernel once on small inputs; returns the seconds it took.
 
-    ``elastic`` also compiles the elastic-tendon Gamma (:mod:`handcli.model.compliance`),
-    which an estimate uses only with a finite ``estimation.tendon_stiffness``.
+    ``elastic`` also compiles the elastic-tendon Gamma (:func:`warm_up_elastic`), which
+    an estimate uses only with a finite ``estimation.tendon_stiffness``.
     """
     t0 = time.perf_counter()
+    if elastic:
+        warm_up_elastic(hands)
     for name in hands:
         hand = load_hand(name)
-        if elastic:
-            grasps = sample_grasps(hand, np.random.default_rng(0), 4)
-            compliant_gamma(hand, grasps, np.full(hand.n_fingers, 0.05), 2.0e5)
-            equilibrium_tension(hand, grasps)
         warm_up_tracker(hand)
         world = SimWorld(hand, seed=0)
         estimate_online(world, FilterSettings(n_particles=200), np.random.default_rng(0),
                         NullRecorder(), twiddle=TwiddleSettings(max_steps=4))
+    return time.perf_counter() - t0
+
+
+def warm_up_elastic(hands: tuple[str, ...] = ("model_o", "t42")) -> float:
+    """Run the elastic-tendon kernels (:mod:`handcli.model.compliance`) once; returns
+    the seconds it took. Their kernels are not those of the rest of :func:`warm_up`, so
+    a second process can compile them at the same time."""
+    t0 = time.perf_counter()
+    for name in hands:
+        hand = load_hand(name)
+        grasps = sample_grasps(hand, np.random.default_rng(0), 4)
+        compliant_gamma(hand, grasps, np.full(hand.n_fingers, 0.05), 2.0e5)
+        equilibrium_tension(hand, grasps)
     return time.perf_counter() - t0
