@@ -215,16 +215,33 @@ def predict_poses(hand: HandModel, c: Array, u: Array, psi: Array, camera_in_han
     return inv(camera_in_hand)[None] @ G @ psi[None], C, np.array(failed)
 
 
+GUESS_OBS = 60
+"""At most this many observations of a recording go into its start's
+:func:`~handcli.estimation.motion_fit.initial_guess`."""
+
+
 def fit_start(hand: HandModel, data: MotionData, camera_in_hand: Array | None,
               rng: np.random.Generator, max_obs: int, sigma_p: float, sigma_r: float,
-              prior_u: bool = True) -> MotionFit:
-    """The fixed-hand fit of c0, psi (and the camera when it is None) on ``data``."""
+              prior_u: bool = True, guess: tuple[Array, Array, Array] | None = None
+              ) -> MotionFit:
+    """The fixed-hand fit of c0, psi (and the camera when it is None) on ``data``,
+    from ``guess`` (c0, psi, camera) or else from the
+    :func:`~handcli.estimation.motion_fit.initial_guess` on at most :data:`GUESS_OBS`
+    of its observations (what :func:`start_guess` returns)."""
     thin = data.thinned(max_obs)
-    c0, psi, X = initial_guess(hand, data.thinned(min(max_obs, 60)),
-                               camera_in_hand=camera_in_hand, rng=rng, sigma_p=sigma_p,
-                               sigma_r=sigma_r)
+    c0, psi, X = guess if guess is not None else start_guess(
+        hand, data, camera_in_hand, rng, max_obs, sigma_p, sigma_r)
     return fit_motion(hand, thin, c0, psi, X, sigma_p=sigma_p, sigma_r=sigma_r,
                       fit_camera=camera_in_hand is None, prior_u=prior_u)
+
+
+def start_guess(hand: HandModel, data: MotionData, camera_in_hand: Array | None,
+                rng: np.random.Generator, max_obs: int, sigma_p: float, sigma_r: float
+                ) -> tuple[Array, Array, Array]:
+    """(c0 (2F,), psi (4, 4), camera (4, 4)): :func:`fit_start`'s initial guess."""
+    return initial_guess(hand, data.thinned(min(max_obs, GUESS_OBS)),
+                         camera_in_hand=camera_in_hand, rng=rng, sigma_p=sigma_p,
+                         sigma_r=sigma_r)
 
 
 def predict_log(log: Any, hand: HandModel, *, split: float = 0.5,
@@ -482,15 +499,23 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
     names = [f"{f}_lean" for f in hand.finger_names]
     lean_std = float(dict(zip(*hand_parameters(hand), strict=True))[names[0]])
 
-    def starts_of(h: HandModel, n_obs: int = max_obs) -> tuple[list[MotionFit], float,
-                                                                 float]:
-        out = [fit_start(h, dt, X, rng, n_obs, sigma_p, sigma_r)
-               for dt, X in zip(datas, known, strict=True)]
+    guesses: dict[float, list[tuple[Array, Array, Array]]] = {}
+
+    def starts_of(dl: float, n_obs: int = max_obs) -> tuple[list[MotionFit], float, float]:
+        """The starts with every finger's lean offset by dl; the initial guesses (on
+        the same :data:`GUESS_OBS` observations whatever ``n_obs``) are made once per
+        offset, so the search's serve the chosen offset's full starts."""
+        h = apply_parameters(hand, names, np.full(F, dl)) if dl else hand
+        if dl not in guesses:
+            guesses[dl] = [start_guess(h, dt, X, rng, max_obs, sigma_p, sigma_r)
+                           for dt, X in zip(datas, known, strict=True)]
+        out = [fit_start(h, dt, X, rng, n_obs, sigma_p, sigma_r, guess=g)
+               for dt, X, g in zip(datas, known, guesses[dl], strict=True)]
         cost = float(sum(s.cost for s in out))
         return out, cost, cost / max(sum(s.n_residuals for s in out), 1)
 
     try:
-        starts, cost, per = starts_of(hand)
+        starts, cost, per = starts_of(0.0)
     except InputError as exc:
         if not search_lean:
             raise
@@ -512,7 +537,7 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
     ranked = []
     for dl in LEAN_SEARCH:
         try:
-            _, c, _ = starts_of(apply_parameters(hand, names, np.full(F, dl)), n_search)
+            _, c, _ = starts_of(dl, n_search)
         except InputError:
             continue
         total = c * scale + F * (dl / lean_std) ** 2
@@ -520,7 +545,7 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
             ranked.append((total, dl))
     for _, dl in sorted(ranked):      # the cheapest whose starts hold on every observation
         try:
-            return starts_of(apply_parameters(hand, names, np.full(F, dl)))[0], dl, why
+            return starts_of(dl)[0], dl, why
         except InputError:
             continue
     if not starts:
