@@ -1052,7 +1052,7 @@ def test_ctrl_c_from_the_first_statement_of_the_command(tmp_path: Path) -> None:
 def test_track_sim_records_its_log(tmp_path: Path) -> None:
     """``track --sim --log X`` writes X (estimation and tracking), a complete log."""
     out = tmp_path / "track.mcap"
-    p = _cli(["track", "--sim", "--hand", "t42", "--steps", "2", "-q", "--log", str(out)])
+    p = _cli(["track", "--sim", "--steps", "2", "-q", "--log", str(out)])
     assert p.returncode == 0, p.stderr
     log = read_log(out)
     assert not log.recovered and len(log.motor_command_t) > 2

@@ -271,7 +271,7 @@ def test_view_port_needs_view_and_a_port_number() -> None:
 
 @pytest.mark.parametrize("command", [
     ["twiddle", "--sim", "--hand", "t42", "--object", "MC", "--steps", "3"],
-    ["track", "--sim", "--hand", "t42", "--object", "MC", "--steps", "3", "--json", "-q"],
+    ["track", "--sim", "--steps", "3", "--json", "-q"],
     ["write", "--sim", "--hand", "t42", "l", "--seed", "1", "--json", "-q"],
 ], ids=["twiddle", "track", "write"])
 def test_view_on_twiddle_track_and_write(tmp_path: Path, command: list[str]) -> None:
