@@ -109,6 +109,23 @@ def test_set_id_refuses_under_a_load(monkeypatch) -> None:
     assert bus.torque_drops() == [] and sorted(bus.emulator.servos) == [1, 2, 3, 4]
 
 
+def test_bring_up_commands_on_the_virtual_bus_wait_for_a_late_emulator(monkeypatch) -> None:
+    """``--port virtual`` on a loaded machine: the emulator's thread answers late. Its
+    replies 0.1 s late here, three times the SDK's reply timeout (2 x 16 ms + 2 ms):
+    the bring-up commands, which open the bus themselves, still hear every servo
+    (before: "no status packet ... after 2 tries", exit 4)."""
+    def late(bus: EmulatedBus) -> None:
+        bus.reply_delay_s = 0.1
+
+    hook(monkeypatch, late)
+    r = run("motors", "set-id", "--port", "virtual", "--id", "2", "--new-id", "7", "--yes")
+    assert r.exit_code == 0, r.output
+    assert sorted(recently_stopped()[-1].emulator.servos) == [1, 3, 4, 7]
+    r = run("scan", "--port", "virtual", "--baud", "57600", "--json")
+    assert r.exit_code == 0, r.output
+    assert sorted(f["id"] for f in json.loads(r.stdout)["servos"]) == [1, 2, 3, 4]
+
+
 # --- home: the turn count after a power cycle ---
 
 MOTORS = [("right", 2, 1, "finger"), ("left", 3, -1, "finger")]

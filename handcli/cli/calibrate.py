@@ -35,7 +35,6 @@ from handcli.devices.calibration import (
     save_calibration,
 )
 from handcli.devices.dynamixel import DynamixelHand, open_port, raw_rad_to_ticks
-from handcli.devices.live import VIRTUAL_TIMEOUT_MARGIN_MS, lenient_timeouts
 from handcli.devices.setup import apply_motor_ids, resolve_setup
 from handcli.errors import DeviceError, InputError
 
@@ -133,8 +132,6 @@ def hand(
     with sigint_as_keyboard_interrupt(), open_port(port, model.motors, baud=baud) as path:
         dh = DynamixelHand(path, specs, None, baud=baud, safe_state=safe_state)
         with dh:
-            if port == "virtual":
-                lenient_timeouts(dh, VIRTUAL_TIMEOUT_MARGIN_MS)
             try:
                 models = dh.ping_all()
                 progress(f"found {len(models)} servos on {port}: "

@@ -19,7 +19,6 @@ from typing import Any
 from handcli.description import load_hand
 from handcli.devices.calibration import HandCalibration, MotorCalibration, load_calibration
 from handcli.devices.dynamixel import DynamixelHand, open_port
-from handcli.devices.live import VIRTUAL_TIMEOUT_MARGIN_MS, lenient_timeouts
 from handcli.devices.setup import Setup, apply_motor_ids, resolve_setup
 from handcli.errors import InputError
 
@@ -87,8 +86,6 @@ def open_hand(ms: MotorSetup, with_calibration: bool = True) -> Iterator[Dynamix
         dyn = DynamixelHand(path, ms.hand.motors, ms.calibration if with_calibration else None,
                             baud=ms.setup.baud, safe_state=ms.setup.safe_state)
         with dyn:
-            if ms.port == "virtual":
-                lenient_timeouts(dyn, VIRTUAL_TIMEOUT_MARGIN_MS)
             try:
                 yield dyn
             except KeyboardInterrupt:

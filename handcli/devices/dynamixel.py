@@ -180,6 +180,17 @@ yielded: a test puts the emulated servos in a state (another program's leftovers
 reversed finger's plant) for a CLI command to meet."""
 
 
+VIRTUAL_TIMEOUT_MARGIN_MS = 1000.0
+"""Extra status-packet timeout on a port that :func:`open_port` serves for
+``"virtual"``. The SDK waits 2 x 16 ms (its USB latency timer) + the bytes' time for a
+reply; the in-process emulator answers in about 0.3 ms, but on a loaded machine its
+thread can wait longer than that for a CPU, and a few timeouts in a row end the
+command. A real bus keeps the SDK's timing."""
+
+_VIRTUAL_PORTS: set[str] = set()
+"""The port paths :func:`open_port` serves for ``"virtual"`` now (this process)."""
+
+
 VIRTUAL_SPRING_MAX_A = 0.3
 """Virtual bus: a freely closing finger pulls at most this much (its springs)."""
 VIRTUAL_OBJECT_RAD = 1.0
@@ -199,8 +210,9 @@ def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = 
     start position, raw pi, whose springs pull at most VIRTUAL_SPRING_MAX_A, and which
     hold an object VIRTUAL_OBJECT_RAD further on), and stops it on exit;
     :func:`~handcli.devices.servo_emulator.running_bus` finds it by path for fault
-    injection, :data:`virtual_bus_hook` sees it first. Anything else is yielded
-    unchanged (checked when the hand opens it).
+    injection, :data:`virtual_bus_hook` sees it first. A :class:`DynamixelHand` that
+    opens its path waits :data:`VIRTUAL_TIMEOUT_MARGIN_MS` longer for each reply.
+    Anything else is yielded unchanged (checked when the hand opens it).
     """
     if port_spec != "virtual":
         yield port_spec
@@ -226,7 +238,25 @@ def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = 
                 bus.servo(i).table[ADDR_BAUD_RATE] = code
         if virtual_bus_hook is not None:
             virtual_bus_hook(bus)
-        yield bus.port_path
+        _VIRTUAL_PORTS.add(bus.port_path)
+        try:
+            yield bus.port_path
+        finally:
+            _VIRTUAL_PORTS.discard(bus.port_path)
+
+
+def _add_reply_margin(port: Any, margin_ms: float) -> None:
+    """Add ``margin_ms`` to every status-packet timeout of an SDK ``PortHandler`` (its
+    ``setPacketTimeout``; a broadcast ping's window is set apart and keeps the SDK's
+    length), and say so in ``port.reply_margin_ms``."""
+    original = port.setPacketTimeout
+
+    def set_packet_timeout(packet_length: int) -> None:
+        original(packet_length)
+        port.packet_timeout += margin_ms
+
+    port.setPacketTimeout = set_packet_timeout
+    port.reply_margin_ms = float(margin_ms)
 
 
 def _port_error(port: str, exc: BaseException) -> DeviceError:
@@ -420,6 +450,8 @@ class DynamixelHand:
             port.closePort()
             raise DeviceError(f"serial port {self.port_name} is busy (opened by another "
                               "process)") from None
+        if self.port_name in _VIRTUAL_PORTS:
+            _add_reply_margin(port, VIRTUAL_TIMEOUT_MARGIN_MS)
         self._port = port
         self._ph = sdk.PacketHandler(self.protocol)
         return self
@@ -493,8 +525,7 @@ class DynamixelHand:
         answer to the next request of the same servo (Protocol 2.0 status packets carry
         the servo id, not the address read: a sync read's 10-byte state would be read as
         a 4-byte Present Position). The timeout is the SDK's (2 x its latency timer +
-        2 ms) plus the port's ``reply_margin_ms``
-        (:func:`handcli.devices.live.lenient_timeouts`)."""
+        2 ms) plus the port's ``reply_margin_ms`` (:func:`_add_reply_margin`)."""
         import dynamixel_sdk.port_handler as sdk_port
 
         wait_ms = 2.0 * sdk_port.LATENCY_TIMER + 2.0 + getattr(self._port, "reply_margin_ms",

@@ -58,8 +58,6 @@ Array = NDArray[np.float64]
 RAD_PER_TICK = 2.0 * math.pi / 4096
 MOVING_SPEED_RAD_S = 0.05
 """A motor turning faster than this is "moving"."""
-VIRTUAL_TIMEOUT_MARGIN_MS = 1000.0
-"""Extra status-packet timeout on the virtual bus (see :func:`_lenient_timeouts`)."""
 VIRTUAL_FALLBACK = "simulator (exact: the palm tag was hidden behind the object)"
 """camera_source of a virtual run whose palm tag the POM tag hides from the camera."""
 DEFAULT_VIRTUAL_INTRINSICS = (640, 480, 60.0)
@@ -399,25 +397,6 @@ def prepare_motors(dyn: Any, hand_name: str | None = None) -> str:
     return text + "; holding"
 
 
-def lenient_timeouts(dyn: Any, margin_ms: float) -> None:
-    """Add ``margin_ms`` to every status-packet timeout of ``dyn``'s port.
-
-    The SDK waits 2 x 16 ms (its USB latency timer) + the bytes' time for a reply. The
-    in-process emulator answers in about 0.3 ms, but on a loaded machine its thread
-    can wait longer than that for a CPU, and three timeouts in a row end the run.
-    Only for the virtual bus: a real bus keeps the SDK's timing.
-    """
-    port = dyn._port
-    original = port.setPacketTimeout
-
-    def set_packet_timeout(packet_length: int) -> None:
-        original(packet_length)
-        port.packet_timeout += margin_ms
-
-    port.setPacketTimeout = set_packet_timeout
-    port.reply_margin_ms = float(margin_ms)
-
-
 def safe_stop(dyn: Any) -> None:
     with contextlib.suppress(Exception):
         dyn.stop()
@@ -428,7 +407,6 @@ __all__ = [
     "LiveTiming",
     "camera_in_hand_from_palm",
     "epoch_clock",
-    "lenient_timeouts",
     "prepare_motors",
     "safe_stop",
 ]

@@ -29,10 +29,8 @@ from handcli.devices.intrinsics import Intrinsics, load_camera_in_hand, load_int
 from handcli.devices.live import (
     DEFAULT_VIRTUAL_INTRINSICS,
     VIRTUAL_FALLBACK,
-    VIRTUAL_TIMEOUT_MARGIN_MS,
     LiveBackend,
     LiveTiming,
-    lenient_timeouts,
     prepare_motors,
     safe_stop,
 )
@@ -260,8 +258,6 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
         dyn = DynamixelHand(port_path, hand.motors, cal, baud=setup.baud,
                             safe_state=setup.safe_state)
         stack.enter_context(dyn)
-        if vport:
-            lenient_timeouts(dyn, VIRTUAL_TIMEOUT_MARGIN_MS)
         # from here on, whatever happens, the motors end in the safe state
         stack.callback(safe_stop, dyn)
         motors = prepare_motors(dyn, hand.name)
