@@ -9,6 +9,7 @@ finds the start from which the fit recovers the truth within its reported std.
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -47,6 +48,8 @@ def test_a_lean_far_from_the_description_is_found(tmp_path, hand_name):
     assert cal["fit_cost_per_residual"] < 2.0
     assert any("the fit started from every finger leaned" in n for n in cal["notes"])
     assert "starting also from 10 other leans" in res.stderr      # said before the search
+    # with how long it expects (measured on the described lean's starts: not asserted)
+    assert re.search(r"other leans \([^)]*\), about \d+ (s|minutes)", res.stderr), res.stderr
     by = {p["name"]: p for p in cal["parameters"]}
     for f in hand.finger_names:
         lean = by[f"{f}_lean"]

@@ -16,6 +16,7 @@ camera from the motion in logs (docs/recorded-data.md).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -476,6 +477,13 @@ def hand_yaml_with(hand: HandModel, names: list[str], theta: Array, header: str)
     return header + body
 
 
+def _duration(seconds: float) -> str:
+    """A duration for a progress line: "20 s", "3 minutes"."""
+    if seconds < 90:
+        return f"{max(5, 5 * round(seconds / 5)):.0f} s"
+    return f"{round(seconds / 60):.0f} minutes"
+
+
 LEAN_SEARCH: tuple[float, ...] = tuple(round(0.15 * k, 2) for k in range(-4, 7) if k)
 """Offsets of the rest lean (rad, every finger alike; + outward) from which
 ``calibrate hand --from-log`` also starts when the description's own start does not
@@ -514,6 +522,7 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
         cost = float(sum(s.cost for s in out))
         return out, cost, cost / max(sum(s.n_residuals for s in out), 1)
 
+    t0 = time.perf_counter()
     try:
         starts, cost, per = starts_of(0.0)
     except InputError as exc:
@@ -525,13 +534,15 @@ def _stage_one(hand: HandModel, datas: list[MotionData], known: list[Array | Non
         if per <= FIT_GATE or not search_lean:
             return starts, 0.0, ""
         why = f"the fixed-hand fit cost {per:.3g} per whitened residual"
-    # the search on at most 60 observations per recording (its fits' costs scaled to
-    # the full count), the chosen offset's starts on all of them
+    # the search on at most GUESS_OBS observations per recording (its fits' costs
+    # scaled to the full count), the chosen offset's starts on all of them; each offset
+    # costs about what the described lean's starts did (its guesses and fits)
     if progress is not None:
+        expect = (time.perf_counter() - t0) * (len(LEAN_SEARCH) + 1)
         progress(f"with the described rest lean {why}: starting also from "
                  f"{len(LEAN_SEARCH)} other leans ({LEAN_SEARCH[0]:+.2f} to "
-                 f"{LEAN_SEARCH[-1]:+.2f} rad), about a minute")
-    n_search = min(max_obs, 60)
+                 f"{LEAN_SEARCH[-1]:+.2f} rad), about {_duration(expect)}")
+    n_search = min(max_obs, GUESS_OBS)
     scale = sum(len(dt.thinned(max_obs)) for dt in datas) / \
         sum(len(dt.thinned(n_search)) for dt in datas)
     ranked = []
