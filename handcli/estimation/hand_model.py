@@ -41,7 +41,7 @@ from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
 from handcli.model.pom import propagate_pom
-from handcli.model.se3 import rotvec_from_matrix
+from handcli.model.se3 import pose_error, rotvec_from_matrix
 from handcli.smc.model import State
 
 if TYPE_CHECKING:  # the filter module imports this one
@@ -197,9 +197,8 @@ class HandObjectModel:
 
     def _moved(self, obs: Observation) -> tuple[float, float]:
         """How far the perceived POM moved since the anchor: m and rad."""
-        a = self.anchor.pose
-        return (float(np.linalg.norm(obs.pose[:3, 3] - a[:3, 3])),
-                float(np.linalg.norm(rotvec_from_matrix(a[:3, :3].T @ obs.pose[:3, :3]))))
+        dp, dr = pose_error(obs.pose, self.anchor.pose)
+        return float(dp), float(dr)
 
     @property
     def learns_from_innovations(self) -> bool:

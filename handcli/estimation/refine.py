@@ -42,7 +42,7 @@ from handcli.model.compliance import MAX_TIP_FORCE, stretch_band
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import DEFAULT_OPTIONS, HandRows, gamma, gamma_hands
-from handcli.model.se3 import inv, rotvec_from_matrix
+from handcli.model.se3 import inv, pose_error
 
 Array = NDArray[np.float64]
 
@@ -317,9 +317,7 @@ def drift_weights(observed: list[Observation], sigma_p: float, sigma_r: float,
     """
     K = len(observed)
     poses = np.array([o.pose for o in observed])
-    moved_p = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)            # (K-1,)
-    moved_r = np.linalg.norm(rotvec_from_matrix(
-        np.swapaxes(poses[:-1, :3, :3], 1, 2) @ poses[1:, :3, :3]), axis=1)       # (K-1,)
+    moved_p, moved_r = pose_error(poses[1:], poses[:-1])                          # (K-1,)
     frames = np.array([max(o.frames, 1) for o in observed], dtype=float)
     out: list[tuple[Array, Array, float]] = []
     for sigma, kappa, moved in ((sigma_p, drift[0], moved_p), (sigma_r, drift[1], moved_r)):
@@ -700,8 +698,7 @@ def max_variance_after(hand: HandModel, fit: Refined, moves: Array, sigma_p: flo
     D = np.eye(6) * eps          # the fit's own coordinates of psi (as refine's Jacobian)
     Tpsi = psi_of(fit.psi0, fit.dpsi + np.concatenate([D, -D]))          # (12, 4, 4)
     z_T = cam @ grasp_frames_of(h, fit.c[None])[0] @ psi
-    moved_p = np.linalg.norm(z[:, :3, 3] - z_T[:3, 3], axis=1)
-    moved_r = np.linalg.norm(rotvec_from_matrix(z_T[:3, :3].T[None] @ z[:, :3, :3]), axis=1)
+    moved_p, moved_r = pose_error(z, z_T)                                 # (K,) m, rad
     f = max(frames, 1.0)
     if fit.drift is not None:
         kappa, kappa_r = float(np.hypot(kappa, fit.drift[0])), float(np.hypot(kappa_r,
