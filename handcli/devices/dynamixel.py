@@ -491,11 +491,15 @@ class DynamixelHand:
             return "failed to transmit to"
         return f"communication error {result} with"
 
-    def _txrx(self, k: int, what: str, fn: Any, safe_stop: bool = True) -> tuple[Any, int]:
+    def _txrx(self, k: int | Callable[[], int], what: str, fn: Any, safe_stop: bool = True
+              ) -> tuple[Any, int]:
         """Run ``fn() -> (value, result, error)`` with retries; return (value, error byte).
 
-        Failures after the retries -> safe stop and DeviceError; status errors other than
-        the hardware alert -> DeviceError.
+        ``k`` is the motor the transaction is with, or a function giving the one whose
+        reply failed (a sync read, which hears every motor in turn). Before a retry the
+        late replies of the try before are drained (:meth:`_drop_late_reply`). Failures
+        after the retries -> safe stop and DeviceError; status errors other than the
+        hardware alert -> DeviceError.
         """
         import dynamixel_sdk as sdk
 
@@ -510,7 +514,8 @@ class DynamixelHand:
                 self._awaiting = False      # a timed-out reply may still come
                 break
         else:
-            msg = (f"{self._comm_text(result)} {self._who(k)} on {self.port_name} after "
+            who = self._who(k() if callable(k) else k)
+            msg = (f"{self._comm_text(result)} {who} on {self.port_name} after "
                    f"{self.retries} tries ({what})")
             raise self._fault(msg) if safe_stop else DeviceError(msg)
         if error & 0x7F:
@@ -872,34 +877,26 @@ class DynamixelHand:
         gsr = sdk.GroupSyncRead(self._port, self._ph, STATE_ADDR, STATE_LEN)
         for i in self.ids:
             gsr.addParam(i)
-        failed_k, result = 0, sdk.COMM_TX_FAIL
-        data: list[bytes] = []
-        errors: list[int] = []
-        for attempt in range(self.retries):
-            if attempt:
-                # the try before may still be answered: its late replies carry the same
-                # ids and lengths, and would be read as this try's
-                self._drop_late_reply()
-            data, errors = [], []
-            self._awaiting = True
-            result = gsr.txPacket()
+        failed_k = 0        # the motor whose reply the last try missed
+
+        def attempt() -> tuple[tuple[list[bytes], list[int]] | None, int, int]:
+            nonlocal failed_k
             failed_k = 0
+            result = gsr.txPacket()
             if result != sdk.COMM_SUCCESS:
-                continue
+                return None, result, 0
+            data, errors = [], []
             for k, i in enumerate(self.ids):
                 d, result, err = self._ph.readRx(self._port, i, STATE_LEN)
                 if result != sdk.COMM_SUCCESS:
                     failed_k = k
-                    break
+                    return None, result, 0
                 data.append(bytes(d))
                 errors.append(err)
-            if result == sdk.COMM_SUCCESS:
-                self._awaiting = False
-                break
-        else:
-            raise self._fault(f"{self._comm_text(result)} {self._who(failed_k)} on "
-                              f"{self.port_name} after {self.retries} tries (sync read of "
-                              "present state)")
+            return (data, errors), result, 0   # each motor's error byte: checked below
+
+        (data, errors), _ = self._txrx(lambda: failed_k, "sync read of present state",
+                                       attempt)
         alert = [k for k, e in enumerate(errors) if e & 0x80]
         if alert:
             raise self._hardware_fault(alert)
