@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import numbers
 from dataclasses import dataclass, field
 
@@ -80,6 +81,8 @@ class FilterSettings:
         values are the write loop's measured ones (``PomFilterSettings``,
         benchmarks/pom_filter_model.py: 2.5 % of the translation; the rotation's 10 %).
     tendon_slack: the tendon prior's band, rad.
+    likelihood_dof: nu of the likelihood's Student-t tails (inf, the default: eq. 11's
+        Gaussian); see :func:`~handcli.estimation.likelihood.heavy_tailed`.
     box: the prior box.
     """
 
@@ -135,6 +138,9 @@ class FilterSettings:
                                       "prior (equal to transmission_max: not estimated)")
     transmission_max: float = setting(1.0, lo=0.01, hi=2.0,
                                       doc="upper end of that prior")
+    likelihood_dof: float = setting(math.inf, lo=0.5, hi=1e6, infinite=True,
+                                    doc="degrees of freedom of the likelihood's Student-t "
+                                    "tails (inf: eq. 11's Gaussian)")
     box: PriorBox = field(default_factory=PriorBox)
 
     def validate(self) -> None:

@@ -35,7 +35,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handcli.errors import InputError
-from handcli.estimation.likelihood import Observation, effective_sigmas, predict_log_likelihood
+from handcli.estimation.likelihood import (
+    Observation,
+    effective_sigmas,
+    heavy_tailed,
+    predict_log_likelihood,
+    squared_residual,
+)
 from handcli.estimation.priors import box_prior, tendon_prior
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
@@ -242,12 +248,19 @@ class HandObjectModel:
 
     def log_likelihood(self, prev: State, new: State, obs: Observation) -> Array | None:
         """Eq. 9 then eq. 11: (M,) log-likelihoods of ``obs`` predicted from the anchor
-        through each particle's grasp-frame motion since; None without an anchor."""
+        through each particle's grasp-frame motion since, with Student-t tails when
+        ``likelihood_dof`` is finite (:func:`heavy_tailed`); None without an anchor."""
         if self.anchor is None:
             return None
         sp, sr = self._sigmas(obs)
-        return predict_log_likelihood(new["anchor_G"], new["G"], self.anchor.pose,  # eq. 9, 11
-                                      obs.pose, sp, sr)
+        ll = predict_log_likelihood(new["anchor_G"], new["G"], self.anchor.pose,  # eq. 9, 11
+                                    obs.pose, sp, sr)
+        return heavy_tailed(ll, self.settings.likelihood_dof)
+
+    def residual_chi2(self, ll: Array) -> Array:
+        """The squared whitened residuals behind log-likelihoods ``ll`` of
+        :meth:`log_likelihood` (the gate compares them with its chi^2)."""
+        return squared_residual(ll, self.settings.likelihood_dof)
 
     def gate_share(self, obs: Observation) -> float:
         """The factor that turns the likelihood's squared residuals into the gate's: the

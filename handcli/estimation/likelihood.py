@@ -11,6 +11,7 @@ with it); it knows no resampling, which is the SMC core's (:mod:`handcli.smc`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,36 @@ def log_likelihood(pred: Array, obs_pose: Array, sigma_p: float, sigma_r: float)
     """
     dp, dr = pose_error(pred, np.asarray(obs_pose)[None])
     return -0.5 * (dp**2 / sigma_p**2 + dr**2 / sigma_r**2)
+
+
+POSE_DIMS = 6
+"""Axes of one pose residual: 3 of position, 3 of rotation."""
+
+
+def heavy_tailed(ll: Array, dof: float, dims: int = POSE_DIMS) -> Array:
+    """Eq. 11's Gaussian log-likelihoods ll = -q / 2 (q the squared whitened residual
+    over ``dims`` axes) as the multivariate Student-t's with ``dof`` degrees of freedom,
+    up to a constant:
+
+        log p = -(dof + dims) / 2 * log(1 + q / dof)
+
+    The same as the Gaussian near the mode (q << dof) and as dof -> inf; beyond it the
+    log-likelihood falls only logarithmically in q, so a step that every particle
+    misses (the object slipped in the grasp) reorders the particles less.
+    ``dof`` inf returns ll itself. -inf stays -inf. (M,) -> (M,)."""
+    ll = np.asarray(ll, dtype=float)
+    if math.isinf(dof):
+        return ll
+    return -0.5 * (dof + dims) * np.log1p(-2.0 * ll / dof)
+
+
+def squared_residual(ll: Array, dof: float, dims: int = POSE_DIMS) -> Array:
+    """The squared whitened residual q behind log-likelihoods of :func:`heavy_tailed`:
+    its inverse, q = dof (exp(-2 ll / (dof + dims)) - 1); -2 ll for dof inf."""
+    ll = np.asarray(ll, dtype=float)
+    if math.isinf(dof):
+        return -2.0 * ll
+    return dof * np.expm1(-2.0 * ll / (dof + dims))
 
 
 def predict_log_likelihood(anchor_G: Array, G_new: Array, anchor_pose: Array, obs_pose: Array,

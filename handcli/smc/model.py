@@ -49,6 +49,11 @@ class StateSpaceModel(Protocol):
     of ``guide``'s warm start, which must not change the result beyond round-off).
     Transition noise belongs in the sampler's ``jitter_std`` (added to the vector at the
     end of each step: the next transition's noise) or in the state itself.
+
+    Optional members, looked up with ``getattr``: ``residual_chi2(ll)``, the squared
+    normalised residual behind a log-likelihood when the likelihood is not Gaussian
+    (the gate's statistic; -2 ll without it), and ``learns_from_innovations`` with
+    ``innovation(prev, new, idx, obs)``.
     """
 
     def vector(self, state: State) -> Array:
@@ -79,8 +84,9 @@ class StateSpaceModel(Protocol):
         ...
 
     def gate_share(self, obs: Any) -> float:
-        """Factor in (0, 1] on -2 max log-likelihood before the gate compares it with
-        its chi^2 (the share of the residual the noise alone accounts for)."""
+        """Factor in (0, 1] on the best particle's squared normalised residual (-2 max
+        log-likelihood) before the gate compares it with its chi^2 (the share of the
+        residual the noise alone accounts for)."""
         ...
 
     def gate_residuals(self, prev: State, new: State, idx: NDArray[np.int64], obs: Any

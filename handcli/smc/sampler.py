@@ -273,11 +273,16 @@ class TemperedSMC:
 
     def _gate_refuses(self, prev: State, new: State, failed: NDArray[np.bool_], ll: Array,
                       obs: Any) -> bool:
-        """The gate: the best particle does not explain ``obs`` (-2 max ll, times the
-        model's share, above gate_chi2), and ``obs`` is outside the cloud of
-        predictions (:meth:`_outside_prediction`)."""
+        """The gate: the best particle does not explain ``obs`` (its squared normalised
+        residual, times the model's share, above gate_chi2), and ``obs`` is outside the
+        cloud of predictions (:meth:`_outside_prediction`). The residual is -2 max ll, or
+        the model's ``residual_chi2`` of it when the model has one (a likelihood that is
+        not Gaussian)."""
         s = self.settings
-        if not -2.0 * np.max(ll) * self.model.gate_share(obs) > s.gate_chi2:
+        best = np.max(ll)
+        chi2 = getattr(self.model, "residual_chi2", None)
+        q = float(chi2(best)) if chi2 is not None else -2.0 * best
+        if not q * self.model.gate_share(obs) > s.gate_chi2:
             return False
         return self._outside_prediction(prev, new, failed, obs)
 
