@@ -137,7 +137,8 @@ def estimate(
     sigma_r: float = typer.Option(None, "--sigma-rot", help="Tag orientation noise per frame "
                                   "assumed by the likelihood, rad (default 0.01)."),
     no_refine: bool = typer.Option(False, "--no-refine", help="Report the particle mean and "
-                                   "std instead of the least-squares refinement."),
+                                   "std instead of the least-squares refinement (that std "
+                                   "carries none of the hand's uncertain parameters)."),
     refine_model: bool = typer.Option(False, "--refine-model", help="Judge convergence on "
                                       "std+hand, the std that carries the uncertainty of "
                                       "the pulley ratios and contact points (honest, but "
