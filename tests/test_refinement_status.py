@@ -18,7 +18,7 @@ import numpy as np
 from handcli.estimation import session
 from handcli.estimation.filter import FilterSettings
 from handcli.estimation.likelihood import Observation, average_frames
-from handcli.estimation.refine import History, Refined, gamma_failure, refine
+from handcli.estimation.refine import History, Refined, fit_limit, gamma_failure, refine
 from handcli.estimation.session import Estimation, EstimationSettings, StepData
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.grasps import sample_grasps
@@ -266,3 +266,43 @@ def test_a_failed_fit_with_the_hands_parameters_is_no_convergence(model_o, monke
     assert est.status == "model_mismatch"
     assert "the fit with the hand's parameters failed" in est.mismatch_reason()
     assert est.result().to_json()["status"] == "model_mismatch"
+
+
+def test_fit_limit_is_the_chi_square_quantile_of_unit_normal_residuals():
+    """Monte Carlo of the definition: sums of squares of n unit normals exceed
+    n * fit_limit(n, level) with probability 1 - level."""
+    rng = np.random.default_rng(11)
+    for n, level in ((12, 0.99), (60, 0.999)):
+        cost = np.sum(rng.normal(size=(200_000, n)) ** 2, axis=1)
+        exceed = float(np.mean(cost / n > fit_limit(n, level)))
+        assert abs(exceed - (1 - level)) < 4 * np.sqrt((1 - level) / 200_000) + 1e-4, exceed
+    assert fit_limit(30, 1.0) == np.inf and fit_limit(0, 0.999) == np.inf
+    assert 1.0 < fit_limit(200, 0.999) < fit_limit(20, 0.999)
+
+
+def test_a_fit_with_the_hands_parameters_that_does_not_explain_the_data_is_no_convergence(
+        model_o, monkeypatch):
+    """The fit with the hand's parameters carries what a lab's description leaves open;
+    if even it leaves residuals beyond the chi-square quantile of its count (here its
+    cost scaled up five times: a few per residual, below fit_gate's 10), the data
+    disagree with the model. Off (level 1) the run converges as before."""
+    _, est = _run(model_o, 18)
+    assert est.status == "converged" and est.model_refinement == "ok"
+    rm = est.model_fit
+    assert rm.cost_per_residual <= fit_limit(rm.n_residuals, 0.999)   # a model that holds
+    real = session.refine
+
+    def scatters_more(hand, hist, guess, *args, with_model=False, **kwargs):
+        r = real(hand, hist, guess, *args, with_model=with_model, **kwargs)
+        return dataclasses.replace(r, cost=5.0 * r.cost) if with_model else r
+
+    monkeypatch.setattr(session, "refine", scatters_more)
+    _, est = _run(model_o, 18)
+    rm = est.model_fit
+    assert est.model_refinement == "ok" and rm.cost_per_residual < 10.0
+    assert rm.cost_per_residual > fit_limit(rm.n_residuals, 0.999)
+    assert est.status == "model_mismatch"
+    assert "quantile of chi-square" in est.mismatch_reason()
+    assert est.result().to_json()["status"] == "model_mismatch"
+    _, est = _run(model_o, 18, estimation=EstimationSettings(model_fit_level=1.0))
+    assert est.status == "converged"

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from handcli.estimation.likelihood import Observation
 from handcli.estimation.lm import Evaluation, levenberg_marquardt
@@ -67,6 +68,17 @@ refinement is believed. Its noise model gives about 1; with the default mismatch
 fits of Table 1 (T42, 20 seeds per object, 518 refinements) reach 2.6 at most, while
 the fits that had left the particles' mode (0.14-0.88 rad away, a history the fixed-psi
 model of eq. 6 cannot explain) cost 4,000-20,000 per residual."""
+
+
+def fit_limit(n_residuals: int, level: float) -> float:
+    """The largest cost per residual at which a fit whose model holds is believed at
+    ``level``: the ``level`` quantile of chi-square with ``n_residuals`` degrees of
+    freedom, over ``n_residuals`` (inf for level 1 or no residuals). The whitened
+    residuals of a model that holds are unit normal, so their sum of squares is
+    chi-square; the parameters fitted lower it, so the test is conservative."""
+    if level >= 1.0 or n_residuals <= 0:
+        return float("inf")
+    return float(stats.chi2.ppf(level, n_residuals)) / n_residuals
 
 
 @dataclass

@@ -27,7 +27,7 @@ from handcli.estimation.filter import (
     transmission_prior_std,
 )
 from handcli.estimation.likelihood import Observation, average_frames
-from handcli.estimation.refine import FIT_GATE, History, Refined, refine
+from handcli.estimation.refine import FIT_GATE, History, Refined, fit_limit, refine
 from handcli.files import atomic_output, check_regular_file
 from handcli.model.hand import HandModel
 from handcli.model.se3 import average_poses, inv
@@ -79,6 +79,10 @@ class EstimationSettings:
     fit_gate: float = setting(FIT_GATE, lo=0.0, hi=1e12, lo_open=True,
                               doc="largest cost per residual at which a refinement is "
                               "believed")
+    model_fit_level: float = setting(0.999, lo=0.5, hi=1.0,
+                                     doc="converged only if the fit with the hand's "
+                                     "parameters costs at most this quantile of chi-square "
+                                     "for its residuals (1: fit_gate alone)")
     min_observed: int = setting(3, lo=1, hi=1000, integer=True,
                                 doc="observed iterations before convergence may be "
                                 "declared")
@@ -482,8 +486,10 @@ class Estimation:
         whole-history refinement did not run, failed or cost more than ``fit_gate`` per
         residual; the fit with the hand's parameters, which gives the point and the
         std that carries the hand's uncertainty (``point`` "model"), failed or cost more
-        than that; or, in the last ``recent_steps``, more than ``collapse_failed`` of the
-        particles failed Gamma, or the filter had to re-anchor or re-inflate."""
+        than that, or more than the ``model_fit_level`` quantile of chi-square for its
+        residuals (:func:`~handcli.estimation.refine.fit_limit`); or, in the last
+        ``recent_steps``, more than ``collapse_failed`` of the particles failed Gamma, or
+        the filter had to re-anchor or re-inflate."""
         cfg = self.cfg
         recent = self.records[-cfg.recent_steps:]
         n = self.settings.n_particles
@@ -508,6 +514,18 @@ class Estimation:
             # without it the reported std lacks the hand's uncertainty, and whether the
             # data agree with the model within that uncertainty is unknown
             return f"the fit with the hand's parameters {self._model_refinement_said()}"
+        rm = self.model_fit
+        if self.model_refinement == "ok" and rm is not None:
+            # with the hand's uncertain parameters fitted the model has what a lab's
+            # description leaves open; whitened residuals it still cannot explain are
+            # the data disagreeing with the model, not noise (fit_limit)
+            limit = fit_limit(rm.n_residuals, cfg.model_fit_level)
+            if not rm.cost_per_residual <= limit:
+                return (f"the fit with the hand's parameters costs "
+                        f"{rm.cost_per_residual:.3g} per whitened residual, above "
+                        f"{limit:.3g} (the {cfg.model_fit_level:g} quantile of chi-square "
+                        f"for its {rm.n_residuals} residuals): the data disagree with the "
+                        "model even with the hand's parameters fitted")
         return ""
 
     def _model_refinement_said(self) -> str:
