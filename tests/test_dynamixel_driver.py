@@ -504,3 +504,39 @@ def test_open_port_virtual_and_real():
     assert running_bus(path) is None
     with pytest.raises(InputError), open_port("virtual", []):
         pass
+
+
+def test_the_safe_stop_tries_again_when_its_own_read_is_answered_late():
+    """On a loaded machine the safe stop's first read (the abduction motor's Present
+    Position) is answered after its timeout (0.5 s against 202 ms). One try reported that
+    motor unreachable; the second, after the late reply is drained, holds it where it
+    is, and the others after it."""
+    import dynamixel_sdk as sdk
+
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as bus, \
+            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
+        _engaged(hand, bus)
+        with bus.lock:
+            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+        hand._port.reply_margin_ms = 1000.0       # the drain outlasts the late reply
+        read4 = sdk.PacketHandler(2.0).__class__.read4ByteTxRx
+        calls: list[int] = []
+
+        def first_late(ph, port, dxl_id, addr):
+            calls.append(dxl_id)
+            bus.reply_delay_s = 0.5 if len(calls) == 1 else 0.0
+            try:
+                return read4(ph, port, dxl_id, addr)
+            finally:
+                bus.reply_delay_s = 0.0
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(type(hand._ph), "read4ByteTxRx", first_late)
+            report = hand.stop()
+        assert calls[:2] == [1, 1]                # the abduction motor, tried twice
+        assert report == dict.fromkeys(hand.motor_names, "holding")
+        with bus.lock:
+            for _n, i, _d in MOTORS:
+                assert bus.servo(i).torque_on, i
+                assert abs(bus.servo(i).goal_ticks - present[i]) <= 1, i
+    assert bus.error is None

@@ -275,6 +275,14 @@ def _port_error(port: str, exc: BaseException) -> DeviceError:
 # --- the driver -------------------------------------------------------------------------
 
 
+STOP_TRIES = 2
+"""Tries per transaction in the safe stop. Every one of its transactions can be repeated
+(a read; Goal Position = the position just read; Torque Enable), and the second comes
+after the first's late reply is drained (:meth:`DynamixelHand._drop_late_reply`): on a
+loaded machine a reply can come after its timeout, and with one try that motor was
+reported unreachable. A motor that does not answer costs two timeouts, not one."""
+
+
 class GraspHeldError(DeviceError):
     """A motor holds a grasp, and what was asked needs its torque off (exit 4); nothing
     was changed."""
@@ -589,7 +597,8 @@ class DynamixelHand:
                            + " (reboot or power-cycle the servo)")
 
     def stop(self, state: str | None = None) -> dict[str, str]:
-        """Put every motor in the safe state now (best effort, one try per motor).
+        """Put every motor in the safe state now (best effort, :data:`STOP_TRIES` tries
+        per transaction).
 
         "hold": motors whose torque this driver turned on get Goal Position = Present
         Position and torque on (the grasped object is not dropped); "release": torque
@@ -604,7 +613,7 @@ class DynamixelHand:
             return dict.fromkeys(self.motor_names, "unreachable")
         saved = self.retries
         self._in_safe_stop = True
-        self.retries = 1
+        self.retries = STOP_TRIES
         # a KeyboardInterrupt in the middle of an SDK transaction leaves the port marked
         # in use (every later packet would fail with COMM_PORT_BUSY), stale bytes, and
         # replies still to come: the first packet of the stop would read one of them
