@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from handcli.estimation import session
 from handcli.estimation.filter import FilterSettings
@@ -277,6 +278,11 @@ def test_fit_limit_is_the_chi_square_quantile_of_unit_normal_residuals():
         exceed = float(np.mean(cost / n > fit_limit(n, level)))
         assert abs(exceed - (1 - level)) < 4 * np.sqrt((1 - level) / 200_000) + 1e-4, exceed
     assert fit_limit(30, 1.0) == np.inf and fit_limit(0, 0.999) == np.inf
+    from scipy import stats
+    for level in (0.5, 0.9, 0.99, 0.999, 0.9999):
+        for n in (6, 12, 30, 100, 400):
+            exact = stats.chi2.ppf(level, n) / n
+            assert fit_limit(n, level) == pytest.approx(exact, rel=0.02), (level, n)
     assert 1.0 < fit_limit(200, 0.999) < fit_limit(20, 0.999)
 
 

@@ -29,12 +29,13 @@ perturbation, :func:`handcli.model.motion.gamma_hands`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
 from handcli.estimation.likelihood import Observation
 from handcli.estimation.lm import Evaluation, levenberg_marquardt
@@ -75,10 +76,17 @@ def fit_limit(n_residuals: int, level: float) -> float:
     ``level``: the ``level`` quantile of chi-square with ``n_residuals`` degrees of
     freedom, over ``n_residuals`` (inf for level 1 or no residuals). The whitened
     residuals of a model that holds are unit normal, so their sum of squares is
-    chi-square; the parameters fitted lower it, so the test is conservative."""
+    chi-square; the parameters fitted lower it, so the test is conservative.
+
+    The quantile is Wilson and Hilferty's, chi2_q / n = (1 - h + z sqrt(h))^3 with
+    h = 2 / (9 n) and z the normal quantile: within 2 % of the exact one from 6
+    residuals on (levels 0.5-0.9999; tests/test_refinement_status.py holds it to
+    scipy's), and it needs no scipy.stats, whose import costs the command line half a
+    second."""
     if level >= 1.0 or n_residuals <= 0:
         return float("inf")
-    return float(stats.chi2.ppf(level, n_residuals)) / n_residuals
+    h = 2.0 / (9.0 * n_residuals)
+    return (1.0 - h + NormalDist().inv_cdf(level) * math.sqrt(h)) ** 3
 
 
 @dataclass
