@@ -8,6 +8,7 @@ starved on a loaded machine still answers in time; retries are counted in packet
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import math
@@ -322,19 +323,36 @@ def test_silent_servo_gives_one_line_error_and_others_hold(hand, bus):
     _holding(bus, [1, 2, 4])
 
 
+@contextlib.contextmanager
+def _engaged_on_its_own_bus(**bus_kwargs):
+    """An engaged hand on an emulated bus of its own (its clock a SimClock): (bus, hand,
+    each motor's present ticks by id); the bus must end without an error."""
+    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
+    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock(),
+                     **bus_kwargs) as bus, \
+            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
+        _engaged(hand, bus)
+        with bus.lock:
+            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+        yield bus, hand, present
+    assert bus.error is None
+
+
+def _held_where_they_were(bus, present):
+    """Every motor's torque on and its goal where it stood (``present``, ticks by id)."""
+    with bus.lock:
+        for _n, i, _d in MOTORS:
+            s = bus.servo(i)
+            assert s.torque_on, i
+            assert abs(s.goal_ticks - present[i]) <= 1, (i, s.goal_ticks, present[i])
+
+
 def test_the_safe_stop_after_an_interrupted_sync_read_holds_where_the_motors_are():
     """Ctrl-C while the driver waits for a sync read's replies: they still come, late
     (here 50 ms, a busy machine). The safe stop waits them out before its first packet;
     read as its answer, the abduction motor's 10-byte state would have been taken for
     its Present Position and written back as the goal to hold."""
-    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
-    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock(),
-                     reply_delay_s=0.05) as bus, \
-            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
-        _engaged(hand, bus)
-        with bus.lock:
-            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
-
+    with _engaged_on_its_own_bus(reply_delay_s=0.05) as (bus, hand, present):
         def interrupted(*_args):
             raise KeyboardInterrupt
         with pytest.MonkeyPatch.context() as mp:
@@ -343,24 +361,14 @@ def test_the_safe_stop_after_an_interrupted_sync_read_holds_where_the_motors_are
                 hand.read()
         report = hand.stop()
         assert report == dict.fromkeys(hand.motor_names, "holding")
-        with bus.lock:
-            for _n, i, _d in MOTORS:
-                s = bus.servo(i)
-                assert s.torque_on, i
-                assert abs(s.goal_ticks - present[i]) <= 1, (i, s.goal_ticks, present[i])
-    assert bus.error is None
+        _held_where_they_were(bus, present)
 
 
 def test_the_safe_stop_after_a_timed_out_read_waits_for_its_late_reply():
     """A read of the abduction motor's Torque Enable (1 byte) times out and its reply
     comes later (0.5 s, a starved emulator thread): the safe stop that follows waits it
     out, and does not take it for the same motor's 4-byte Present Position."""
-    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
-    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as bus, \
-            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
-        _engaged(hand, bus)
-        with bus.lock:
-            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+    with _engaged_on_its_own_bus() as (bus, hand, present):
         hand._port.reply_margin_ms = 1000.0       # the drain outlasts the late reply
         bus.reply_delay_s = 0.5                   # past the 202 ms reply timeout
         hand.retries = 1
@@ -369,10 +377,7 @@ def test_the_safe_stop_after_a_timed_out_read_waits_for_its_late_reply():
         bus.reply_delay_s = 0.0
         hand.retries = 3
         assert hand.stop() == dict.fromkeys(hand.motor_names, "holding")
-        with bus.lock:
-            for _n, i, _d in MOTORS:
-                assert abs(bus.servo(i).goal_ticks - present[i]) <= 1, i
-    assert bus.error is None
+        _held_where_they_were(bus, present)
 
 
 def test_a_retried_sync_read_does_not_take_the_late_replies_of_the_try_before():
@@ -513,12 +518,7 @@ def test_the_safe_stop_tries_again_when_its_own_read_is_answered_late():
     is, and the others after it."""
     import dynamixel_sdk as sdk
 
-    plant = ServoPlant({i: MotorPlantParams(math.pi, math.inf, d) for _n, i, d in MOTORS})
-    with EmulatedBus([i for _n, i, _d in MOTORS], plant, clock=SimClock()) as bus, \
-            DynamixelHand(bus.port_path, MOTORS, make_cal(), baud=1000000) as hand:
-        _engaged(hand, bus)
-        with bus.lock:
-            present = {i: bus.servo(i).present_ticks for _n, i, _d in MOTORS}
+    with _engaged_on_its_own_bus() as (bus, hand, present):
         hand._port.reply_margin_ms = 1000.0       # the drain outlasts the late reply
         read4 = sdk.PacketHandler(2.0).__class__.read4ByteTxRx
         calls: list[int] = []
@@ -535,8 +535,4 @@ def test_the_safe_stop_tries_again_when_its_own_read_is_answered_late():
             report = hand.stop()
         assert calls[:2] == [1, 1]                # the abduction motor, tried twice
         assert report == dict.fromkeys(hand.motor_names, "holding")
-        with bus.lock:
-            for _n, i, _d in MOTORS:
-                assert bus.servo(i).torque_on, i
-                assert abs(bus.servo(i).goal_ticks - present[i]) <= 1, i
-    assert bus.error is None
+        _held_where_they_were(bus, present)
