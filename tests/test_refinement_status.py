@@ -310,5 +310,5 @@ def test_a_fit_with_the_hands_parameters_that_does_not_explain_the_data_is_no_co
     assert est.status == "model_mismatch"
     assert "quantile of chi-square" in est.mismatch_reason()
     assert est.result().to_json()["status"] == "model_mismatch"
-    _, est = _run(model_o, 18, estimation=EstimationSettings(model_fit_level=1.0))
-    assert est.status == "converged"
+    est.cfg = dataclasses.replace(est.cfg, model_fit_level=1.0)   # the same fits, judged
+    assert est.status == "converged"                                 # by fit_gate alone
