@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handcli.model.se3 import make_pose, matrix_from_rotvec, rotvec_from_matrix
+from handcli.model.se3 import make_pose, matrix_from_rotvec, pose_error, rotvec_from_matrix
 
 Array = NDArray[np.float64]
 
@@ -85,8 +85,7 @@ class PomFilter:
         """Carry the estimate by the model's rigid motion (4, 4) of one move (eq. 8)."""
         s = self.settings
         new = np.asarray(motion, dtype=float) @ self.pose
-        moved_p = float(np.linalg.norm(new[:3, 3] - self.pose[:3, 3]))
-        moved_r = float(np.linalg.norm(rotvec_from_matrix(new[:3, :3] @ self.pose[:3, :3].T)))
+        moved_p, moved_r = (float(x) for x in pose_error(new, self.pose))
         self.var_p += (s.kappa * moved_p) ** 2 + s.q_p
         self.var_r += (s.kappa_r * moved_r) ** 2 + s.q_r
         self.pose = new

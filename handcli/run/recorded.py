@@ -43,7 +43,14 @@ from handcli.logs.csv_import import METADATA_RECORDING
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.hand import HandModel
 from handcli.model.motion import gamma
-from handcli.model.se3 import average_poses, inv, make_pose, matrix_from_rotvec, rotvec_from_matrix
+from handcli.model.se3 import (
+    average_poses,
+    inv,
+    make_pose,
+    matrix_from_rotvec,
+    pose_error,
+    rotvec_from_matrix,
+)
 
 Array = NDArray[np.float64]
 
@@ -104,14 +111,6 @@ def motion_data_from_log(log: Any, hand: HandModel, frames: str = "auto") -> Mot
 
 
 # --------------------------------------------------------------------------- errors
-
-
-def _errors(pred: Array, obs: Array) -> tuple[Array, Array]:
-    """Position (m) and rotation (rad) errors (K,) of poses pred against obs (K, 4, 4)."""
-    ep = np.linalg.norm(pred[:, :3, 3] - obs[:, :3, 3], axis=1)
-    er = np.linalg.norm(rotvec_from_matrix(np.swapaxes(obs[:, :3, :3], 1, 2)
-                                           @ pred[:, :3, :3]), axis=1)
-    return ep, er
 
 
 def _summary(ep: Array, er: Array) -> dict[str, float]:
@@ -276,10 +275,10 @@ def predict_log(log: Any, hand: HandModel, *, split: float = 0.5,
     test = data.part(n_fit - 1, len(data))
     pred, _, failed = predict_poses(hand, C[-1], test.u, fit.psi, X)
     obs = test.z[1:]
-    em = _errors(pred[1:], obs)
-    es = _errors(np.repeat(train.z[-1][None], len(obs), 0), obs)
+    em = pose_error(pred[1:], obs)       # position m, rotation rad (K,)
+    es = pose_error(np.repeat(train.z[-1][None], len(obs), 0), obs)
     lin = LinearMap.fit(train)
-    el = _errors(lin.predict(test.u[1:]), obs)
+    el = pose_error(lin.predict(test.u[1:]), obs)
     model, still, linear = _summary(*em), _summary(*es), _summary(*el)
     verdict = []
     for what, key in RMS_KEY.items():
