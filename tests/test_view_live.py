@@ -20,6 +20,7 @@ import pytest
 from handcli.description import load_hand
 from handcli.errors import InputError
 from handcli.estimation.filter import FilterSettings
+from handcli.logs import schema as S
 from handcli.model import se3
 from handcli.model.grasp_frame import grasp_frames_of
 from handcli.model.kinematics import contacts
@@ -31,6 +32,7 @@ from handcli.run.view import (
     ITERATION,
     ITERATION_SCHEMA,
     PARTICLES,
+    TRUTH_PREFIX,
     LiveView,
     TeeRecorder,
     live_view,
@@ -154,6 +156,42 @@ def test_a_viewer_that_leaves_does_not_stop_the_run() -> None:
         assert not client.thread.is_alive()           # it left after 3 messages
         assert view.broken is None
     np.testing.assert_array_equal(res.mean, plain.mean)
+
+
+def test_a_viewer_that_connects_after_the_last_step_gets_the_hand_where_it_is() -> None:
+    """Every frame of the run is posted before any client exists; a client that then
+    subscribes receives the latest estimate's and truth's /tf (not only the latched
+    URDF), and closing the view waits for that resend."""
+    hand = load_hand("t42")
+    c_est = np.full(hand.d_c, 0.3)
+    c_true = c_est + 0.05
+    view = LiveView(hand, 0)
+    with view:
+        view.camera_in_hand(1, np.eye(4))
+        view.joint_truth(5, hand.joint_names, c_true - 0.1)     # superseded
+        view.joint_truth(10, hand.joint_names, c_true)
+        view.joint_estimate(10, hand.joint_names, c_est, np.full_like(c_est, 0.01))
+        view.flush()
+        assert view.drain()
+        assert not view.published.get(S.TF)                      # nobody listened
+        client = Client(view.port)
+        assert client.connected.wait(20)
+        assert view.wait_for_viewer(20, settle=0.0)
+        deadline = time.monotonic() + 20
+        while view.published.get(S.TF, 0) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    got = client.close()
+    assert not got.errors
+    tf = got.messages["/tf"]
+    truth = [m for _, m in tf if m.transforms[0].child_frame_id.startswith("truth/")]
+    est = [m for _, m in tf if not m.transforms[0].child_frame_id.startswith("truth/")]
+    assert len(truth) == 1 and len(est) == 1
+    want_truth = view.frames.all(c_true, None, TRUTH_PREFIX)
+    got_truth = {tr.child_frame_id: _pose(tr) for tr in truth[0].transforms}
+    for _, child, p, q in want_truth:
+        np.testing.assert_allclose(got_truth[child], se3.pose_from_pq(p, q), atol=1e-12)
+    assert all(tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec == 10
+               for tr in est[0].transforms)
 
 
 def test_missing_sdk_is_one_line_naming_the_package(monkeypatch) -> None:

@@ -33,7 +33,9 @@ new, at most every ``min_interval`` s, so a slow viewer (or many records at once
 simulation) drops intermediate frames, never blocks; the SDK itself drops the oldest
 messages of a client that does not keep up. Nothing is computed while no client is
 subscribed to a channel, and the transient-local topics (URDF, fixed frames) are sent
-again whenever a client subscribes to them. A failure in the worker ends the view with
+again whenever a client subscribes to them, as is the latest ``/tf`` of the estimate and
+of the truth when a client subscribes to ``/tf`` (a viewer that connects between steps,
+or after the last, sees the hand where it is). A failure in the worker ends the view with
 one line on stderr; the run goes on.
 """
 
@@ -130,6 +132,9 @@ def _listener(fg: Any, view: LiveView) -> Any:
             if channel.topic in LATCHED:
                 view._resend = True
                 view._wake.set()
+            elif channel.topic == S.TF:
+                view._resend_tf = True
+                view._wake.set()
 
     return Listener()
 
@@ -181,6 +186,7 @@ class LiveView:
         self._posted = 0          # slot writes (control thread)
         self._handled = 0         # slot writes taken by the worker
         self._resend = True
+        self._resend_tf = False   # a client subscribed to /tf: send the latest frames
         self._stop = False
         self.broken: str | None = None
         self.published: dict[str, int] = {}
@@ -188,6 +194,8 @@ class LiveView:
         self._cam: Array | None = None
         self._pom_in_hand: Array | None = None
         self._mean: Array | None = None
+        self._t_mean = 0
+        self._truth_c: tuple[int, Array] | None = None
         self._truth_on = False
         self._t_last = 0
         # what the control thread keeps between calls
@@ -311,7 +319,8 @@ class LiveView:
         target = self._posted
         end = time.monotonic() + timeout
         self._wake.set()
-        while self._handled < target and self.broken is None and not self._stop:
+        while ((self._handled < target or self._resend or self._resend_tf)
+               and self.broken is None and not self._stop):
             if time.monotonic() > end:
                 return False
             time.sleep(0.002)
@@ -399,8 +408,12 @@ class LiveView:
         if self._resend:
             self._resend = False
             self._send_latched(t_now)
-        if "truth" in slots and self._wanted(S.TF):
-            t, c = slots["truth"]
+        resend_tf, self._resend_tf = self._resend_tf, False
+        if "truth" in slots:
+            self._truth_c = slots["truth"]
+        if ("truth" in slots or resend_tf) and self._truth_c is not None \
+                and self._wanted(S.TF):
+            t, c = self._truth_c
             self._tf(t, self.frames.all(c, self._pom_in_hand, TRUTH_PREFIX))
         for kind, topic in (("pom", S.POM_TAG), ("palm", S.PALM_TAG)):
             if kind in slots and self._wanted(topic):
@@ -408,9 +421,10 @@ class LiveView:
                 self._log(topic, S.encode_pose_stamped(
                     t, S.CAMERA_FRAME, pose[:3, 3].tolist(), quat_of_matrix(pose[:3, :3])), t)
         if "estimate" in slots:
-            t, self._mean = slots["estimate"]
-            if self._wanted(S.TF):
-                self._tf(t, self.frames.all(self._mean, self._pom_in_hand))
+            self._t_mean, self._mean = slots["estimate"]
+        if ("estimate" in slots or resend_tf) and self._mean is not None \
+                and self._wanted(S.TF):
+            self._tf(self._t_mean, self.frames.all(self._mean, self._pom_in_hand))
         if "particles" in slots and self._wanted(PARTICLES):
             self._particles(*slots["particles"])
         if "candidates" in slots and self._wanted(CANDIDATES):
