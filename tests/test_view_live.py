@@ -178,7 +178,7 @@ def test_a_viewer_that_connects_after_the_last_step_gets_the_hand_where_it_is() 
         assert client.connected.wait(20)
         assert view.wait_for_viewer(20, settle=0.0)
         deadline = time.monotonic() + 20
-        while view.published.get(S.TF, 0) < 2 and time.monotonic() < deadline:
+        while len(client.got.messages.get("/tf", [])) < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
     got = client.close()
     assert not got.errors
