@@ -53,6 +53,32 @@ def test_hand_eye_recovers_exact_transforms():
     assert res < 1e-9
 
 
+@pytest.mark.parametrize("planar", [False, True])
+def test_the_hand_eye_polish_residual_has_the_norm_of_the_position_residuals(planar):
+    """The 10-vector the polish minimises has the norm of the 3K position residuals of
+    the direct solve (t_X, t_psi by pinv), for any R_psi, on noisy data and on a motion
+    about one axis (A of rank 4), so its least squares are the same problem."""
+    from handcli.estimation.motion_fit import _hand_eye_position_residual
+
+    rng = np.random.default_rng(7)
+    K = 300
+    if planar:
+        R = se3.matrix_from_rotvec(np.outer(rng.uniform(-1, 1, K), [0.0, 0.0, 1.0]))
+        G = se3.make_pose(R, rng.normal(size=(K, 3)) * np.array([0.05, 0.05, 0.0]))
+    else:
+        G = _random_poses(rng, K)
+    X = _random_poses(rng, 1, 0.3)[0]
+    psi = _random_poses(rng, 1, 0.05)[0]
+    Z = se3.inv(X)[None] @ G @ psi[None]
+    Z[:, :3, 3] += rng.normal(size=(K, 3)) * 0.001
+    solve, short = _hand_eye_position_residual(G, Z)
+    for Rpsi in se3.matrix_from_rotvec(rng.normal(size=(5, 3))):
+        full = solve(Rpsi)[2]
+        assert full.shape == (3 * K,)
+        np.testing.assert_allclose(np.linalg.norm(short(Rpsi)), np.linalg.norm(full),
+                                   rtol=1e-9)
+
+
 @pytest.mark.parametrize("hand_name", ["t42", "model_o"])
 def test_lean_is_a_proximal_offset_in_the_kinematics(hand_name):
     """Leaning a finger outward by d moves its contacts as th_p - d does."""

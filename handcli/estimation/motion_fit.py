@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -473,28 +474,19 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
     rotation of psi polished by least squares over the position residuals (from the
     closed form and ``starts`` random rotations: a planar motion leaves the closed form
     a family of solutions). Returns (X, psi, rms position residual in m).
+
+    The polish works on :func:`_hand_eye_position_residual`, a 10-vector with the norm
+    of the 3K position residuals, so that its cost does not grow with K.
     """
     from scipy.optimize import least_squares
 
     rng = rng if rng is not None else np.random.default_rng(0)
     K = len(G)
-    RG, tG, RZ, tZ = G[:, :3, :3], G[:, :3, 3], Z[:, :3, :3], Z[:, :3, 3]
-    A_t = np.concatenate([np.repeat(np.eye(3)[None], K, 0), -RG], axis=2).reshape(-1, 6)
-    pinv = np.linalg.pinv(A_t, rcond=1e-6)
-
-    def project(M: Array) -> Array:
-        U, _, Vt = np.linalg.svd(M)
-        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-        return U @ D @ Vt
-
-    def solve(Rpsi: Array) -> tuple[Array, Array, Array]:
-        RX = project(np.einsum("kij,jl,kml->im", RG, Rpsi, RZ))
-        b = (tG - np.einsum("ij,kj->ki", RX, tZ)).reshape(-1)
-        sol = pinv @ b
-        return RX, sol, A_t @ sol - b
+    RG, RZ = G[:, :3, :3], Z[:, :3, :3]
+    solve, short = _hand_eye_position_residual(G, Z)
 
     def fun(w: Array) -> Array:
-        return solve(matrix_from_rotvec(w[None])[0])[2] / 0.001
+        return short(matrix_from_rotvec(w[None])[0]) / 0.001
 
     # closed form: vec(R_X R_Z) = (R_Z^T kron I) vec(R_X), vec(R_G R_psi) = (I kron R_G)
     # vec(R_psi) (column-major vec)
@@ -502,7 +494,7 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
             for k in range(K)]
     v = np.linalg.svd(np.concatenate(rows), full_matrices=False)[2][-1]
     Rpsi0 = v[9:].reshape(3, 3, order="F")
-    Rpsi0 = project(Rpsi0 * np.sign(np.linalg.det(Rpsi0) or 1.0))
+    Rpsi0 = _project_so3(Rpsi0 * np.sign(np.linalg.det(Rpsi0) or 1.0))
     cands = [rotvec_from_matrix(Rpsi0[None])[0]] + [
         rotvec_from_matrix(matrix_from_rotvec(rng.normal(size=(1, 3)) * 2.0))[0]
         for _ in range(starts)]
@@ -516,6 +508,54 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
     Rpsi = matrix_from_rotvec(best.x[None])[0]
     RX, t, res_t = solve(Rpsi)
     return make_pose(RX, t[:3]), make_pose(Rpsi, t[3:]), float(np.sqrt(np.mean(res_t**2) * 3))
+
+
+def _project_so3(M: Array) -> Array:
+    """The rotation nearest to M (3, 3) in the Frobenius norm."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
+    """The position part of X Z_t = G_t psi for a given rotation R_psi, two ways.
+
+    R_X is the rotation nearest to sum_t R_Gt R_psi R_Zt^T; the translations (t_X,
+    t_psi) then solve the linear least-squares problem A s = b, A = [I, -R_Gt] (3K, 6),
+    b_t = t_Gt - R_X t_Zt. Returns ``solve(R_psi) -> (R_X, s (6,), A s - b (3K,))`` and
+    ``short(R_psi) -> r (10,)`` with ||r|| = ||A s - b||: b = B y is linear in
+    y = (1, -vec R_X) (B is (3K, 10)), so with P the projection on A's columns,
+    ||(I - P) B y|| = ||R y|| for R the triangular factor of (I - P) B. The sum over t
+    is done once, here; each call of ``short`` costs O(1) in K.
+    """
+    K = len(G)
+    RG, tG, RZ, tZ = G[:, :3, :3], G[:, :3, 3], Z[:, :3, :3], Z[:, :3, 3]
+    A_t = np.concatenate([np.repeat(np.eye(3)[None], K, 0), -RG], axis=2).reshape(-1, 6)
+    pinv = np.linalg.pinv(A_t, rcond=1e-6)
+    T = np.einsum("kij,kml->ijlm", RG, RZ)        # sum_t R_Gt[i, j] R_Zt[m, l]
+    # B's columns: t_G, then for entry (a, c) of R_X the vector with t_Zt[c] at row 3t+a
+    B = np.zeros((K, 3, 10))
+    B[:, :, 0] = tG
+    for a in range(3):
+        B[:, a, 1 + 3 * a : 4 + 3 * a] = tZ
+    B = B.reshape(3 * K, 10)
+    U, sv, _ = np.linalg.svd(A_t, full_matrices=False)
+    U = U[:, sv > 1e-6 * sv[0]]
+    R = np.linalg.qr(B - U @ (U.T @ B), mode="r")
+
+    def rotation_x(Rpsi: Array) -> Array:
+        return _project_so3(np.einsum("jl,ijlm->im", Rpsi, T))
+
+    def solve(Rpsi: Array) -> tuple[Array, Array, Array]:
+        RX = rotation_x(Rpsi)
+        b = (tG - tZ @ RX.T).reshape(-1)
+        sol = pinv @ b
+        return RX, sol, A_t @ sol - b
+
+    def short(Rpsi: Array) -> Array:
+        return R @ np.concatenate([[1.0], -rotation_x(Rpsi).reshape(-1)])
+
+    return solve, short
 
 
 def tendon_grid(hand: HandModel, u0: Array, n: int = 10) -> Array:
