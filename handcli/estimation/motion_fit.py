@@ -486,7 +486,14 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
     solve, short = _hand_eye_position_residual(G, Z)
 
     def fun(w: Array) -> Array:
-        return short(matrix_from_rotvec(w[None])[0]) / 0.001
+        return short(matrix_from_rotvec(w)) / 0.001
+
+    def jac(w: Array) -> Array:
+        # scipy's forward difference ("2-point", its step), the four points in one batch
+        h = _FD_STEP * np.where(w >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(w))
+        h = (w + h) - w
+        r = short(matrix_from_rotvec(np.concatenate([w[None], w + np.diag(h)]))) / 0.001
+        return ((r[1:] - r[0]) / h[:, None]).T
 
     # closed form: vec(R_X R_Z) = (R_Z^T kron I) vec(R_X), vec(R_G R_psi) = (I kron R_G)
     # vec(R_psi) (column-major vec)
@@ -500,7 +507,7 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
         for _ in range(starts)]
     best = None
     for w0 in cands:
-        sol = least_squares(fun, w0, method="lm", max_nfev=60)
+        sol = least_squares(fun, w0, jac=jac, method="lm", max_nfev=60)
         if best is None or sol.cost < best.cost:
             best = sol
         if best.cost < 1.0 * K:      # about the noise: done
@@ -510,11 +517,16 @@ def solve_hand_eye(G: Array, Z: Array, starts: int = 6, rng: np.random.Generator
     return make_pose(RX, t[:3]), make_pose(Rpsi, t[3:]), float(np.sqrt(np.mean(res_t**2) * 3))
 
 
+_FD_STEP = float(np.finfo(float).eps) ** 0.5
+"""Relative step of the hand-eye polish's forward differences (scipy's default)."""
+
+
 def _project_so3(M: Array) -> Array:
-    """The rotation nearest to M (3, 3) in the Frobenius norm."""
+    """The rotations nearest to M (..., 3, 3) in the Frobenius norm."""
     U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
+    U = U.copy()
+    U[..., :, 2] *= np.sign(np.linalg.det(U @ Vt))[..., None]      # U diag(1, 1, d) Vt
+    return U @ Vt
 
 
 def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
@@ -523,7 +535,7 @@ def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
     R_X is the rotation nearest to sum_t R_Gt R_psi R_Zt^T; the translations (t_X,
     t_psi) then solve the linear least-squares problem A s = b, A = [I, -R_Gt] (3K, 6),
     b_t = t_Gt - R_X t_Zt. Returns ``solve(R_psi) -> (R_X, s (6,), A s - b (3K,))`` and
-    ``short(R_psi) -> r (10,)`` with ||r|| = ||A s - b||: b = B y is linear in
+    ``short(R_psi (..., 3, 3)) -> r (..., 10)`` with ||r|| = ||A s - b||: b = B y is linear in
     y = (1, -vec R_X) (B is (3K, 10)), so with P the projection on A's columns,
     ||(I - P) B y|| = ||R y|| for R the triangular factor of (I - P) B. The sum over t
     is done once, here; each call of ``short`` costs O(1) in K.
@@ -544,7 +556,7 @@ def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
     R = np.linalg.qr(B - U @ (U.T @ B), mode="r")
 
     def rotation_x(Rpsi: Array) -> Array:
-        return _project_so3(np.einsum("jl,ijlm->im", Rpsi, T))
+        return _project_so3(np.einsum("...jl,ijlm->...im", Rpsi, T))
 
     def solve(Rpsi: Array) -> tuple[Array, Array, Array]:
         RX = rotation_x(Rpsi)
@@ -553,7 +565,10 @@ def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
         return RX, sol, A_t @ sol - b
 
     def short(Rpsi: Array) -> Array:
-        return R @ np.concatenate([[1.0], -rotation_x(Rpsi).reshape(-1)])
+        RX = rotation_x(Rpsi)
+        y = np.concatenate([np.ones((*RX.shape[:-2], 1)), -RX.reshape(*RX.shape[:-2], 9)],
+                           axis=-1)
+        return y @ R.T
 
     return solve, short
 
