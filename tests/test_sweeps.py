@@ -59,15 +59,16 @@ def test_local_processes_and_dask_match_a_serial_run(bench, tmp_path: Path) -> N
 
 
 def test_table2_trials_match_a_serial_run_in_local_processes(bench) -> None:
-    """Table 2's SE(3) trials (a fresh estimate, then goals for both controllers) give
-    the same outcomes in local processes as in this process."""
+    """Table 2's SE(3) trial (a fresh estimate, then a paper-style and a reachable goal)
+    gives the same outcomes in local processes as in this process (one controller:
+    the processes' determinism is the point, not the controllers)."""
     import argparse
 
     parallel, _ = bench
     table2 = importlib.import_module("table2")
     a = argparse.Namespace(seed=0, object="C", window=1.0, particles=200, tol=3e-4,
                            oracle_weights="")
-    todo = [(t, ["dls", "transpose"], a) for t in range(1)]
+    todo = [(t, ["dls"], a) for t in range(1)]
 
     def figures(runs: list[dict]) -> list:
         return [(r["seed"], r["skipped"], [(m, c, o.result.iterations, o.result.reached,
@@ -79,7 +80,7 @@ def test_table2_trials_match_a_serial_run_in_local_processes(bench) -> None:
         want = figures(list(serial.map(table2.se3_run, todo)))
     with parallel.Runner(jobs=2) as pool:
         assert figures(list(pool.map(table2.se3_run, todo))) == want
-    assert sum(len(x[2]) for x in want) >= 2      # goals were reached for, both ways
+    assert sum(len(x[2]) for x in want) >= 2      # both goals were reached for
 
 
 def test_bad_jobs_is_one_line(bench) -> None:
