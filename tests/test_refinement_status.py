@@ -122,8 +122,11 @@ def test_gamma_failure_names_the_joint_or_the_grasp(model_o):
     assert "grasp would break" in gamma_failure(model_o, c, np.full(3, 5.0))
 
 
-def _run(hand, steps, estimation=EstimationSettings(), patch=None):
-    """An exact-model online run of ``steps`` observed steps through Estimation."""
+def _run(hand, steps, estimation=EstimationSettings(), patch=None, jump_at=(),
+         statuses=None):
+    """An exact-model online run of ``steps`` observed steps through Estimation; the
+    observations of the steps (0-based) in ``jump_at`` are moved 3 cm; ``statuses``
+    (a list) gets the status after each step."""
     world = SimWorld(hand, "C", seed=2, mismatch=Mismatch.none())
     cam = world.camera_in_hand
     rng = np.random.default_rng(2)
@@ -142,7 +145,12 @@ def _run(hand, steps, estimation=EstimationSettings(), patch=None):
         if not tl.ok:
             continue
         u_new = np.asarray(tl.frames[-1].motor_position)[fi]
-        recs.append(est.step(StepData(u_new - u, obs_of(tl.usable()), world.truth(), u_new)))
+        obs = obs_of(tl.usable())
+        if len(recs) in jump_at:
+            obs = Observation(make_pose(np.eye(3), [0.03, 0.0, 0.0]) @ obs.pose, obs.frames)
+        recs.append(est.step(StepData(u_new - u, obs, world.truth(), u_new)))
+        if statuses is not None:
+            statuses.append((est.status, est.mismatch_reason()))
         u = u_new
     return recs, est
 
@@ -312,3 +320,24 @@ def test_a_fit_with_the_hands_parameters_that_does_not_explain_the_data_is_no_co
     assert est.result().to_json()["status"] == "model_mismatch"
     est.cfg = dataclasses.replace(est.cfg, model_fit_level=1.0)   # the same fits, judged
     assert est.status == "converged"                                 # by fit_gate alone
+
+
+def test_an_observation_the_gate_rejects_counts_against_convergence(model_o):
+    """A settled estimate whose last steps include an observation the gate rejected
+    (moved 3 cm: no particle explains it) is a model mismatch, since the whole-history
+    fits leave that observation out and their cost cannot show it; ``recent_steps``
+    clean steps later it converges again. Without the jump the same run converges at
+    every one of those steps."""
+    clean: list = []
+    recs, _ = _run(model_o, 21, statuses=clean)
+    assert not any(r.rejected for r in recs)
+    assert [s for s, _ in clean[16:]] == ["converged"] * 5
+    jumped: list = []
+    recs, est = _run(model_o, 21, jump_at=(17,), statuses=jumped)
+    assert recs[17].rejected and sum(r.rejected for r in recs) == 1
+    assert jumped[:17] == clean[:17]
+    for k in (17, 18, 19):            # iteration 18 and the two after it
+        status, why = jumped[k]
+        assert status == "model_mismatch", (k, jumped[k])
+        assert why.startswith("iteration 18: an observation") and "rejected by the gate" in why
+    assert jumped[20][0] == "converged" and est.settled

@@ -41,7 +41,8 @@ STATUSES = ("converged", "not_converged", "model_mismatch")
 """An estimate's status: ``converged`` (the std is below the threshold and the data
 agree with the model), ``not_converged`` (the std is not, yet), ``model_mismatch`` (the
 std is, but the observations contradict the model: the refinement rejected or
-failed, or the particle set collapsed because Gamma failed, not because of data)."""
+failed, the particle set collapsed because Gamma failed, not because of data, or in
+the last steps the filter re-anchored or its gate rejected an observation)."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,9 @@ class EstimationSettings:
                                      "not the data's (a large move that takes half the "
                                      "particles past a joint limit is common and honest)")
     recent_steps: int = setting(3, lo=1, hi=1000, integer=True,
-                                doc="steps back that a failed-Gamma collapse or a "
-                                "re-anchoring counts against convergence")
+                                doc="steps back that a failed-Gamma collapse, a "
+                                "re-anchoring or an observation the gate rejected "
+                                "counts against convergence")
     floor_at_bound: bool = setting(True, doc="never report a std below the Cramer-Rao "
                                    "bound of the same moves")
     contact_prior: float = setting(0.003, lo=1e-5, hi=0.05,
@@ -488,8 +490,11 @@ class Estimation:
         std that carries the hand's uncertainty (``point`` "model"), failed or cost more
         than that, or more than the ``model_fit_level`` quantile of chi-square for its
         residuals (:func:`~handcli.estimation.refine.fit_limit`); or, in the last
-        ``recent_steps``, more than ``collapse_failed`` of the particles failed Gamma, or
-        the filter had to re-anchor or re-inflate."""
+        ``recent_steps``, more than ``collapse_failed`` of the particles failed Gamma,
+        the filter had to re-anchor or re-inflate, or the gate rejected an observation
+        (one that no particle's prediction explains, beyond ``gate_chi2`` with the
+        model's allowance: from a set that has settled, the model's prediction missing
+        the data; the whole-history fits leave it out, so their cost cannot show it)."""
         cfg = self.cfg
         recent = self.records[-cfg.recent_steps:]
         n = self.settings.n_particles
@@ -502,6 +507,10 @@ class Estimation:
                     "re-sampled around" in r.note:
                 return (f"iteration {r.iteration}: the filter lost the observations and "
                         "recovered (re-anchored or re-inflated)")
+            if r.rejected:
+                return (f"iteration {r.iteration}: an observation that no particle's "
+                        "prediction explains was rejected by the gate, and the "
+                        "whole-history fits leave it out")
         fit = self.last_refinement
         if fit is None:
             fit = self._diagnostic_fit()
