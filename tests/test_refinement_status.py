@@ -336,3 +336,47 @@ def test_an_observation_the_gate_rejects_counts_against_convergence(model_o):
         assert status == "model_mismatch", (k, jumped[k])
         assert why.startswith("iteration 18: an observation") and "rejected by the gate" in why
     assert jumped[20][0] == "converged" and est.settled
+
+
+class _JumpAt:
+    """A world whose observed POM tag is moved 3 cm in the ``k``-th executed step."""
+
+    def __init__(self, world, k: int) -> None:
+        self._world, self._k, self._n = world, k, 0
+
+    def __getattr__(self, name):
+        return getattr(self._world, name)
+
+    def step_frames(self, du):
+        tl = self._world.step_frames(du)
+        if tl.ok:
+            if self._n == self._k:
+                shift = make_pose(np.eye(3), [0.03, 0.0, 0.0])
+                tl.frames = [dataclasses.replace(f, tag_in_camera=None if f.tag_in_camera
+                                                 is None else f.tag_in_camera @ shift)
+                             for f in tl.frames]
+            self._n += 1
+        return tl
+
+
+def test_a_run_that_settles_just_after_a_rejection_twiddles_on_and_converges(model_o):
+    """Online: the particles settle one step after the gate rejected an observation;
+    the run does not stop on that model mismatch but twiddles on until the rejection
+    is recent_steps old, and converges on the data after it."""
+    from handcli.run.online import estimate_online
+    from handcli.run.policy import TwiddleSettings
+    from handcli.run.recorder import NullRecorder
+
+    def run(world):
+        return estimate_online(world, FilterSettings(n_particles=1000),
+                               np.random.default_rng(3), NullRecorder(),
+                               twiddle=TwiddleSettings(strategy="random", amplitude=0.15))
+
+    plain = run(SimWorld(model_o, "C", seed=2, mismatch=Mismatch.none()))
+    assert plain.status == "converged" and plain.iterations >= 4
+    n = plain.iterations
+    jumped = run(_JumpAt(SimWorld(model_o, "C", seed=2, mismatch=Mismatch.none()), n - 2))
+    rejected = [r.iteration for r in jumped.per_iteration if r.rejected]
+    assert rejected == [n - 1]
+    assert jumped.status == "converged"
+    assert jumped.iterations >= n - 1 + EstimationSettings().recent_steps
