@@ -495,16 +495,6 @@ class Estimation:
         (one that no particle's prediction explains, beyond ``gate_chi2`` with the
         model's allowance: from a set that has settled, the model's prediction missing
         the data; the whole-history fits leave it out, so their cost cannot show it)."""
-        recent = self.recent_reason()
-        if recent:
-            return recent
-        return self._fit_reason()
-
-    def recent_reason(self) -> str:
-        """The part of :meth:`mismatch_reason` that looks at the last ``recent_steps``
-        steps only ("" when none of them counts against convergence): it clears once
-        that many steps agree with the model, so a run that has settled with it goes
-        on (:func:`~handcli.run.online.estimate_online`)."""
         cfg = self.cfg
         recent = self.records[-cfg.recent_steps:]
         n = self.settings.n_particles
@@ -521,11 +511,6 @@ class Estimation:
                 return (f"iteration {r.iteration}: an observation that no particle's "
                         "prediction explains was rejected by the gate, and the "
                         "whole-history fits leave it out")
-        return ""
-
-    def _fit_reason(self) -> str:
-        """The part of :meth:`mismatch_reason` that judges the whole-history fits."""
-        cfg = self.cfg
         fit = self.last_refinement
         if fit is None:
             fit = self._diagnostic_fit()

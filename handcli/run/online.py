@@ -77,11 +77,6 @@ def estimate_online(world: Backend, settings: FilterSettings, rng: np.random.Gen
                     ) -> EstimateResult:
     """Twiddle and estimate until convergence or ``twiddle.max_steps``, recording everything.
 
-    The run stops once the particles settle (Sec. 6.1), unless the last
-    ``estimation.recent_steps`` steps hold a reason against convergence that more data
-    can clear (:meth:`~handcli.estimation.session.Estimation.recent_reason`): then it
-    twiddles on until that reason is as old, or until ``max_steps``.
-
     Args:
         world: a backend (:class:`~handcli.run.backend.Backend`).
         settings: the particle filter's settings.
@@ -173,13 +168,9 @@ def estimate_online(world: Backend, settings: FilterSettings, rng: np.random.Gen
         writer.flush()
         if on_iteration is not None:
             on_iteration(rec)
-        # settled with a reason of the last steps against convergence (a rejected
-        # observation, a re-anchoring, a collapse on Gamma's failures): go on until it
-        # is recent_steps old, so that the data after it have their say
-        done = est.settled and not est.recent_reason()
-        if done and converged_at is None:
+        if est.settled and converged_at is None:
             converged_at = len(est.records)
-        if done and stop_at_convergence:
+        if est.settled and stop_at_convergence:
             if not return_to_start or np.max(np.abs(u_start - world.u_command)) < 1e-9:
                 break
     res = est.result()
