@@ -126,7 +126,8 @@ def _run(hand, steps, estimation=EstimationSettings(), patch=None, jump_at=(),
          statuses=None):
     """An exact-model online run of ``steps`` observed steps through Estimation; the
     observations of the steps (0-based) in ``jump_at`` are moved 3 cm; ``statuses``
-    (a list) gets the status after each step."""
+    (a list) gets the status after each step, with the mismatch reason once settled
+    (asked earlier it would run a diagnostic fit the run itself does not)."""
     world = SimWorld(hand, "C", seed=2, mismatch=Mismatch.none())
     cam = world.camera_in_hand
     rng = np.random.default_rng(2)
@@ -150,7 +151,7 @@ def _run(hand, steps, estimation=EstimationSettings(), patch=None, jump_at=(),
             obs = Observation(make_pose(np.eye(3), [0.03, 0.0, 0.0]) @ obs.pose, obs.frames)
         recs.append(est.step(StepData(u_new - u, obs, world.truth(), u_new)))
         if statuses is not None:
-            statuses.append((est.status, est.mismatch_reason()))
+            statuses.append((est.status, est.mismatch_reason() if est.settled else ""))
         u = u_new
     return recs, est
 

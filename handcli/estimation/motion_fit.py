@@ -543,7 +543,11 @@ def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
     K = len(G)
     RG, tG, RZ, tZ = G[:, :3, :3], G[:, :3, 3], Z[:, :3, :3], Z[:, :3, 3]
     A_t = np.concatenate([np.repeat(np.eye(3)[None], K, 0), -RG], axis=2).reshape(-1, 6)
-    pinv = np.linalg.pinv(A_t, rcond=1e-6)
+    # one SVD of A for both its pseudo-inverse and the projection on its columns (the
+    # singular values kept as np.linalg.pinv(A, rcond=1e-6) keeps them)
+    U, sv, Vt = np.linalg.svd(A_t, full_matrices=False)
+    keep = sv > 1e-6 * sv[0]
+    U, pinv = U[:, keep], (Vt[keep].T / sv[keep]) @ U[:, keep].T
     T = np.einsum("kij,kml->ijlm", RG, RZ)        # sum_t R_Gt[i, j] R_Zt[m, l]
     # B's columns: t_G, then for entry (a, c) of R_X the vector with t_Zt[c] at row 3t+a
     B = np.zeros((K, 3, 10))
@@ -551,8 +555,6 @@ def _hand_eye_position_residual(G: Array, Z: Array) -> tuple[Any, Any]:
     for a in range(3):
         B[:, a, 1 + 3 * a : 4 + 3 * a] = tZ
     B = B.reshape(3 * K, 10)
-    U, sv, _ = np.linalg.svd(A_t, full_matrices=False)
-    U = U[:, sv > 1e-6 * sv[0]]
     R = np.linalg.qr(B - U @ (U.T @ B), mode="r")
 
     def rotation_x(Rpsi: Array) -> Array:
