@@ -10,7 +10,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -40,7 +42,7 @@ def test_virtual_twiddle_log_then_estimate_converges(tmp_path: Path, cam320: Pat
     to the next (pixel quantisation: a bias per pose that averaging the step's frames
     does not remove), twice the default per-frame sigma, so the estimate is told
     --sigma-pos 1 mm / --sigma-rot 0.02 rad; with the defaults the truth itself scores
-    chi2 up to 49 on 6 dof, and the result depended on the frames' timing (0.03-0.14 rad).
+    chi2 up to 49 on 6 dof.
     """
     log = tmp_path / "run.mcap"
     r = runner.invoke(app, ["twiddle", "--port", "virtual", "--camera", "virtual",
@@ -55,11 +57,12 @@ def test_virtual_twiddle_log_then_estimate_converges(tmp_path: Path, cam320: Pat
     h = read_log(log)
     assert not h.recovered and len(h.steps()) == 8, (h.recovered, len(h.steps()))
     assert h.camera_in_hand is not None
-    # every step has frames after it settled (9 on a quiet machine; the virtual camera
-    # runs on wall-clock time, so a loaded one may deliver fewer), with ground truth
+    # every step has the dwell's frames after it settled: those after 0.3 s up to the
+    # first at or past 0.6 s, at 30 Hz (the virtual camera runs on simulated time, so a
+    # loaded machine delivers them all too)
     counts = [0 if s.frames_in_camera is None else len(s.frames_in_camera)
               for s in h.steps()]
-    assert min(counts) >= 1, counts
+    assert counts == [10] * 8, counts
     r = runner.invoke(app, ["estimate", str(log), "--particles", "4000", "--sigma-pos",
                             "0.001", "--sigma-rot", "0.02", "--json", "-q"])
     assert r.exit_code in (0, 3), r.output
@@ -67,6 +70,41 @@ def test_virtual_twiddle_log_then_estimate_converges(tmp_path: Path, cam320: Pat
     assert res["max_abs_error_rad"] is not None and res["max_abs_error_rad"] < 0.06, (
         res["max_abs_error_rad"], counts, [(p["iteration"], p["max_abs_error_rad"])
                                            for p in res["per_iteration"]])
+
+
+def _virtual_twiddle(log: Path, cam320: Path) -> Any:
+    r = runner.invoke(app, ["twiddle", "--port", "virtual", "--camera", "virtual",
+                            "--intrinsics", str(cam320), "--steps", "3", "--amplitude", "0.3",
+                            "--seed", "5", "-o", str(log), "--json"])
+    assert r.exit_code == 0, r.output
+    return read_log(log)
+
+
+def test_a_seeded_virtual_run_is_the_same_on_a_busy_machine(tmp_path: Path, cam320: Path
+                                                            ) -> None:
+    """The virtual hardware runs on simulated time: the same seed gives the same frames,
+    motor readings, tag poses and truth, to the bit, however long each frame's rendering
+    and detection took (here: one run beside two processes that keep both cores busy).
+    Log times differ only by the start."""
+    quiet = _virtual_twiddle(tmp_path / "quiet.mcap", cam320)
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+               for _ in range(2)]
+    try:
+        busy = _virtual_twiddle(tmp_path / "busy.mcap", cam320)
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+    assert len(quiet.steps()) == len(busy.steps()) == 3
+    for key in ("motor_command", "motor_state_position", "motor_state_velocity",
+                "motor_state_effort", "pom_in_camera", "truth"):
+        a, b = np.asarray(getattr(quiet, key)), np.asarray(getattr(busy, key))
+        assert a.shape == b.shape and np.array_equal(a, b), key
+    for key in ("motor_state_t", "pom_t", "truth_t"):
+        a, b = np.asarray(getattr(quiet, key)), np.asarray(getattr(busy, key))
+        assert np.array_equal(a - a[0], b - b[0]), key
+    # one frame period (30 Hz) between frames
+    assert set(np.diff(np.asarray(quiet.pom_t)).tolist()) <= {33_333_333}
 
 
 def test_setup_file_in_the_working_directory_drives_estimate(tmp_path: Path, cam320: Path,
@@ -150,7 +188,8 @@ def test_virtual_track_estimates_then_tracks_into_one_log(tmp_path: Path, cam320
                                                          ) -> None:
     log = tmp_path / "track.mcap"
     config = tmp_path / "config.yaml"       # the estimate before tracking, on fewer
-    config.write_text("particles: 2000\n")   # particles than the default 10,000
+    config.write_text("particles: 2000\n"    # particles than the default 10,000,
+                      "twiddle: {max_steps: 8}\n")   # and at most 8 twiddles
     r = runner.invoke(app, ["track", "--port", "virtual", "--camera", "virtual",
                             "--intrinsics", str(cam320), "--palm-tag-id", "1",
                             "--palm-tag-size", "0.06", "--steps", "3", "--seed", "3",

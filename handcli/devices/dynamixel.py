@@ -200,7 +200,8 @@ finger, so that ``handcli grasp --port virtual`` finds contact."""
 
 @contextlib.contextmanager
 def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = None,
-              slack_rad: float = 0.2, baud: int = 57600) -> Iterator[str]:
+              slack_rad: float = 0.2, baud: int = 57600,
+              clock: Callable[[], float] | None = None) -> Iterator[str]:
     """Yield a real serial port path for ``port_spec``.
 
     ``"virtual"`` starts an in-process :class:`~handcli.devices.servo_emulator.EmulatedBus`
@@ -208,7 +209,9 @@ def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = 
     motors) set to ``baud`` (they hear only that speed, as real servos) and ``plant``
     (default a ServoPlant whose finger tendons go taut ``slack_rad`` of closing past the
     start position, raw pi, whose springs pull at most VIRTUAL_SPRING_MAX_A, and which
-    hold an object VIRTUAL_OBJECT_RAD further on), and stops it on exit;
+    hold an object VIRTUAL_OBJECT_RAD further on) and the emulator's ``clock`` in s
+    (default the monotonic clock; the virtual hardware's simulated time in
+    :func:`~handcli.run.live.open_live`), and stops it on exit;
     :func:`~handcli.devices.servo_emulator.running_bus` finds it by path for fault
     injection, :data:`virtual_bus_hook` sees it first. A :class:`DynamixelHand` that
     opens its path waits :data:`VIRTUAL_TIMEOUT_MARGIN_MS` longer for each reply.
@@ -231,7 +234,9 @@ def open_port(port_spec: str, motors: Sequence[Any] = (), plant: Plant | None = 
             else:
                 params[i] = MotorPlantParams(math.pi, math.inf, d)
         plant = ServoPlant(params)
-    with EmulatedBus([i for _n, i, _d, _k in specs], plant, strict_baud=True) as bus:
+    timing = {} if clock is None else {"clock": clock}
+    with EmulatedBus([i for _n, i, _d, _k in specs], plant, strict_baud=True,
+                     **timing) as bus:
         code = BAUD_CODES.get(int(baud))
         if code is not None:
             for _n, i, _d, _k in specs:

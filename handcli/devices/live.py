@@ -11,14 +11,19 @@ One step (:meth:`LiveBackend.step_frames`):
    is refused (``ok=False``) and nothing is sent;
 2. the finger motors get it by one sync write (the abduction motor keeps holding);
 3. camera frames are read one after another (a real camera paces itself; the virtual
-   camera is paced to ``frame_rate``), each followed by a sync read of every motor,
+   camera runs on simulated time, below), each followed by a sync read of every motor,
    until ``settle_s + dwell_s`` after the command; every frame's POM and palm tags are
    detected (pupil-apriltags + IPPE_SQUARE) with the calibrated intrinsics. Frames up
    to ``settle_s`` are "moving" (a motor still turning or more than two ticks from
    its command) or "settling"; later ones are "dwell" (the usable frames).
 
 Times are wall-clock ns since the epoch (monotonic clock plus a fixed offset, so they
-never jump), taken when a frame arrives.
+never jump), taken when a frame arrives. The virtual hardware runs on a
+:class:`SimulatedClock` instead: it starts at the wall clock and advances by exactly one
+frame period per frame, the emulated servos move by that time, and nothing sleeps. So
+the number of frames per step, the motors' positions at each frame and hence the whole
+run are those of the seed, on a loaded machine as on a quiet one, and a virtual run
+takes only the time its computation takes.
 
 The camera-to-hand transform comes from an extrinsics file (``calibrate extrinsics``)
 or, without one, from the palm tag: at start-up ``register_frames`` frames are read
@@ -95,6 +100,34 @@ class LiveTiming:
         return round(1e9 / self.frame_rate)
 
 
+class SimulatedClock:
+    """Simulated time of the virtual hardware: ns since the epoch, starting at the wall
+    clock (``start_ns``, default now) and moved only by :meth:`advance`.
+
+    Calling it gives the time in ns (the backend's clock); :meth:`seconds` gives the
+    time since the start in s (the servo emulator's clock: differences of exact
+    multiples of the frame period, so the emulated motors advance by the same sub-steps
+    whatever the start).
+    """
+
+    def __init__(self, start_ns: int | None = None) -> None:
+        self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        self.t_ns = self.start_ns
+
+    def __call__(self) -> int:
+        return self.t_ns
+
+    def seconds(self) -> float:
+        """Simulated time since the start, s."""
+        return (self.t_ns - self.start_ns) * 1e-9
+
+    def advance(self, dt_ns: int) -> None:
+        """Move the time on by ``dt_ns`` >= 0 ns."""
+        if dt_ns < 0:
+            raise ValueError(f"simulated clock: expected a step >= 0 ns, found {dt_ns}")
+        self.t_ns += int(dt_ns)
+
+
 def epoch_clock() -> Callable[[], int]:
     """A clock of wall-clock ns since the epoch that never jumps (monotonic + offset)."""
     offset = time.time_ns() - time.monotonic_ns()
@@ -126,9 +159,10 @@ class LiveBackend:
         timing: :class:`LiveTiming`. detector: a TagDetector (default: the shared one).
         truth: for the virtual world, returns the (2F,) true joint angles at the last
             rendered frame; None on hardware.
-        pace: sleep to ``timing.frame_rate`` between frames (a virtual camera renders
-            instantly; a real camera blocks in read()).
-        clock: ns clock (default :func:`epoch_clock`).
+        clock: ns clock (default :func:`epoch_clock`). A :class:`SimulatedClock` (the
+            virtual camera's) is advanced by one frame period before every frame but
+            the first, in place of waiting for a camera (a real camera blocks in
+            read()).
         camera_name: for messages.
         fallback_camera_in_hand: (pose (4, 4), description) used when there is no
             extrinsics file and the palm tag is not seen (the virtual world's exact
@@ -144,7 +178,7 @@ class LiveBackend:
                  palm_tag: TagSpec | None = None, palm_in_hand: Array | None = None,
                  camera_in_hand: Array | None = None, timing: LiveTiming | None = None,
                  detector: Any = None, truth: Callable[[], Array] | None = None,
-                 pace: bool = False, clock: Callable[[], int] | None = None,
+                 clock: Callable[[], int] | None = None,
                  camera_name: str = "camera",
                  fallback_camera_in_hand: tuple[Array, str] | None = None) -> None:
 
@@ -157,7 +191,6 @@ class LiveBackend:
         self.timing = timing if timing is not None else LiveTiming()
         self.detector = detector if detector is not None else default_detector()
         self._truth = truth
-        self.pace = bool(pace)
         self.clock = clock if clock is not None else epoch_clock()
         self.camera_name = camera_name
         self._sizes = {pom_tag.id: pom_tag.size}
@@ -287,6 +320,11 @@ class LiveBackend:
                 f"its calibrated safe range [{lo[k]:.4f}, {hi[k]:.4f}] rad; nothing was sent"))
         t_cmd = self.clock()
         self.dyn.command(dict(zip(self.hand.finger_motor, target.tolist(), strict=True)))
+        if isinstance(self.clock, SimulatedClock):
+            # a sync write has no reply: the emulator answers a read only after every
+            # earlier packet, so this one makes the goal take effect at t_cmd, before
+            # the next frame moves the simulated time on
+            self.dyn.read()
         self.u_command = target.copy()
         tm = self.timing
         t_settled = t_cmd + round(tm.settle_s * 1e9)
@@ -309,11 +347,10 @@ class LiveBackend:
     # -------------------------------------------------------------- frames
 
     def _capture(self, phase: str) -> Frame:
-        """One frame: wait for the camera (or the pace), detect tags, read every motor."""
-        if self.pace and self._last_frame_ns is not None:
-            wait = self._last_frame_ns + self.timing.period_ns - self.clock()
-            if wait > 0:
-                time.sleep(wait * 1e-9)
+        """One frame: wait for the camera (or move the simulated time on by one frame
+        period), detect tags, read every motor."""
+        if isinstance(self.clock, SimulatedClock) and self._last_frame_ns is not None:
+            self.clock.advance(self.timing.period_ns)
         got = self.source.read()
         t = self.clock()
         if got is None:
@@ -405,6 +442,7 @@ def safe_stop(dyn: Any) -> None:
 __all__ = [
     "LiveBackend",
     "LiveTiming",
+    "SimulatedClock",
     "camera_in_hand_from_palm",
     "epoch_clock",
     "prepare_motors",

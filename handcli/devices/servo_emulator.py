@@ -64,7 +64,7 @@ import time
 import tty
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 # --- XM430 control table (Protocol 2.0) -------------------------------------------------
 
@@ -921,7 +921,7 @@ class EmulatedBus:
 
     def __init__(self, ids: Iterable[int], plant: Plant | None = None,
                  tick_s: float = 0.002, strict_baud: bool = False,
-                 reply_delay_s: float = 0.0, **emulator_kwargs: float) -> None:
+                 reply_delay_s: float = 0.0, **emulator_kwargs: Any) -> None:
         self.emulator = ServoEmulator(ids, plant, **emulator_kwargs)
         self.emulator.strict_baud = bool(strict_baud)
         self.tick_s = float(tick_s)

@@ -31,6 +31,7 @@ from handcli.devices.live import (
     VIRTUAL_FALLBACK,
     LiveBackend,
     LiveTiming,
+    SimulatedClock,
     prepare_motors,
     safe_stop,
 )
@@ -61,18 +62,23 @@ class VirtualScene:
 
     poses(t_ns) -> {pom id: tag_in_camera, palm id: tag_in_camera}; the true joint
     angles of the same instant are kept in ``c`` (2F,) and the poses in ``last``.
+    ``tick`` (the servo emulator's) first moves the motors, and with them the world, to
+    the present time of the emulator's clock.
     """
 
     world: Any
     lock: Any
     pom_id: int
     palm_id: int | None
+    tick: Any = None
     c: Array | None = None
     last: dict[int, Array] | None = None
 
     def poses(self, t_ns: int) -> dict[int, Array]:
 
         with self.lock:
+            if self.tick is not None:
+                self.tick()
             w = self.world
             hand_in_camera = inv(w.camera_in_hand)
             out = {self.pom_id: hand_in_camera @ w.pom_in_hand}
@@ -182,8 +188,10 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
     Ctrl-C) the motors are put in the safe state (``setup.safe_state``: holding by
     default), the port and the camera are closed and the emulator (virtual) stopped.
 
-    Virtual only: seed, object_name, no_mismatch and window shape the SimWorld (as
-    ``--sim``); camera_noise_std (grey levels), camera_blur_px and camera_supersample
+    Virtual only: the emulated servos and the camera run on a
+    :class:`~handcli.devices.live.SimulatedClock` (one frame period per frame), so the
+    run depends on the seed alone. seed, object_name, no_mismatch and window shape the
+    SimWorld (as ``--sim``); camera_noise_std (grey levels), camera_blur_px and camera_supersample
     (anti-aliasing factor; 2 renders 640 x 480 in about 11 ms) the rendering.
     """
 
@@ -206,6 +214,7 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
     with contextlib.ExitStack() as stack:
         world = plant = scene = None
         sim_model = None
+        clock = None
         if vport:
 
             noise = NoiseModel(tag_pos_sigma=0.0, tag_rot_sigma=0.0, motor_sigma=0.0,
@@ -224,10 +233,12 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
                 raise InputError(f"camera supersample: expected >= 1, found "
                                  f"{camera_supersample}")
             pom, palm, palm_in_hand = _tag_specs(setup, hand, world.object.tag_size)
+            clock = SimulatedClock()
             port_path = stack.enter_context(open_port("virtual", hand.motors, plant=plant,
-                                                       baud=setup.baud))
+                                                       baud=setup.baud, clock=clock.seconds))
             bus = running_bus(port_path)
-            scene = VirtualScene(world, bus.lock, pom.id, None if palm is None else palm.id)
+            scene = VirtualScene(world, bus.lock, pom.id, None if palm is None else palm.id,
+                                 tick=bus.emulator.tick)
             rng = np.random.default_rng([seed, 7])
             source: Any = VirtualCamera(scene.poses, intr, {pom.id: pom.size} | (
                 {palm.id: palm.size} if palm is not None else {}), rng=rng,
@@ -263,7 +274,7 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
         motors = prepare_motors(dyn, hand.name)
         backend = LiveBackend(hand, dyn, source, intr, pom, palm, palm_in_hand, cam_in_hand,
                               timing, truth=None if scene is None else scene.truth,
-                              pace=vcam, camera_name=camera_name,
+                              clock=clock, camera_name=camera_name,
                               fallback_camera_in_hand=None if world is None else (
                                   world.camera_in_hand, VIRTUAL_FALLBACK))
         yield LiveRun(backend, setup, cal_yaml if setup.calibration else
