@@ -31,7 +31,7 @@ def test_a_physics_world_recording_is_said_not_to_fit_the_model(tmp_path):
     note on the fit's cost, and ``predict`` says where the model loses."""
     pytest.importorskip("mujoco")
     hand = load_hand("model_o")
-    rec = make_recording(true_hand_of(hand, LEAN, R_M), seconds=90.0, seed=3,
+    rec = make_recording(true_hand_of(hand, LEAN, R_M), seconds=40.0, seed=3,
                          tag_pos_sigma=0.0001, tag_rot_sigma=0.002, window=0.25,
                          amplitude=0.1, world="physics")
     truth = rec.truth

@@ -61,14 +61,15 @@ def test_local_processes_and_dask_match_a_serial_run(bench, tmp_path: Path) -> N
 def test_table2_trials_match_a_serial_run_in_local_processes(bench) -> None:
     """Table 2's SE(3) trial (a fresh estimate, then a paper-style and a reachable goal)
     gives the same outcomes in local processes as in this process (one controller:
-    the processes' determinism is the point, not the controllers)."""
+    the processes' determinism is the point, not the controllers; trial 5, whose estimate
+    converges in a few twiddles, where trial 0 twiddles 30 times at 200 particles)."""
     import argparse
 
     parallel, _ = bench
     table2 = importlib.import_module("table2")
     a = argparse.Namespace(seed=0, object="C", window=1.0, particles=200, tol=3e-4,
                            oracle_weights="")
-    todo = [(t, ["dls"], a) for t in range(1)]
+    todo = [(5, ["dls"], a)]
 
     def figures(runs: list[dict]) -> list:
         return [(r["seed"], r["skipped"], [(m, c, o.result.iterations, o.result.reached,
