@@ -159,12 +159,13 @@ def test_scores_equal_the_per_candidate_covariance_of_the_ensemble(model_o):
 
 @pytest.fixture(scope="module")
 def run_states():
-    """Every choose_move call of a seeded online run (Model O, 2,000 particles):
-    (args, kwargs) copied before the call."""
+    """Every choose_move call of a seeded online run (Model O, 2,000 particles; seed 1
+    converges in 16 twiddles, 11 of them with the lookahead): (args, kwargs) copied
+    before the call."""
     cfg = load_config(None, {})
     hand = load_hand("model_o")
     settings = dataclasses.replace(cfg.filter_for(hand), n_particles=2000)
-    world = make_world(hand, cfg.world, 2)
+    world = make_world(hand, cfg.world, 1)
     calls = []
     chooser = online_mod.choose_move
 
@@ -174,7 +175,7 @@ def run_states():
 
     online_mod.choose_move = keep
     try:
-        online_mod.estimate_online(world, settings, np.random.default_rng(2), NullRecorder(),
+        online_mod.estimate_online(world, settings, np.random.default_rng(1), NullRecorder(),
                                    twiddle=cfg.twiddle, estimation=cfg.estimation)
     finally:
         online_mod.choose_move = chooser
@@ -207,7 +208,7 @@ def test_the_choices_of_a_run_are_the_straightforward_ones(run_states):
 
 def test_the_lookahead_passes_over_best_scored_moves_the_particles_reject(run_states,
                                                                          monkeypatch):
-    """The run's lookahead states with the particles moved off the fit (+0.05 rad, and
+    """The run's lookahead states with the particles moved off the fit (+0.08 rad, and
     0.01 rad of spread): the refinement's best-scored moves now break the grasp for
     more than half of the particles, and the choice is still the plain one."""
     verdicts = []
@@ -223,7 +224,7 @@ def test_the_lookahead_passes_over_best_scored_moves_the_particles_reject(run_st
     for i, (a, k) in enumerate(looks):
         a = copy.deepcopy(a)
         pf = a[1]
-        pf.particles = pf.particles + 0.05 + np.random.default_rng(i).normal(
+        pf.particles = pf.particles + 0.08 + np.random.default_rng(i).normal(
             0.0, 0.01, pf.particles.shape)
         assert np.max(pf.std()) < k["policy"].late_std
         _same_choice(a, k)

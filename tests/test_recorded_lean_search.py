@@ -32,7 +32,7 @@ LEAN = 0.7
 @pytest.mark.parametrize("hand_name", ["t42"])
 def test_a_lean_far_from_the_description_is_found(tmp_path, hand_name):
     hand = load_hand(hand_name)
-    rec = make_recording(true_hand_of(hand, LEAN, 1.0), seconds=90.0, seed=3,
+    rec = make_recording(true_hand_of(hand, LEAN, 1.0), seconds=45.0, seed=3,
                          tag_pos_sigma=0.0001, tag_rot_sigma=0.002, window=0.35,
                          amplitude=0.1)
     csv = tmp_path / "rec.csv"
