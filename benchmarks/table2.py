@@ -91,6 +91,7 @@ from handcli.model.pom import lambda_pom
 from handcli.model.se3 import geodesic_angle, make_pose, matrix_from_rotvec, rotvec_from_matrix
 from handcli.run.config import Config, WorldSettings, load_config
 from handcli.run.online import estimate_online
+from handcli.run.policy import TwiddleSettings
 from handcli.run.recorder import NullRecorder
 from handcli.run.worlds import make_world
 from handcli.run.write import REGRASP_SEED, choose_grasp, start_session, text_path, write_path
@@ -118,7 +119,11 @@ def _trial(seed: int, a: argparse.Namespace):
     world = make_world(hand, world_settings(a), seed, window=a.window)
     settings = FilterSettings(n_particles=a.particles)
     rng = np.random.default_rng([seed, 5])
-    est = estimate_online(world, settings, rng, NullRecorder(), return_to_start=True)  # as write
+    steps = getattr(a, "max_steps", None)
+    twiddle = TwiddleSettings() if steps is None else dataclasses.replace(
+        TwiddleSettings(), max_steps=steps)
+    est = estimate_online(world, settings, rng, NullRecorder(), twiddle=twiddle,
+                          return_to_start=True)  # as write
     return world, settings, rng, est
 
 
@@ -352,13 +357,13 @@ def se3_run(spec: tuple) -> dict:
     weights = [] if physics else [float(x) for x in a.oracle_weights.split(",") if x]
     out: dict = {"seed": seed, "outcomes": {m: {} for m in ("paper", "reachable")},
                  "oracle": {w: [] for w in weights}, "oracle_check": [], "skipped": 0,
-                 "status": None, "grasp_error": None}
+                 "status": None, "iterations": None, "grasp_error": None}
     try:
         world, settings, rng, est = _trial(seed, a)
     except GraspError as exc:          # a physics world's grasp does not close or hold
         out["grasp_error"] = str(exc)
         return out
-    out["status"] = est.status
+    out["status"], out["iterations"] = est.status, est.iterations
     grng = np.random.default_rng([seed, 99])
     for mode in ("paper", "reachable"):
         goal = None

@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from handcli.cli.app import app
+from handcli.devices.camera import VirtualCamera
 from handcli.devices.intrinsics import Intrinsics
 from handcli.logs.reader import read_log
 
@@ -80,21 +81,22 @@ def _virtual_twiddle(log: Path, cam320: Path) -> Any:
     return read_log(log)
 
 
-def test_a_seeded_virtual_run_is_the_same_on_a_busy_machine(tmp_path: Path, cam320: Path
-                                                            ) -> None:
+def test_a_seeded_virtual_run_is_the_same_on_a_busy_machine(tmp_path: Path, cam320: Path,
+                                                            monkeypatch) -> None:
     """The virtual hardware runs on simulated time: the same seed gives the same frames,
     motor readings, tag poses and truth, to the bit, however long each frame's rendering
-    and detection took (here: one run beside two processes that keep both cores busy).
-    Log times differ only by the start."""
+    and detection took (here: a second run whose every frame takes 50 ms longer to
+    render, more than the 33 ms frame period, as on a busy machine). Log times differ
+    only by the start."""
     quiet = _virtual_twiddle(tmp_path / "quiet.mcap", cam320)
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-               for _ in range(2)]
-    try:
-        busy = _virtual_twiddle(tmp_path / "busy.mcap", cam320)
-    finally:
-        for p in burners:
-            p.kill()
-            p.wait()
+    render = VirtualCamera.read
+
+    def slow(self):
+        time.sleep(0.05)
+        return render(self)
+
+    monkeypatch.setattr(VirtualCamera, "read", slow)
+    busy = _virtual_twiddle(tmp_path / "busy.mcap", cam320)
     assert len(quiet.steps()) == len(busy.steps()) == 3
     for key in ("motor_command", "motor_state_position", "motor_state_velocity",
                 "motor_state_effort", "pom_in_camera", "truth"):

@@ -96,9 +96,11 @@ def test_a_driven_se3_goal_is_where_a_copy_of_the_world_went_and_the_world_stays
 
 def test_the_se3_oracle_is_not_run_in_the_physics_world(table2):
     """An SE(3) trial in the physics world: no oracle answers (it would search with the
-    model's Gamma), a status for its estimate, and outcomes for both goal kinds."""
+    model's Gamma), a status for its estimate after at most --max-steps twiddles, and
+    outcomes for both goal kinds."""
     r = table2.se3_run((0, ["dls"], _args(max_steps=2)))
     assert r["grasp_error"] is None and r["oracle"] == {} and r["oracle_check"] == []
     assert r["status"] in ("converged", "not_converged", "model_mismatch")
+    assert 1 <= r["iterations"] <= 2
     assert set(r["outcomes"]["paper"]) == {"dls"}
     assert r["skipped"] == 1 or set(r["outcomes"]["reachable"]) == {"dls"}

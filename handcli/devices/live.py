@@ -107,12 +107,22 @@ class SimulatedClock:
     Calling it gives the time in ns (the backend's clock); :meth:`seconds` gives the
     time since the start in s (the servo emulator's clock: differences of exact
     multiples of the frame period, so the emulated motors advance by the same sub-steps
-    whatever the start).
+    whatever the start). With :meth:`follow`, every advance also moves the emulated
+    hardware to the new time at once.
     """
 
     def __init__(self, start_ns: int | None = None) -> None:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self.t_ns = self.start_ns
+        self._follower: tuple[Any, Callable[[], None]] | None = None
+
+    def follow(self, lock: Any, move: Callable[[], None]) -> None:
+        """On every :meth:`advance`, set the new time and call ``move()`` (the servo
+        emulator's tick) under ``lock`` (its bus lock), in the advancing thread: so the
+        emulator's own thread never sees the new time before the hardware has been
+        moved to it, and every move is computed in one thread (numpy's results may
+        differ in the last bit between threads)."""
+        self._follower = (lock, move)
 
     def __call__(self) -> int:
         return self.t_ns
@@ -125,7 +135,13 @@ class SimulatedClock:
         """Move the time on by ``dt_ns`` >= 0 ns."""
         if dt_ns < 0:
             raise ValueError(f"simulated clock: expected a step >= 0 ns, found {dt_ns}")
-        self.t_ns += int(dt_ns)
+        if self._follower is None:
+            self.t_ns += int(dt_ns)
+            return
+        lock, move = self._follower
+        with lock:
+            self.t_ns += int(dt_ns)
+            move()
 
 
 def epoch_clock() -> Callable[[], int]:

@@ -62,23 +62,18 @@ class VirtualScene:
 
     poses(t_ns) -> {pom id: tag_in_camera, palm id: tag_in_camera}; the true joint
     angles of the same instant are kept in ``c`` (2F,) and the poses in ``last``.
-    ``tick`` (the servo emulator's) first moves the motors, and with them the world, to
-    the present time of the emulator's clock.
     """
 
     world: Any
     lock: Any
     pom_id: int
     palm_id: int | None
-    tick: Any = None
     c: Array | None = None
     last: dict[int, Array] | None = None
 
     def poses(self, t_ns: int) -> dict[int, Array]:
 
         with self.lock:
-            if self.tick is not None:
-                self.tick()
             w = self.world
             hand_in_camera = inv(w.camera_in_hand)
             out = {self.pom_id: hand_in_camera @ w.pom_in_hand}
@@ -237,8 +232,8 @@ def open_live(setup: Setup, hand: Any, *, timing: LiveTiming | None = None, seed
             port_path = stack.enter_context(open_port("virtual", hand.motors, plant=plant,
                                                        baud=setup.baud, clock=clock.seconds))
             bus = running_bus(port_path)
-            scene = VirtualScene(world, bus.lock, pom.id, None if palm is None else palm.id,
-                                 tick=bus.emulator.tick)
+            clock.follow(bus.lock, bus.emulator.tick)
+            scene = VirtualScene(world, bus.lock, pom.id, None if palm is None else palm.id)
             rng = np.random.default_rng([seed, 7])
             source: Any = VirtualCamera(scene.poses, intr, {pom.id: pom.size} | (
                 {palm.id: palm.size} if palm is not None else {}), rng=rng,
