@@ -27,6 +27,7 @@ from handcli.model.motion import DEFAULT_OPTIONS, gamma
 from handcli.model.se3 import make_pose, matrix_from_rotvec
 from handcli.run.policy import random_twiddle
 from handcli.sim.world import Mismatch, SimWorld
+from handcli.smc.sampler import TemperedSMC
 
 SP, SR = 5e-4, 0.01
 
@@ -337,3 +338,36 @@ def test_an_observation_the_gate_rejects_counts_against_convergence(model_o):
         assert status == "model_mismatch", (k, jumped[k])
         assert why.startswith("iteration 18: an observation") and "rejected by the gate" in why
     assert jumped[20][0] == "converged" and est.settled
+    # the fit with the hand's parameters that takes the jumped observation back cannot
+    # explain it: that is why it counts
+    assert "the fit with the hand's parameters that takes it back costs" in jumped[17][1]
+
+
+@pytest.mark.parametrize("rejudge", [True, False])
+def test_a_rejection_the_model_explains_does_not_count(model_o, monkeypatch, rejudge):
+    """The gate made to reject a good observation at step 18, as when the particles
+    miss an observation the model explains: the fit with the hand's parameters on every
+    observation, the rejected one taken back, passes the chi-square test, so the
+    estimate stays converged. With ``rejudge_rejected`` off every rejection counts: a
+    model mismatch for that step and the two after it."""
+    refuses = TemperedSMC._gate_refuses
+    calls: list[int] = []
+
+    def at_18(self, *args):
+        calls.append(1)
+        return len(calls) == 18 or refuses(self, *args)
+
+    monkeypatch.setattr(TemperedSMC, "_gate_refuses", at_18)
+    seen: list = []
+    recs, est = _run(model_o, 21, EstimationSettings(rejudge_rejected=rejudge),
+                     statuses=seen)
+    assert recs[17].rejected and sum(r.rejected for r in recs) == 1
+    assert set(est.rejected_obs) == {17}
+    assert seen[16] == ("converged", "")
+    for k in (17, 18, 19):
+        if rejudge:
+            assert seen[k] == ("converged", ""), (k, seen[k])
+        else:
+            assert seen[k][0] == "model_mismatch" and \
+                seen[k][1].startswith("iteration 18: an observation"), (k, seen[k])
+    assert seen[20][0] == "converged"

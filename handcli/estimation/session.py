@@ -42,7 +42,8 @@ STATUSES = ("converged", "not_converged", "model_mismatch")
 agree with the model), ``not_converged`` (the std is not, yet), ``model_mismatch`` (the
 std is, but the observations contradict the model: the refinement rejected or
 failed, the particle set collapsed because Gamma failed, not because of data, or in
-the last steps the filter re-anchored or its gate rejected an observation)."""
+the last steps the filter re-anchored or its gate rejected an observation that the
+fit with the hand's parameters cannot explain either)."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,12 @@ class EstimationSettings:
                                 doc="steps back that a failed-Gamma collapse, a "
                                 "re-anchoring or an observation the gate rejected "
                                 "counts against convergence")
+    rejudge_rejected: bool = setting(True, doc="an observation the gate rejected in the "
+                                     "last recent_steps counts against convergence only "
+                                     "if the fit with the hand's parameters on every "
+                                     "observation, the rejected ones taken back, fails "
+                                     "the chi-square test of model_fit_level (off: "
+                                     "always)")
     floor_at_bound: bool = setting(True, doc="never report a std below the Cramer-Rao "
                                    "bound of the same moves")
     contact_prior: float = setting(0.003, lo=1e-5, hi=0.05,
@@ -452,6 +459,10 @@ class Estimation:
         self.point_fit: Refined | None = None         # the fit that gave the point
         self.std_reported = self.std
         self._diagnostic: tuple[int, Refined] | None = None
+        # the observations the gate rejected, by their index in hist.obs (where they
+        # are None), and the last re-judgement of them: (step, reason or "")
+        self.rejected_obs: dict[int, Observation] = {}
+        self._rejudged: tuple[int, str] | None = None
         # the last fixed-hand fit's c_0: where the next fit starts when undoing the moves
         # from the particles' mean fails (refine's c0_guess)
         self._c0_warm: Array | None = None
@@ -493,8 +504,12 @@ class Estimation:
         ``recent_steps``, more than ``collapse_failed`` of the particles failed Gamma,
         the filter had to re-anchor or re-inflate, or the gate rejected an observation
         (one that no particle's prediction explains, beyond ``gate_chi2`` with the
-        model's allowance: from a set that has settled, the model's prediction missing
-        the data; the whole-history fits leave it out, so their cost cannot show it)."""
+        model's allowance) that the model cannot explain either: the whole-history fits
+        leave it out, so their cost cannot show it, and it is judged by the fit with the
+        hand's parameters on every observation with the rejected ones taken back, under
+        the same chi-square test (:meth:`_rejections_unexplained`; ``rejudge_rejected``
+        off: every such rejection counts). A rejection that fit explains was the
+        particles' miss, not the model's."""
         cfg = self.cfg
         recent = self.records[-cfg.recent_steps:]
         n = self.settings.n_particles
@@ -508,9 +523,10 @@ class Estimation:
                 return (f"iteration {r.iteration}: the filter lost the observations and "
                         "recovered (re-anchored or re-inflated)")
             if r.rejected:
-                return (f"iteration {r.iteration}: an observation that no particle's "
-                        "prediction explains was rejected by the gate, and the "
-                        "whole-history fits leave it out")
+                why = self._rejections_unexplained()
+                if why:
+                    return (f"iteration {r.iteration}: an observation that no particle's "
+                            f"prediction explains was rejected by the gate, {why}")
         fit = self.last_refinement
         if fit is None:
             fit = self._diagnostic_fit()
@@ -536,6 +552,37 @@ class Estimation:
                         f"for its {rm.n_residuals} residuals): the data disagree with the "
                         "model even with the hand's parameters fitted")
         return ""
+
+    def _rejections_unexplained(self) -> str:
+        """Why the gate's rejections contradict the model ("" when they do not): the
+        fit with the hand's parameters (:meth:`refit`) on the whole history with every
+        rejected observation taken back failed, or costs more per whitened residual than
+        the ``model_fit_level`` quantile of chi-square for its residuals
+        (:func:`~handcli.estimation.refine.fit_limit`). Cached per step."""
+        cfg = self.cfg
+        if not cfg.rejudge_rejected:
+            return "and the whole-history fits leave it out"
+        k = len(self.records)
+        if self._rejudged is not None and self._rejudged[0] == k:
+            return self._rejudged[1]
+        obs = list(self.hist.obs)
+        for i, o in self.rejected_obs.items():
+            obs[i] = o
+        r = self.refit(self.mean, model=True,
+                       hist=History(self.hist.initial, list(self.hist.du), obs))
+        limit = fit_limit(r.n_residuals, cfg.model_fit_level) if r.ok else np.inf
+        if not r.ok:
+            why = ("and the fit with the hand's parameters that takes it back failed "
+                   f"({r.reason})")
+        elif not r.cost_per_residual <= limit:
+            why = (f"and the fit with the hand's parameters that takes it back costs "
+                   f"{r.cost_per_residual:.3g} per whitened residual, above {limit:.3g} "
+                   f"(the {cfg.model_fit_level:g} quantile of chi-square for its "
+                   f"{r.n_residuals} residuals)")
+        else:
+            why = ""
+        self._rejudged = (k, why)
+        return why
 
     def _model_refinement_said(self) -> str:
         """The fit with the hand's parameters' outcome as a clause: "failed: why" ->
@@ -638,11 +685,13 @@ class Estimation:
             return self.hand
         return self.hand.replace(transmission=float(np.exp(self.pf.transmission()[0])))
 
-    def refit(self, guess: Array, model: bool = False) -> Refined:
+    def refit(self, guess: Array, model: bool = False, hist: History | None = None
+              ) -> Refined:
         """The whole-history refinement from ``guess`` (2F,), rad, with the hand as
         described (its transmission estimated too when the filter estimates it, under
         the filter's prior std of it: the particles' posterior would count the data
-        twice) or, ``model``, with its uncertain parameters (:meth:`model_fit_args`)."""
+        twice) or, ``model``, with its uncertain parameters (:meth:`model_fit_args`);
+        over ``hist`` (default the estimate's history)."""
         s = self.settings
         extra: dict[str, Any] = self.model_fit_args() if model else {}
         if self.pf.estimates_transmission:
@@ -651,8 +700,9 @@ class Estimation:
             extra["stretch_max"] = s.tendon_stretch_max
         if self.cfg.drift:
             extra["drift"] = self.pf.model.model_error()
-        return refine(self.fit_hand(), self.hist, guess, s.sigma_p, s.sigma_r, self.prior_u,
-                      s.tendon_slack, c0_guess=self._c0_warm, **extra)
+        return refine(self.fit_hand(), self.hist if hist is None else hist, guess, s.sigma_p,
+                      s.sigma_r, self.prior_u, s.tendon_slack, c0_guess=self._c0_warm,
+                      **extra)
 
     def model_fit_args(self) -> dict[str, Any]:
         """refine's arguments for the fit with the hand's uncertain parameters: their
@@ -688,6 +738,8 @@ class Estimation:
             self._anchor = st.obs
         self.hist.du.append(st.du)
         # an observation the gate rejected (a wrong detection) stays out of the refinement
+        if rep.rejected and st.obs is not None:
+            self.rejected_obs[len(self.hist.obs)] = st.obs
         self.hist.obs.append(None if rep.rejected else st.obs)
         self.mean, self.std = self.pf.mean(), self.pf.std()
         self.refined = False
