@@ -568,7 +568,9 @@ class Estimation:
         obs = list(self.hist.obs)
         for i, o in self.rejected_obs.items():
             obs[i] = o
-        r = self.refit(self.mean, model=True,
+        # from the particles' mean, as this step's fits (from the point they gave, the
+        # fit can end in another minimum)
+        r = self.refit(self.pf.mean(), model=True,
                        hist=History(self.hist.initial, list(self.hist.du), obs))
         limit = fit_limit(r.n_residuals, cfg.model_fit_level) if r.ok else np.inf
         if not r.ok:
