@@ -544,14 +544,24 @@ class Estimation:
             # with the hand's uncertain parameters fitted the model has what a lab's
             # description leaves open; whitened residuals it still cannot explain are
             # the data disagreeing with the model, not noise (fit_limit)
-            limit = fit_limit(rm.n_residuals, cfg.model_fit_level)
-            if not rm.cost_per_residual <= limit:
-                return (f"the fit with the hand's parameters costs "
-                        f"{rm.cost_per_residual:.3g} per whitened residual, above "
-                        f"{limit:.3g} (the {cfg.model_fit_level:g} quantile of chi-square "
-                        f"for its {rm.n_residuals} residuals): the data disagree with the "
-                        "model even with the hand's parameters fitted")
+            excess = self._beyond_chi2(rm)
+            if excess:
+                return (f"the fit with the hand's parameters {excess}: the data disagree "
+                        "with the model even with the hand's parameters fitted")
         return ""
+
+    def _beyond_chi2(self, fit: Refined) -> str:
+        """"" when the fit (ran, ok) costs at most the ``model_fit_level`` quantile of
+        chi-square for its residuals per whitened residual
+        (:func:`~handcli.estimation.refine.fit_limit`); else the clause "costs ... above
+        ..." that says by how much."""
+        level = self.cfg.model_fit_level
+        limit = fit_limit(fit.n_residuals, level)
+        if fit.cost_per_residual <= limit:
+            return ""
+        return (f"costs {fit.cost_per_residual:.3g} per whitened residual, above "
+                f"{limit:.3g} (the {level:g} quantile of chi-square for its "
+                f"{fit.n_residuals} residuals)")
 
     def _rejections_unexplained(self) -> str:
         """Why the gate's rejections contradict the model ("" when they do not): the
@@ -572,17 +582,13 @@ class Estimation:
         # fit can end in another minimum)
         r = self.refit(self.pf.mean(), model=True,
                        hist=History(self.hist.initial, list(self.hist.du), obs))
-        limit = fit_limit(r.n_residuals, cfg.model_fit_level) if r.ok else np.inf
         if not r.ok:
             why = ("and the fit with the hand's parameters that takes it back failed "
                    f"({r.reason})")
-        elif not r.cost_per_residual <= limit:
-            why = (f"and the fit with the hand's parameters that takes it back costs "
-                   f"{r.cost_per_residual:.3g} per whitened residual, above {limit:.3g} "
-                   f"(the {cfg.model_fit_level:g} quantile of chi-square for its "
-                   f"{r.n_residuals} residuals)")
         else:
-            why = ""
+            excess = self._beyond_chi2(r)
+            why = "" if not excess else \
+                f"and the fit with the hand's parameters that takes it back {excess}"
         self._rejudged = (k, why)
         return why
 
